@@ -112,7 +112,8 @@ def apply_mismatch(nominal: RigParams, mismatch: ParameterMismatch, seed: int) -
         for v in nominal.valves
     ]
     pn = nominal.pneumatics
-    gauge = (pn.supply_pressure_pa - pn.ambient_pressure_pa) * _factor(rng, mismatch.supply_pressure)
+    f_supply = _factor(rng, mismatch.supply_pressure)
+    gauge = (pn.supply_pressure_pa - pn.ambient_pressure_pa) * f_supply
     noise = _factor(rng, mismatch.sensor_noise)
     return replace(
         nominal,
