@@ -65,7 +65,9 @@ class ParameterMismatch:
 
 def _factor(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
     lo, hi = bounds
-    magnitude = rng.uniform(lo, hi) if hi > lo else lo
+    # Always two draws per factor, so a zero range leaves every other factor's draw as it
+    # is: changing one range of ParameterMismatch does not reshuffle the rest of the rig.
+    magnitude = rng.uniform(lo, hi)
     sign = 1.0 if rng.random() < 0.5 else -1.0
     return 1.0 + sign * magnitude
 

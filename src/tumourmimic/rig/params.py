@@ -219,7 +219,7 @@ class _Table:
         if unknown:
             raise RigParameterError(
                 f"unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(self.used))}",
-                source=f"{self.source}: {self.name or '<top level>'}",
+                source=self.where(unknown[0]),
             )
 
 
