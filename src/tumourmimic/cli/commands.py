@@ -4,4 +4,7 @@ from __future__ import annotations
 
 import click
 
+from tumourmimic.cli.motion_cmd import motion
+
 ALL: list[click.Command] = []
+ALL.append(motion)
