@@ -1,0 +1,346 @@
+"""Controller settings: one TOML file loaded into frozen, validated dataclasses.
+
+The file (``data/controller.toml`` is the shipped default) uses user units named in its
+keys (Hz, ms, bar gauge, kPa, 1/mm ...); the dataclasses hold SI units only and their field
+names end in the unit. Every invalid value raises
+:class:`~tumourmimic.errors.ControllerParameterError` whose ``source`` is
+``"<file>: <table>.<key>"``.
+
+Gains follow from bandwidths (see :mod:`tumourmimic.control.position_loop`,
+:mod:`tumourmimic.control.observer`, :mod:`tumourmimic.control.pressure_loop`); the file
+holds the bandwidths, not the gains, of the cascaded controller.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from tumourmimic.errors import ControllerParameterError
+
+N_CYLINDERS = 3
+
+
+@dataclass(frozen=True)
+class RateParams:
+    """Sampling rates of the multi-rate controller.
+
+    Attributes
+    ----------
+    control_rate_hz : float, Hz
+        Rate of the sensor sampling, the pressure loops and the observer.
+    outer_rate_hz : float, Hz
+        Rate of the position loops; ``control_rate_hz / outer_rate_hz`` is a whole number.
+    """
+
+    control_rate_hz: float
+    outer_rate_hz: float
+
+    @property
+    def dt_s(self) -> float:
+        """Inner sample time ``T = 1 / control_rate_hz``, s."""
+        return 1.0 / self.control_rate_hz
+
+    @property
+    def outer_divider(self) -> int:
+        """Inner samples per outer sample."""
+        return round(self.control_rate_hz / self.outer_rate_hz)
+
+
+@dataclass(frozen=True)
+class CascadedParams:
+    """Bandwidths and limits of the cascaded flatness-based controller (SI).
+
+    Attributes
+    ----------
+    outer_bandwidth_hz : float, Hz
+        Position loop pole pair ``s^2 + 2 zeta w s + w^2``, ``w = 2 pi f``.
+    outer_damping : float
+        ``zeta`` of that pole pair.
+    integral_ratio : float
+        Integral pole at ``-integral_ratio * w`` (0 switches the integral off).
+    integral_limit_n : float, N
+        Anti-windup clamp of the integral's force contribution.
+    observer_bandwidth_hz : float, Hz
+        The observer's triple pole at ``-2 pi f`` (mapped to ``z = exp(-2 pi f T)``).
+    pressure_time_constant_s : float, s
+        Pressure loop time constant ``T_p``: its dominant closed-loop pole ``exp(-T/T_p)``.
+    spool_pole_s : float, s
+        Time constant of its second pole (the valve spool under feedback); 0 puts it at
+        ``z = 0`` (deadbeat). See :mod:`tumourmimic.control.pressure_loop`.
+    pressure_level_pa : float, Pa (gauge)
+        Mean chamber pressure above ambient at zero force.
+    pressure_margin_pa : float, Pa
+        Desired pressures stay inside ``[p_0 + margin, p_S - margin]``.
+    force_filter_s : float, s
+        Time constant of a first-order filter on the measured piston force (0: off).
+    friction_feedforward : float
+        Fraction ``kappa`` of the nominal Coulomb force fed forward in the direction of the
+        reference velocity (0: off).
+    friction_velocity_m_s : float, m/s
+        Velocity scale ``v_f`` of that feed-forward (``tanh(x_d' / v_f)``).
+    """
+
+    outer_bandwidth_hz: float
+    outer_damping: float
+    integral_ratio: float
+    integral_limit_n: float
+    observer_bandwidth_hz: float
+    pressure_time_constant_s: float
+    spool_pole_s: float
+    pressure_level_pa: float
+    pressure_margin_pa: float
+    force_filter_s: float
+    friction_feedforward: float
+    friction_velocity_m_s: float
+
+
+@dataclass(frozen=True)
+class PIDParams:
+    """PID baseline per cylinder, SI (valve input per metre ...).
+
+    ``u = kp e + ki int(e) + kd e' + kv x_d'`` with ``e = x_d - x``; then the dead-band
+    compensation ``u + d sign(u)``; ``u_A = u``, ``u_B = -u``.
+
+    Attributes
+    ----------
+    kp_per_m : tuple of 3 float, 1/m
+    ki_per_m_s : tuple of 3 float, 1/(m s)
+    kd_s_per_m : tuple of 3 float, s/m
+    kv_s_per_m : tuple of 3 float, s/m
+    deadband_compensation : tuple of 3 float
+    derivative_filter_s : float, s
+    integral_limit : float
+        Anti-windup clamp of ``|ki int(e)|`` (valve input).
+    """
+
+    kp_per_m: tuple[float, float, float]
+    ki_per_m_s: tuple[float, float, float]
+    kd_s_per_m: tuple[float, float, float]
+    kv_s_per_m: tuple[float, float, float]
+    deadband_compensation: tuple[float, float, float]
+    derivative_filter_s: float
+    integral_limit: float
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """All controller settings; immutable, SI units."""
+
+    rates: RateParams
+    cascaded: CascadedParams
+    pid: PIDParams
+    source: str = "<default controller>"
+
+    def with_cascaded(self, **changes: float) -> ControllerParams:
+        """A copy with some cascaded settings replaced (SI field names), validated."""
+        out = replace(self, cascaded=replace(self.cascaded, **changes))
+        validate(out)
+        return out
+
+    def with_pid(self, **changes: Any) -> ControllerParams:
+        """A copy with some PID settings replaced (SI field names), validated."""
+        out = replace(self, pid=replace(self.pid, **changes))
+        validate(out)
+        return out
+
+
+# ----------------------------------------------------------------------------- parsing
+
+
+def _where(source: str, table: str, key: str) -> str:
+    return f"{source}: {table}.{key}"
+
+
+def _number(doc: dict[str, Any], table: str, key: str, source: str, *, low: float,
+            high: float = math.inf, low_open: bool = True) -> float:
+    tab = doc.get(table, {})
+    if key not in tab:
+        raise ControllerParameterError("missing key", source=_where(source, table, key))
+    value = tab[key]
+    return _check(value, _where(source, table, key), low, high, low_open)
+
+
+def _check(value: Any, where: str, low: float, high: float, low_open: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ControllerParameterError(f"must be a number, got {value!r}", source=where)
+    v = float(value)
+    if not math.isfinite(v):
+        raise ControllerParameterError(f"must be finite, got {v}", source=where)
+    bad_low = v <= low if low_open else v < low
+    if bad_low or v > high:
+        lo = "(" if low_open else "["
+        raise ControllerParameterError(
+            f"must lie in {lo}{low:g}, {high:g}], got {v:g}", source=where)
+    return v
+
+
+def _per_cylinder(doc: dict[str, Any], table: str, key: str, source: str, *, low: float,
+                  high: float = math.inf, low_open: bool = False) -> tuple[float, float, float]:
+    tab = doc.get(table, {})
+    where = _where(source, table, key)
+    if key not in tab:
+        raise ControllerParameterError("missing key", source=where)
+    value = tab[key]
+    if isinstance(value, list):
+        if len(value) != N_CYLINDERS:
+            raise ControllerParameterError(
+                f"needs one value or {N_CYLINDERS} (one per cylinder), got {len(value)}",
+                source=where)
+        return tuple(_check(v, f"{where}[{i}]", low, high, low_open)  # type: ignore[return-value]
+                     for i, v in enumerate(value))
+    v = _check(value, where, low, high, low_open)
+    return (v, v, v)
+
+
+_KNOWN = {
+    "rates": {"control_rate_hz", "outer_rate_hz"},
+    "cascaded": {"outer_bandwidth_hz", "outer_damping", "integral_ratio", "integral_limit_n",
+                 "observer_bandwidth_hz", "pressure_time_constant_ms", "spool_pole_ms",
+                 "pressure_level_bar", "pressure_margin_kpa", "force_filter_ms",
+                 "friction_feedforward", "friction_velocity_mm_s"},
+    "pid": {"kp_per_mm", "ki_per_mm_s", "kd_s_per_mm", "kv_s_per_mm", "deadband_compensation",
+            "derivative_filter_ms", "integral_limit"},
+}
+
+
+def _parse(doc: dict[str, Any], source: str) -> ControllerParams:
+    for table, value in doc.items():
+        if table not in _KNOWN:
+            raise ControllerParameterError(
+                f"unknown table (known: {', '.join(sorted(_KNOWN))})", source=f"{source}: {table}")
+        if not isinstance(value, dict):
+            raise ControllerParameterError("must be a table", source=f"{source}: {table}")
+        for key in value:
+            if key not in _KNOWN[table]:
+                raise ControllerParameterError("unknown key", source=_where(source, table, key))
+    for table in _KNOWN:
+        if table not in doc:
+            raise ControllerParameterError("missing table", source=f"{source}: {table}")
+
+    def num(table: str, key: str, **kw: Any) -> float:
+        return _number(doc, table, key, source, **kw)
+
+    rates = RateParams(
+        control_rate_hz=num("rates", "control_rate_hz", low=0.0, high=1.0e5),
+        outer_rate_hz=num("rates", "outer_rate_hz", low=0.0, high=1.0e5),
+    )
+    ms = 1.0e-3
+    cascaded = CascadedParams(
+        outer_bandwidth_hz=num("cascaded", "outer_bandwidth_hz", low=0.0),
+        outer_damping=num("cascaded", "outer_damping", low=0.0, high=5.0),
+        integral_ratio=num("cascaded", "integral_ratio", low=0.0, high=2.0, low_open=False),
+        integral_limit_n=num("cascaded", "integral_limit_n", low=0.0, low_open=False),
+        observer_bandwidth_hz=num("cascaded", "observer_bandwidth_hz", low=0.0),
+        pressure_time_constant_s=num("cascaded", "pressure_time_constant_ms", low=0.0) * ms,
+        spool_pole_s=num("cascaded", "spool_pole_ms", low=0.0, low_open=False) * ms,
+        pressure_level_pa=num("cascaded", "pressure_level_bar", low=0.0) * 1.0e5,
+        pressure_margin_pa=num("cascaded", "pressure_margin_kpa", low=0.0,
+                               low_open=False) * 1.0e3,
+        force_filter_s=num("cascaded", "force_filter_ms", low=0.0, low_open=False) * ms,
+        friction_feedforward=num("cascaded", "friction_feedforward", low=0.0, high=1.5,
+                                 low_open=False),
+        friction_velocity_m_s=num("cascaded", "friction_velocity_mm_s", low=0.0) * 1e-3,
+    )
+
+    def cyl(key: str, scale: float, **kw: Any) -> tuple[float, float, float]:
+        v = _per_cylinder(doc, "pid", key, source, **kw)
+        return (v[0] * scale, v[1] * scale, v[2] * scale)
+
+    pid = PIDParams(
+        kp_per_m=cyl("kp_per_mm", 1e3, low=0.0),
+        ki_per_m_s=cyl("ki_per_mm_s", 1e3, low=0.0),
+        kd_s_per_m=cyl("kd_s_per_mm", 1e3, low=0.0),
+        kv_s_per_m=cyl("kv_s_per_mm", 1e3, low=0.0),
+        deadband_compensation=cyl("deadband_compensation", 1.0, low=0.0, high=0.5),
+        derivative_filter_s=num("pid", "derivative_filter_ms", low=0.0, low_open=False) * ms,
+        integral_limit=num("pid", "integral_limit", low=0.0, high=1.0, low_open=False),
+    )
+    out = ControllerParams(rates=rates, cascaded=cascaded, pid=pid, source=source)
+    validate(out)
+    return out
+
+
+def validate(params: ControllerParams) -> None:
+    """Cross-checks between settings (the per-key ranges are checked while parsing).
+
+    Raises
+    ------
+    ControllerParameterError
+        Naming the key whose value does not fit the others.
+    """
+    src = params.source
+    r = params.rates
+    ratio = r.control_rate_hz / r.outer_rate_hz
+    if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
+        raise ControllerParameterError(
+            f"control_rate_hz / outer_rate_hz must be a whole number >= 1, got {ratio:g}",
+            source=_where(src, "rates", "outer_rate_hz"))
+    nyquist_outer = r.outer_rate_hz / 2.0
+    c = params.cascaded
+    if c.outer_bandwidth_hz >= nyquist_outer / 2.0:
+        raise ControllerParameterError(
+            f"outer bandwidth {c.outer_bandwidth_hz:g} Hz must stay below a quarter of the "
+            f"outer rate ({r.outer_rate_hz:g} Hz)",
+            source=_where(src, "cascaded", "outer_bandwidth_hz"))
+    if c.observer_bandwidth_hz >= r.control_rate_hz / 4.0:
+        raise ControllerParameterError(
+            f"observer bandwidth {c.observer_bandwidth_hz:g} Hz must stay below a quarter of "
+            f"the control rate ({r.control_rate_hz:g} Hz)",
+            source=_where(src, "cascaded", "observer_bandwidth_hz"))
+    if c.pressure_time_constant_s < 0.25 * r.dt_s:
+        raise ControllerParameterError(
+            f"pressure time constant {c.pressure_time_constant_s * 1e3:g} ms must be at least "
+            f"a quarter of the control period ({r.dt_s * 1e3:g} ms)",
+            source=_where(src, "cascaded", "pressure_time_constant_ms"))
+    if c.spool_pole_s > c.pressure_time_constant_s:
+        raise ControllerParameterError(
+            f"spool pole {c.spool_pole_s * 1e3:g} ms must not be slower than the pressure "
+            f"time constant {c.pressure_time_constant_s * 1e3:g} ms",
+            source=_where(src, "cascaded", "spool_pole_ms"))
+    for f in fields(c):
+        v = getattr(c, f.name)
+        if not math.isfinite(v):
+            raise ControllerParameterError(f"must be finite, got {v}",
+                                           source=_where(src, "cascaded", f.name))
+
+
+def parse_controller_toml(text: str, source: str = "<string>") -> ControllerParams:
+    """Parse controller settings from TOML text.
+
+    Raises
+    ------
+    ControllerParameterError
+        Malformed TOML, a missing or unknown key, or a value outside what is allowed;
+        ``source`` names the file and the key.
+    """
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ControllerParameterError(f"not valid TOML: {err}", source=source) from None
+    return _parse(doc, source)
+
+
+def load_controller_params(path: str | Path | None = None) -> ControllerParams:
+    """Load controller settings, or the shipped defaults when ``path`` is None.
+
+    Raises
+    ------
+    ControllerParameterError
+        Naming the file and the key that is wrong.
+    """
+    if path is None:
+        text = resources.files("tumourmimic").joinpath("data", "controller.toml").read_text()
+        return parse_controller_toml(text, "<default controller>")
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ControllerParameterError("file not found", source=str(path)) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ControllerParameterError(f"cannot read the file: {err}", source=str(path)) from None
+    return parse_controller_toml(text, str(path))
