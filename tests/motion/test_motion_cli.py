@@ -62,7 +62,7 @@ def test_infeasible_motion_lists_problems(cli_runner):
 
 def test_summary_plot_and_export(cli_runner, tmp_path):
     plot, export = tmp_path / "m.png", tmp_path / "m.csv"
-    args = ["--seed", "3", "--duration", "20", "--rate", "100", "--ramp", "3"]
+    args = ["--irregular", "--seed", "3", "--duration", "20", "--rate", "100", "--ramp", "3"]
     result = _run(cli_runner, [*args, "--plot", str(plot), "--export", str(export)])
     assert result.exit_code == 0, result.output
     text = result.stdout
@@ -120,7 +120,7 @@ def test_bad_trace_files_through_cli(cli_runner, tmp_path, name, lines, line, fr
         (["--phase", "0,x,0"], "--phase"),
         (["--offset", "nan,0,0"], "--offset"),
         (["--seed", "1.5"], "--seed"),
-        (["sin", "--seed", "1"], "--seed"),
+        (["sin", "--irregular"], "--irregular"),
         (["sin", "--shape", "2"], "--shape"),
         (["--axes", "LR=x"], "--axes"),
         (["--scale", "2"], "--scale"),
