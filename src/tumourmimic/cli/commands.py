@@ -5,6 +5,12 @@ from __future__ import annotations
 import click
 
 from tumourmimic.cli.motion_cmd import motion
+from tumourmimic.cli.twin_cmd import twin
 
 ALL: list[click.Command] = []
 ALL.append(motion)
+ALL.append(twin)
+
+from tumourmimic.cli.run_cmd import run  # noqa: E402
+
+ALL.append(run)
