@@ -48,8 +48,8 @@ def plot_tracking(path: str | Path, t: np.ndarray, r_ref_m: np.ndarray, r_true_m
 
 
 def plot_error(path: str | Path, t: np.ndarray, r_ref_m: np.ndarray, r_true_m: np.ndarray,
-               settle_time_s: float, title: str) -> None:
-    """End-effector error per axis and its 3D norm, mm; the settling time is shaded."""
+               unscored: np.ndarray, title: str) -> None:
+    """End-effector error per axis and its 3D norm, mm; unscored stretches are shaded."""
     err = (r_true_m - r_ref_m) * 1e3
     fig, axs = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     for i in range(3):
@@ -59,7 +59,8 @@ def plot_error(path: str | Path, t: np.ndarray, r_ref_m: np.ndarray, r_true_m: n
     axs[1].set_ylabel("3D error [mm]")
     axs[1].set_xlabel("time [s]")
     for ax in axs:
-        ax.axvspan(t[0], t[0] + settle_time_s, color="0.85", label="settling (not scored)")
+        ax.fill_between(t, 0, 1, where=np.asarray(unscored, dtype=bool), color="0.88",
+                        transform=ax.get_xaxis_transform(), label="not scored (ramps)")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8, ncol=4)
     axs[0].set_title(title)

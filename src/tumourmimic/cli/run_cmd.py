@@ -1,0 +1,206 @@
+"""``tumourmimic run``: drive the digital twin through a motion with the controller and ILC."""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import click
+
+from tumourmimic.cli.motion_options import (
+    build_motion,
+    motion_options,
+    output_path,
+    parse_count,
+    parse_number,
+)
+from tumourmimic.errors import ControllerParameterError
+
+DEFAULT_TRIALS = 10
+
+
+@click.command("run")
+@click.option("--motion", "source", metavar="SOURCE", default="seppenwoolde", show_default=True,
+              help="Model name (seppenwoolde, sin, cos4, cos6, sawtooth, sharkfin, "
+              "hysteresis3d) or trace file.")
+@motion_options
+@click.option("--duration", metavar="S",
+              help="Trace or irregular model: length of the replayed segment, s (default 60).")
+@click.option("--controller", type=click.Choice(["cascaded", "pid"]), default="cascaded",
+              show_default=True, help="Cascaded flatness-based controller or PID baseline.")
+@click.option("--ilc", type=click.Choice(["heuristic", "norm-optimal", "off"]),
+              default="heuristic", show_default=True, help="Iterative learning control.")
+@click.option("--trials", metavar="N", help=f"Trials: periods or replays (default "
+              f"{DEFAULT_TRIALS}).")
+@click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
+@click.option("--controller-config", "controller_path", metavar="FILE",
+              help="Controller TOML (default: the shipped, tuned controller.toml).")
+@click.option("--bandwidth", metavar="HZ", help="Outer (position) loop bandwidth, Hz.")
+@click.option("--observer-bandwidth", metavar="HZ", help="Disturbance observer bandwidth, Hz.")
+@click.option("--pressure-time-constant", metavar="MS",
+              help="Pressure-loop time constant, ms.")
+@click.option("--valves", "valves_path", metavar="FILE",
+              help="Identified valve map (tumourmimic identify); default: identify on the "
+              "twin before the run.")
+@click.option("--save-learned", "save_learned", metavar="FILE.npz",
+              help="Store the best learned correction.")
+@click.option("--learned", "learned_path", metavar="FILE.npz",
+              help="Start from a stored correction (same motion, rig and rate).")
+@click.option("--seed", metavar="N", help="Seed of mismatch, sensor noise, irregular motion "
+              "(default 0).")
+@click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
+@click.option("--no-mismatch", is_flag=True,
+              help="Let the twin be exactly the nominal rig (no parameter mismatch).")
+@click.option("--out", "out_dir", metavar="DIR",
+              help="Write results.h5, metrics.csv, summary.json and figures here.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def run(source: str, duration: str | None, controller: str, ilc: str, trials: str | None,
+        rig_path: str | None, controller_path: str | None, bandwidth: str | None,
+        observer_bandwidth: str | None, pressure_time_constant: str | None,
+        valves_path: str | None, save_learned: str | None, learned_path: str | None,
+        seed: str | None, no_noise: bool, no_mismatch: bool, out_dir: str | None,
+        as_json: bool, **motion_opts: Any) -> None:
+    """Run the closed loop on the digital twin and report the tracking error.
+
+    The twin (default rig with parameter mismatch and sensor noise) is driven through the
+    motion by the chosen controller; with ILC every trial learns from the last. Errors
+    are the end effector's, from the twin's TRUE state, in mm.
+    """
+    from tumourmimic.control.parameters import load_controller_params
+    from tumourmimic.control.valve_map import load_valve_map
+    from tumourmimic.experiment.runner import RunSettings, run_experiment
+    from tumourmimic.learning import storage
+    from tumourmimic.rig import load_rig
+    from tumourmimic.rig.mismatch import ParameterMismatch
+
+    n_trials = parse_count(trials, "--trials", minimum=1) if trials is not None else DEFAULT_TRIALS
+    seed_n = parse_count(seed, "--seed") if seed is not None else 0
+    duration_s = (parse_number(duration, "--duration", positive=True)
+                  if duration is not None else None)
+    save_path = output_path(save_learned, "--save-learned", (".npz",))
+    if (save_learned or learned_path) and ilc == "off":
+        raise ControllerParameterError("needs ILC on (--ilc heuristic or norm-optimal)",
+                                       source="--save-learned" if save_learned else "--learned")
+
+    nominal = load_rig(rig_path)
+    params = load_controller_params(controller_path)
+    changes = {}
+    for text, option, key in ((bandwidth, "--bandwidth", "outer_bandwidth_hz"),
+                              (observer_bandwidth, "--observer-bandwidth",
+                               "observer_bandwidth_hz"),
+                              (pressure_time_constant, "--pressure-time-constant",
+                               "pressure_time_constant_ms")):
+        if text is not None:
+            value = parse_number(text, option, positive=True)
+            changes[key] = value * 1e-3 if key.endswith("_ms") else value
+    if changes:
+        params = _with_cascaded(params, changes)
+    choice = build_motion(source, motion_opts, seed_n)
+    valve_map = load_valve_map(valves_path) if valves_path else None
+
+    settings = RunSettings(
+        controller=controller, ilc=ilc, trials=n_trials, seed=seed_n,
+        sensor_noise=not no_noise,
+        mismatch=ParameterMismatch.none() if no_mismatch else ParameterMismatch(),
+        controller_params=params, valve_map=valve_map, start_s=choice.start_s,
+        duration_s=duration_s, record=out_dir is not None,
+    )
+    ids = None
+    if save_learned or learned_path:
+        ids = _learned_ids(choice.motion, nominal, settings)
+    if learned_path:
+        assert ids is not None
+        stored = storage.load_correction(learned_path, motion_id=ids[0], rig_id=ids[1],
+                                         rate_hz=params.rates.control_rate_hz,
+                                         n_samples=ids[2], periodic=ids[3])
+        settings = replace(settings, learned_flag=stored.flag)
+    if out_dir is not None:
+        from tumourmimic.experiment.outputs import prepare_out_dir
+
+        prepare_out_dir(out_dir)
+
+    bar = None
+    if not as_json:
+        bar = click.progressbar(length=n_trials + 1, label="running", file=sys.stderr,
+                                show_pos=True)
+        bar.__enter__()
+
+    def progress(stage: str, done: int) -> None:
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        result = run_experiment(choice.motion, nominal, settings, progress=progress)
+    finally:
+        if bar is not None:
+            bar.__exit__(None, None, None)
+
+    written: list[Path] = []
+    if out_dir is not None:
+        from tumourmimic.experiment.outputs import write_run_outputs
+
+        written = write_run_outputs(result, out_dir)
+    if save_path is not None and result.learner is not None:
+        assert ids is not None
+        best = result.learner.best_flag()
+        storage.save_correction(save_path, best, storage.CorrectionMetadata(
+            motion_id=ids[0], rig_id=ids[1], rate_hz=params.rates.control_rate_hz,
+            n_samples=ids[2], periodic=ids[3], algorithm=ilc, trials=n_trials,
+            rms_mm=tuple(t.metrics.rms_mm for t in result.trials[-1:]),
+            extra={"motion": result.schedule.motion.description, "rig": nominal.name}))
+        written.append(save_path)
+
+    summary = result.summary()
+    if as_json:
+        click.echo(json.dumps(summary))
+        return
+    _print(summary, written)
+
+
+def _with_cascaded(params: Any, changes: dict[str, float]) -> Any:
+    try:
+        return params.with_cascaded(**{k.removesuffix("_ms") + ("_s" if k.endswith("_ms")
+                                                                 else ""): v
+                                       for k, v in changes.items()})
+    except TypeError as err:
+        raise ControllerParameterError(str(err), source="cascaded") from None
+
+
+def _learned_ids(motion: Any, nominal: Any, settings: Any) -> tuple[str, str, int, bool]:
+    """Identify motion and rig for a stored correction: hashes of what defines them."""
+    from tumourmimic.experiment.schedule import Schedule
+    from tumourmimic.learning.storage import content_hash
+
+    rate = (settings.controller_params.rates.control_rate_hz if settings.controller_params
+            else 1000.0)
+    schedule = Schedule(motion, rate, 1, start_s=settings.start_s,
+                        duration_s=settings.duration_s)
+    trial = schedule.trial(1)
+    motion_id = f"{motion.description} #{content_hash(trial.flag_mm)[:16]}"
+    rig_id = f"{nominal.name} #{content_hash(repr(nominal))[:16]}"
+    return motion_id, rig_id, schedule.trial_samples, schedule.periodic
+
+
+def _print(summary: dict[str, Any], written: list[Path]) -> None:
+    echo = click.echo
+    echo(f"controller: {summary['controller']}, ILC: {summary['ilc']}")
+    echo(f"motion: {summary['motion']}")
+    echo(f"rig: {summary['rig']} (seed {summary['seed']}, sensor noise "
+         f"{'on' if summary['sensor_noise'] else 'off'})")
+    echo(f"scoring: {summary['scoring']}")
+    echo(f"error: {summary['error_basis']}, mm")
+    echo(f"  {'trial':>5s} {'RMS 3D':>8s} {'max 3D':>8s}   {'RMS LR':>7s} {'RMS AP':>7s} "
+         f"{'RMS CC':>7s}")
+    for t in summary["trials"]:
+        r = t["rms_axis_mm"]
+        echo(f"  {t['trial']:5d} {t['rms_mm']:8.4f} {t['max_mm']:8.4f}   {r['LR']:7.4f} "
+             f"{r['AP']:7.4f} {r['CC']:7.4f}")
+    for ev in summary["guard_events"]:
+        echo(f"  ILC guard: {ev}")
+    echo(f"simulated {summary['simulated_s']:g} s in {summary['wall_s']:.1f} s wall "
+         f"(valve identification {summary['identification_s']:.1f} s)")
+    for path in written:
+        echo(f"  wrote {path}")

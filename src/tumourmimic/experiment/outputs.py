@@ -1,0 +1,121 @@
+"""Write a run's results into a directory: HDF5, CSV and the figures.
+
+``DIR/results.h5``    time series of every trial, lead-in and lead-out (see io.results)
+``DIR/metrics.csv``   one row per trial: 3D and per-axis RMS and maximum error, mm
+``DIR/tracking.png``  reference and true end effector per axis over the whole run
+``DIR/error.png``     end-effector error per axis and 3D, unscored stretches shaded
+``DIR/pneumatics.png`` measured chamber pressures and valve inputs, last two trials
+``DIR/convergence.png`` RMS and max error per trial, log scale (with more than one trial)
+
+Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from tumourmimic.errors import ResultsFileError
+from tumourmimic.experiment.runner import SERIES_UNITS, RunResult
+from tumourmimic.io.atomic import write_text_atomic
+from tumourmimic.io.results import write_metrics_csv, write_results_h5
+from tumourmimic.report import plots
+
+
+def prepare_out_dir(path: str | Path) -> Path:
+    """Create the output directory (and parents) or fail with a clear message."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ResultsFileError("exists and is not a directory", source=str(out))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ResultsFileError(f"cannot create the directory: {err.strerror}",
+                               source=str(out)) from None
+    return out
+
+
+def _timeline(result: RunResult) -> dict[str, np.ndarray]:
+    pieces = []
+    if result.unscored:
+        pieces.append(result.unscored[0])
+    pieces.extend(t.series for t in result.trials if t.series is not None)
+    if len(result.unscored) > 1:
+        pieces.append(result.unscored[1])
+    return {k: np.concatenate([p[k] for p in pieces]) for k in ("t", "r_ref", "r_true",
+                                                               "scored", "p_meas", "u")}
+
+
+def write_run_outputs(result: RunResult, out_dir: str | Path) -> list[Path]:
+    """Write the results files and figures of ``result`` into ``out_dir``.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    out = prepare_out_dir(out_dir)
+    summary = result.summary()
+    written: list[Path] = []
+    meta = {
+        "controller": result.settings.controller,
+        "ilc": result.settings.ilc,
+        "motion": result.schedule.motion.description,
+        "rig": result.nominal.name,
+        "true_rig": result.true_rig.name,
+        "seed": result.settings.seed,
+        "settle_time_s": result.schedule.lead_s,
+        "rate_hz": result.schedule.rate_hz,
+        "scoring": result.schedule.describe(),
+        "summary_json": json.dumps(summary),
+    }
+    if all(t.series is not None for t in result.trials):
+        trials = [t.series for t in result.trials]
+        attrs = []
+        for t in result.trials:
+            m = t.metrics
+            a: dict[str, object] = {"rms_mm": m.rms_mm, "max_mm": m.max_mm}
+            for axis in ("LR", "AP", "CC"):
+                a[f"rms_{axis}_mm"] = m.rms_axis_mm[axis]
+                a[f"max_{axis}_mm"] = m.max_axis_mm[axis]
+            attrs.append(a)
+        names = ["lead_in", "lead_out"][: len(result.unscored)]
+        extra = [dict(s) for s in result.unscored]
+        h5 = out / "results.h5"
+        write_results_h5(h5, meta, [*trials, *extra],
+                         [*attrs, *({"piece": nm} for nm in names)], SERIES_UNITS,
+                         events=result.events)
+        written.append(h5)
+    rows = [{"trial": t.trial, **t.metrics.as_dict()} for t in result.trials]
+    csv_path = out / "metrics.csv"
+    write_metrics_csv(csv_path, rows)
+    written.append(csv_path)
+    summary_path = out / "summary.json"
+    write_text_atomic(summary_path, json.dumps(summary, indent=2) + "\n")
+    written.append(summary_path)
+
+    if result.trials and result.trials[0].series is not None:
+        tl = _timeline(result)
+        title = (f"{result.settings.controller} controller, ILC {result.settings.ilc}: "
+                 f"{result.schedule.motion.description}")
+        plots.plot_tracking(out / "tracking.png", tl["t"], tl["r_ref"], tl["r_true"], title)
+        plots.plot_error(out / "error.png", tl["t"], tl["r_ref"], tl["r_true"],
+                         ~tl["scored"].astype(bool), title)
+        last = [t.series for t in result.trials[-2:] if t.series is not None]
+        t_p = np.concatenate([s["t"] for s in last])
+        plots.plot_pneumatics(out / "pneumatics.png", t_p,
+                              np.concatenate([s["p_meas"] for s in last]),
+                              np.concatenate([s["u"] for s in last]),
+                              result.nominal.pneumatics.ambient_pressure_pa,
+                              f"{result.settings.controller}: last trials")
+        written += [out / "tracking.png", out / "error.png", out / "pneumatics.png"]
+    if len(result.trials) > 1:
+        plots.plot_convergence(out / "convergence.png",
+                               [t.metrics.rms_mm for t in result.trials],
+                               [t.metrics.max_mm for t in result.trials],
+                               f"learning curve: {result.settings.controller}, "
+                               f"ILC {result.settings.ilc}")
+        written.append(out / "convergence.png")
+    return written
