@@ -198,8 +198,9 @@ def _print(summary: dict[str, Any], written: list[Path]) -> None:
         r = t["rms_axis_mm"]
         echo(f"  {t['trial']:5d} {t['rms_mm']:8.4f} {t['max_mm']:8.4f}   {r['LR']:7.4f} "
              f"{r['AP']:7.4f} {r['CC']:7.4f}")
-    for ev in summary["guard_events"]:
-        echo(f"  ILC guard: {ev}")
+    for ev in summary["ilc_events"]:
+        echo(f"  ILC, after trial {ev['trial']}, axis {ev['axis'] + 1}: {ev['action']}: "
+             f"{ev['detail']}")
     echo(f"simulated {summary['simulated_s']:g} s in {summary['wall_s']:.1f} s wall "
          f"(valve identification {summary['identification_s']:.1f} s)")
     for path in written:

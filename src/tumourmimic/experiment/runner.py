@@ -155,8 +155,10 @@ class RunResult:
             "identification_s": round(self.identification_s, 3),
         }
         if self.ilc_summary is not None:
-            out["ilc_detail"] = {k: v for k, v in self.ilc_summary.items() if k != "trials"}
-        out["guard_events"] = self.events
+            out["ilc_detail"] = {k: v for k, v in self.ilc_summary.items()
+                                 if k not in ("trials", "events")}
+        out["ilc_events"] = self.events
+        out["guard_acted"] = [ev for ev in self.events if ev.get("action") != "kappa"]
         return out
 
 
@@ -328,7 +330,9 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
             unscored.append(_series(lead_out, res, t0, lead_out.flag_mm[0] * 1e-3, x_ref[0],
                                     x_d[0]))
 
-    events = [ev.as_dict() for ev in learner.events] if learner is not None else []
+    # the learner counts trials from 0; the summary from 1, like the trial list
+    events = ([{**ev.as_dict(), "trial": ev.trial + 1} for ev in learner.events]
+              if learner is not None else [])
     return RunResult(
         settings=settings, schedule=schedule, nominal=nominal, true_rig=true_rig,
         trials=trials, unscored=unscored,
