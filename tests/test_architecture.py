@@ -1,0 +1,53 @@
+"""The one rule that carries the architecture: control/ and learning/ never import twin/;
+twin/ never imports control/ or learning/. Only experiment/ wires them together."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import tumourmimic
+
+PACKAGE = Path(tumourmimic.__file__).parent
+FORBIDDEN = {
+    "control": ("tumourmimic.twin", "tumourmimic.experiment"),
+    "learning": ("tumourmimic.twin", "tumourmimic.experiment", "tumourmimic.control"),
+    "twin": ("tumourmimic.control", "tumourmimic.learning", "tumourmimic.experiment"),
+}
+
+
+def _imports(path: Path) -> set[str]:
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            names.add(node.module)
+    return names
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_sources_do_not_import_the_forbidden_packages(package):
+    sources = sorted((PACKAGE / package).rglob("*.py"))
+    assert sources
+    bad = {str(p.name): sorted(m for m in _imports(p) if m.startswith(FORBIDDEN[package]))
+           for p in sources}
+    assert not {k: v for k, v in bad.items() if v}
+
+
+@pytest.mark.parametrize("package", ["control", "learning"])
+def test_importing_the_package_loads_no_twin(package):
+    modules = sorted(p.stem for p in (PACKAGE / package).glob("*.py") if p.stem != "__init__")
+    code = (
+        "import importlib, sys\n"
+        f"for m in {modules!r}:\n"
+        f"    importlib.import_module('tumourmimic.{package}.' + m)\n"
+        "print(','.join(sorted(k for k in sys.modules if k.startswith('tumourmimic.twin'))))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == ""
