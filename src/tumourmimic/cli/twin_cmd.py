@@ -144,7 +144,8 @@ def twin(demo: bool, plot_path: Path | None, as_json: bool, rig_path: Path | Non
         return
     onset = summary["motion_onset_s"]
     click.echo(f"twin demo: valve {valve} -> {u_step:+.2f} at t = {t_step:g} s, "
-               f"{duration:g} s simulated (RK4, {DEFAULT_STEP_S * 1e3:g} ms) in {wall:.2f} s wall")
+               f"{duration:g} s simulated (RK4, {DEFAULT_STEP_S * 1e3:g} ms) in {wall:.2f} s wall "
+               "(incl. loading the compiled kernels)")
     click.echo(f"  chamber {cylinder + 1}A: {summary['final_pressure_a_bar_gauge']:.3f} bar gauge, "
                f"chamber {cylinder + 1}B: {summary['final_pressure_b_bar_gauge']:.3f} bar gauge "
                f"at the end")

@@ -88,8 +88,10 @@ STATE_NAMES = ("X", "V", "Z", "P_A", "P_B", "M_A", "M_B", "SPOOL_A", "SPOOL_B")
     G_POS_RES,       # m, position-sensor quantum (0: no quantisation)
     G_P_NOISE,       # Pa, 1-sigma pressure-sensor noise
     G_P_RES,         # Pa, pressure ADC quantum (0: no quantisation)
-) = range(26)
-NGLOBAL = 26
+    G_INV_P_SUPPLY,  # 1/Pa, 1 / p_S
+    G_INV_P_AMB,     # 1/Pa, 1 / p_0
+) = range(28)
+NGLOBAL = 28
 CRANK_STRIDE = G_CRANK_A1 - G_CRANK_A0
 
 # ------------------------------------------------------------------ per-cylinder block
@@ -213,6 +215,8 @@ def pack_params(params: RigParams) -> np.ndarray:
     p[G_POS_RES] = se.position_resolution_m
     p[G_P_NOISE] = se.pressure_noise_pa
     p[G_P_RES] = se.pressure_resolution_pa
+    p[G_INV_P_SUPPLY] = 1.0 / pn.supply_pressure_pa
+    p[G_INV_P_AMB] = 1.0 / pn.ambient_pressure_pa
 
     for i, c in enumerate(params.cylinders):
         o = CYL0 + NCYL_PAR * i
@@ -257,7 +261,6 @@ def cylinder_offset(cylinder: int) -> int:
 def valve_offset(valve: int) -> int:
     """Start of the parameter block of ``valve`` (0..5, order 1A, 1B, 2A, 2B, 3A, 3B)."""
     return VALVE0 + NVALVE_PAR * valve
-
 
 
 # ====================================================================== compiled kernels
@@ -374,9 +377,10 @@ def _psi(r: float, b: float, inv_1mb: float, r_lam: float, c1: float, c2: float)
 
 
 @_jit_inline
-def _valve_flow(spool: float, p_chamber: float, p_supply: float, p_amb: float, c_rho: float,
-                c_leak: float, dead: float, inv_1md: float, b: float, inv_1mb: float,
-                r_lam: float, c1: float, c2: float) -> float:
+def _valve_flow(spool: float, p_chamber: float, p_supply: float, p_amb: float,
+                inv_p_supply: float, inv_p_amb: float, c_rho: float, c_leak: float,
+                dead: float, inv_1md: float, b: float, inv_1mb: float, r_lam: float,
+                c1: float, c2: float) -> float:
     # Scalar arguments only: array arguments of an inlined helper cost reference-count
     # updates (atomic operations) at every call, which dominated the RHS. The supply-side
     # and exhaust-side ISO 6358 flows share one reciprocal of the chamber pressure; the
@@ -396,13 +400,13 @@ def _valve_flow(spool: float, p_chamber: float, p_supply: float, p_amb: float, c
         return c_supply * p_supply + c_exhaust * p_amb
     inv_pc = 1.0 / p_chamber
     if p_supply >= p_chamber:
-        q_supply = p_supply * _psi(p_chamber / p_supply, b, inv_1mb, r_lam, c1, c2)
+        q_supply = p_supply * _psi(p_chamber * inv_p_supply, b, inv_1mb, r_lam, c1, c2)
     else:
         q_supply = -p_chamber * _psi(p_supply * inv_pc, b, inv_1mb, r_lam, c1, c2)
     if p_chamber >= p_amb:
         q_exhaust = p_chamber * _psi(p_amb * inv_pc, b, inv_1mb, r_lam, c1, c2)
     else:
-        q_exhaust = -p_amb * _psi(p_chamber / p_amb, b, inv_1mb, r_lam, c1, c2)
+        q_exhaust = -p_amb * _psi(p_chamber * inv_p_amb, b, inv_1mb, r_lam, c1, c2)
     return c_supply * q_supply - c_exhaust * q_exhaust
 
 
@@ -430,7 +434,8 @@ def valve_mass_flow(spool: float, p_chamber: float, p: np.ndarray, k: int) -> fl
     p : packed parameters
     k : int, start of the valve's parameter block (:func:`valve_offset`)
     """
-    return _valve_flow(spool, p_chamber, p[G_P_SUPPLY], p[G_P_AMB], p[k + K_C_RHO],
+    return _valve_flow(spool, p_chamber, p[G_P_SUPPLY], p[G_P_AMB], p[G_INV_P_SUPPLY],
+                       p[G_INV_P_AMB], p[k + K_C_RHO],
                        p[k + K_C_LEAK], p[k + K_DEAD], p[k + K_INV_1MD], p[k + K_B],
                        p[k + K_INV_1MB], p[k + K_R_LAM], p[k + K_LAM_C1], p[k + K_LAM_C2])
 
@@ -450,6 +455,8 @@ def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> No
     f1, f2, f3 = gravity_loads(state[0, X], state[1, X], state[2, X], p)
     p_supply = p[G_P_SUPPLY]
     p_amb = p[G_P_AMB]
+    inv_p_supply = p[G_INV_P_SUPPLY]
+    inv_p_amb = p[G_INV_P_AMB]
     n_poly = p[G_N_POLY]
     rt = p[G_RT]
     for i in range(N_CYLINDERS):
@@ -470,7 +477,8 @@ def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> No
             spool = state[i, SPOOL_A + ch]
             u = min(1.0, max(-1.0, u6[2 * i + ch]))
             ds = (u - spool) * p[kv + K_INV_TAU]
-            md = _valve_flow(spool, p_a if ch == 0 else p_b, p_supply, p_amb,
+            md = _valve_flow(spool, p_a if ch == 0 else p_b, p_supply, p_amb, inv_p_supply,
+                             inv_p_amb,
                              p[kv + K_C_RHO], p[kv + K_C_LEAK], p[kv + K_DEAD],
                              p[kv + K_INV_1MD], p[kv + K_B], p[kv + K_INV_1MB],
                              p[kv + K_R_LAM], p[kv + K_LAM_C1], p[kv + K_LAM_C2])

@@ -54,12 +54,15 @@ def _substeps(dt_s: float, step_s: float) -> int:
 
 
 def _valve_vector(u6: ArrayLike) -> NDArray[np.float64]:
-    u = np.ascontiguousarray(u6, dtype=np.float64)
+    # Called once per controller sample: the common case (a float64 vector) is checked
+    # without conversions; one sum tells whether any entry is NaN or infinite.
+    u = u6 if type(u6) is np.ndarray and u6.dtype == np.float64 else np.asarray(
+        u6, dtype=np.float64)
     if u.shape != (N_VALVE_INPUTS,):
         raise TwinError(f"valve vector must have shape (6,), got {u.shape}", source="u6")
-    if not np.all(np.isfinite(u)):
+    if not math.isfinite(u.sum()):
         raise TwinError("valve vector must be finite", source="u6")
-    return u
+    return np.ascontiguousarray(u)
 
 
 def _check_positions(params: RigParams, x_c: ArrayLike | None) -> NDArray[np.float64] | None:
@@ -109,6 +112,8 @@ class Twin:
         self._state = np.zeros((N_CYLINDERS, k.NSTATE))
         self._sensors = np.zeros(N_SENSORS)
         self._time = 0.0
+        self._last_dt = -1.0
+        self._last_substeps = 1
         self._seed(seed)
         self.reset()
 
@@ -153,10 +158,12 @@ class Twin:
         ndarray, shape (9,), the readings at the end of the interval
         """
         u = _valve_vector(u6)
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
-            raise TwinError(f"time step must be > 0, got {dt_s!r} s", source="dt_s")
-        k.advance_work(self._state, u, self._p, float(dt_s), _substeps(dt_s, self.step_s),
-                       self._work)
+        if dt_s != self._last_dt:
+            if not (math.isfinite(dt_s) and dt_s > 0.0):
+                raise TwinError(f"time step must be > 0, got {dt_s!r} s", source="dt_s")
+            self._last_dt = dt_s
+            self._last_substeps = _substeps(dt_s, self.step_s)
+        k.advance_work(self._state, u, self._p, float(dt_s), self._last_substeps, self._work)
         self._time += dt_s
         self._read()
         return self._sensors.copy()
@@ -255,6 +262,7 @@ class Twin:
         self._rng = np.random.default_rng(seed)
         self._noise = np.zeros((_NOISE_BLOCK, _N_NOISE))
         self._noise_next = _NOISE_BLOCK
+        self._zeros = np.zeros(_N_NOISE)
 
     def _read(self) -> None:
         if self.sensor_noise:
@@ -264,7 +272,7 @@ class Twin:
             row = self._noise[self._noise_next]
             self._noise_next += 1
         else:
-            row = self._noise[0] * 0.0
+            row = self._zeros
         k.read_sensors(self._state, self._p, row, self._sensors)
 
 
