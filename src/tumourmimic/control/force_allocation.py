@@ -31,78 +31,21 @@ the whole force rate on the other; both zero in saturation).
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 
+from tumourmimic.control._kernels import allocate
 
-@nb.njit(cache=True)
-def allocate(force_n: float, force_rate_n_s: float, area_a: float, area_b: float,
-             p_ambient: float, level_sum: float, p_lo: float, p_hi: float
-             ) -> tuple[float, float, float, float, int]:
-    """Desired pressures and rates for one cylinder (equations in the module docstring).
-
-    Parameters
-    ----------
-    force_n : float, N
-        Desired piston force ``dF_d``.
-    force_rate_n_s : float, N/s
-        Its time derivative ``dF_d'``.
-    area_a, area_b : float, m^2
-        Piston areas ``A_A`` (cap side) and ``A_B`` (rod side).
-    p_ambient : float, Pa
-        ``p_0``.
-    level_sum : float, N
-        ``S = A_A p_A + A_B p_B`` of the level condition.
-    p_lo, p_hi : float, Pa absolute
-        Bounds of both desired pressures.
-
-    Returns
-    -------
-    p_a, p_b : float, Pa
-        Desired chamber pressures.
-    dp_a, dp_b : float, Pa/s
-        Their rates.
-    saturation : int
-        0 inside the limits, +1 when the force was clipped at its maximum, -1 at its
-        minimum.
-    """
-    f = force_n + p_ambient * (area_a - area_b)
-    df = force_rate_n_s
-    f_max = area_a * p_hi - area_b * p_lo
-    f_min = area_a * p_lo - area_b * p_hi
-    if f >= f_max:
-        return p_hi, p_lo, 0.0, 0.0, 1
-    if f <= f_min:
-        return p_lo, p_hi, 0.0, 0.0, -1
-    p_a = (level_sum + f) / (2.0 * area_a)
-    dp_a = df / (2.0 * area_a)
-    dp_b = -df / (2.0 * area_b)
-    # Interval of p_A for which p_B = (A_A p_A - F') / A_B stays inside [p_lo, p_hi].
-    a_lo = max(p_lo, (f + area_b * p_lo) / area_a)
-    a_hi = min(p_hi, (f + area_b * p_hi) / area_a)
-    if p_a < a_lo:
-        p_a = a_lo
-        if a_lo == p_lo:
-            dp_a = 0.0
-            dp_b = -df / area_b
-        else:
-            dp_a = df / area_a
-            dp_b = 0.0
-    elif p_a > a_hi:
-        p_a = a_hi
-        if a_hi == p_hi:
-            dp_a = 0.0
-            dp_b = -df / area_b
-        else:
-            dp_a = df / area_a
-            dp_b = 0.0
-    return p_a, (area_a * p_a - f) / area_b, dp_a, dp_b, 0
+__all__ = ["allocate", "allocate_pressures"]
 
 
 def allocate_pressures(force_n: float, force_rate_n_s: float, area_a: float, area_b: float,
                        p_ambient: float, p_supply: float, level_gauge_pa: float,
                        margin_pa: float) -> tuple[np.ndarray, int]:
-    """Python front end of :func:`allocate` with the level and bounds from the settings.
+    """The allocation of the module docstring for one cylinder (Python front end).
+
+    The compiled :func:`allocate` takes ``(force, force_rate, A_A, A_B, p_0, S, p_lo,
+    p_hi)`` and returns ``(p_A, p_B, p_A', p_B', saturation)``; here ``S`` and the bounds
+    come from the pressure level and margin.
 
     Returns
     -------

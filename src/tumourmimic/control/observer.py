@@ -28,14 +28,19 @@ with estimation error :math:`e_k = (I - L C)\Phi e_{k-1}`. ``L`` places the thre
 eigenvalues of :math:`(I - LC)\Phi` at :math:`z = e^{-\omega_o T}`,
 :math:`\omega_o = 2\pi f_o` (Ackermann's formula for the pair :math:`(\Phi, C\Phi)`).
 A constant load is then estimated without offset (``F_U`` is an integrating state).
+The compiled step is :func:`observer_update` ``(est, j, y, force_prev, T, 1/m, L_x, L_v,
+L_f)``, updating ``est[j:j+3]`` in place.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
+
+from tumourmimic.control._kernels import observer_update
+
+__all__ = ["discrete_model", "error_dynamics", "observer_gain", "observer_update"]
 
 
 def discrete_model(mass_kg: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -84,35 +89,3 @@ def error_dynamics(mass_kg: float, dt_s: float, gain: np.ndarray) -> np.ndarray:
     phi, _ = discrete_model(mass_kg, dt_s)
     c = np.array([[1.0, 0.0, 0.0]])
     return (np.eye(3) - np.outer(gain, c)) @ phi
-
-
-@nb.njit(cache=True)
-def observer_update(est: np.ndarray, j: int, y: float, force_prev: float, dt: float,
-                    inv_mass: float, l_x: float, l_v: float, l_f: float) -> None:
-    """One predict-correct step of the current estimator, in place.
-
-    Parameters
-    ----------
-    est : ndarray
-        Holds ``(x_hat m, v_hat m/s, F_U_hat N)`` at ``est[j], est[j+1], est[j+2]``.
-    j : int
-        Offset of the estimate in ``est``.
-    y : float, m
-        Measured position of sample ``k``.
-    force_prev : float, N
-        Measured piston force ``dF`` of sample ``k - 1`` (held over the last sample).
-    dt : float, s
-    inv_mass : float, 1/kg
-    l_x, l_v, l_f : float
-        Observer gains (:func:`observer_gain`).
-    """
-    x = est[j]
-    v = est[j + 1]
-    f_u = est[j + 2]
-    acc = (force_prev - f_u) * inv_mass
-    x_bar = x + dt * v + 0.5 * dt * dt * acc
-    v_bar = v + dt * acc
-    innov = y - x_bar
-    est[j] = x_bar + l_x * innov
-    est[j + 1] = v_bar + l_v * innov
-    est[j + 2] = f_u + l_f * innov

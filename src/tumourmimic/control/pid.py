@@ -31,143 +31,52 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 
-from tumourmimic.control.cascaded import (
-    D_F_U,
-    D_FORCE_D,
-    D_P_D,
-    D_SAT,
-    D_V_HAT,
-    D_X_HAT,
+from tumourmimic.control._kernels import (
     N_DIAG,
+    PID_C_DEADBAND,
+    PID_C_INT_LIMIT,
+    PID_C_KD,
+    PID_C_KI,
+    PID_C_KP,
+    PID_C_KV,
+    PID_CYL0,
+    PID_GEO0,
+    PID_NCYL_PAR,
+    PID_NPARAM,
+    PID_NSTATE,
+    PID_P_D_FILTER,
+    PID_P_DT,
+    pid_reset,
+    pid_step,
 )
+from tumourmimic.control.cascaded import pack_cranks
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
-from tumourmimic.rig._kinematics_kernels import crank_position
-from tumourmimic.rig.kinematics import N_GEOMETRY, geometry_vector
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
-from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS, SENSOR_PRESSURE0, SENSOR_X3
+from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS
 
-# ------------------------------------------------------------------ parameter vector
-P_DT = 0             # s
-P_D_FILTER = 1       # 1, filter coefficient 1 - exp(-T / T_D)
-GEO0 = 2
-NGLOBAL_PAR = GEO0 + N_GEOMETRY
-(
-    C_KP,            # 1/m
-    C_KI,            # 1/(m s)
-    C_KD,            # s/m
-    C_KV,            # s/m
-    C_DEADBAND,      # 1
-    C_INT_LIMIT,     # m s, clamp of the error integral
-) = range(6)
-NCYL_PAR = 6
-CYL0 = NGLOBAL_PAR
-NPARAM = CYL0 + NCYL_PAR * N_CYLINDERS
-
-# ------------------------------------------------------------------ state vector
-(
-    INTEGRAL,        # m s
-    Y_PREV,          # m, previous measured position
-    DY_FILT,         # m/s, filtered measured velocity
-    U_PREV,          # 1, last output (for the anti-windup)
-) = range(4)
-NCYL_STATE = 4
-NSTATE = NCYL_STATE * N_CYLINDERS
-
-
-@nb.njit(cache=True)
-def _position(params: np.ndarray, sensors: np.ndarray, i: int) -> float:
-    if i == 2:
-        return sensors[SENSOR_X3]
-    return crank_position(params[GEO0:GEO0 + N_GEOMETRY], i, sensors[i])
-
-
-@nb.njit(cache=True)
-def pid_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
-              sensors: np.ndarray) -> None:
-    """Zero integral and velocity, previous position = the measured one."""
-    for i in range(N_CYLINDERS):
-        s = NCYL_STATE * i
-        state[s + INTEGRAL] = 0.0
-        state[s + Y_PREV] = _position(params, sensors, i)
-        state[s + DY_FILT] = 0.0
-        state[s + U_PREV] = 0.0
-
-
-@nb.njit(cache=True)
-def pid_step(state: np.ndarray, params: np.ndarray, table: np.ndarray, sensors: np.ndarray,
-             ref: np.ndarray, u_out: np.ndarray, diag: np.ndarray) -> None:
-    """One control sample of the PID baseline (module docstring), in place.
-
-    Parameters as :func:`~tumourmimic.control.cascaded.cascaded_step`; ``diag`` gets
-    ``D_X_HAT`` (measured positions), ``D_V_HAT`` (filtered velocities), ``D_SAT``
-    (output saturation flags), ``D_P_D`` the measured pressures and ``D_F_U`` zeros (the
-    PID estimates no disturbance).
-    """
-    dt = params[P_DT]
-    c_d = params[P_D_FILTER]
-    for i in range(N_CYLINDERS):
-        o = CYL0 + NCYL_PAR * i
-        s = NCYL_STATE * i
-        y = _position(params, sensors, i)
-        dy = (y - state[s + Y_PREV]) / dt
-        state[s + Y_PREV] = y
-        state[s + DY_FILT] += c_d * (dy - state[s + DY_FILT])
-        e = ref[0, i] - y
-        u_last = state[s + U_PREV]
-        blocked = (u_last >= 1.0 and e > 0.0) or (u_last <= -1.0 and e < 0.0)
-        integral = state[s + INTEGRAL]
-        if not blocked:
-            integral += dt * e
-            lim = params[o + C_INT_LIMIT]
-            integral = min(lim, max(-lim, integral))
-            state[s + INTEGRAL] = integral
-        u = (params[o + C_KP] * e + params[o + C_KI] * integral
-             + params[o + C_KD] * (ref[1, i] - state[s + DY_FILT]) + params[o + C_KV] * ref[1, i])
-        db = params[o + C_DEADBAND]
-        if u > 0.0:
-            u += db
-        elif u < 0.0:
-            u -= db
-        sat = 0.0
-        if u >= 1.0:
-            u = 1.0
-            sat = 1.0
-        elif u <= -1.0:
-            u = -1.0
-            sat = -1.0
-        state[s + U_PREV] = u
-        u_out[2 * i] = u
-        u_out[2 * i + 1] = -u
-        diag[D_F_U + i] = 0.0
-        diag[D_FORCE_D + i] = 0.0
-        diag[D_P_D + 2 * i] = sensors[SENSOR_PRESSURE0 + 2 * i]
-        diag[D_P_D + 2 * i + 1] = sensors[SENSOR_PRESSURE0 + 2 * i + 1]
-        diag[D_X_HAT + i] = y
-        diag[D_V_HAT + i] = state[s + DY_FILT]
-        diag[D_SAT + i] = sat
+__all__ = ["PIDController", "pack_pid_params", "pid_reset", "pid_step"]
 
 
 def pack_pid_params(nominal: RigParams, settings: ControllerParams) -> np.ndarray:
     """The PID kernel's parameter vector (gains in SI from the settings)."""
     pid = settings.pid
     dt = settings.rates.dt_s
-    p = np.zeros(NPARAM)
-    p[P_DT] = dt
+    p = np.zeros(PID_NPARAM)
+    p[PID_P_DT] = dt
     tf = pid.derivative_filter_s
-    p[P_D_FILTER] = 1.0 if tf <= 0.0 else 1.0 - math.exp(-dt / tf)
-    p[GEO0:GEO0 + N_GEOMETRY] = geometry_vector(nominal.geometry)
+    p[PID_P_D_FILTER] = 1.0 if tf <= 0.0 else 1.0 - math.exp(-dt / tf)
+    pack_cranks(nominal.geometry, p, PID_GEO0)
     for i in range(N_CYLINDERS):
-        o = CYL0 + NCYL_PAR * i
-        p[o + C_KP] = pid.kp_per_m[i]
-        p[o + C_KI] = pid.ki_per_m_s[i]
-        p[o + C_KD] = pid.kd_s_per_m[i]
-        p[o + C_KV] = pid.kv_s_per_m[i]
-        p[o + C_DEADBAND] = pid.deadband_compensation[i]
+        o = PID_CYL0 + PID_NCYL_PAR * i
+        p[o + PID_C_KP] = pid.kp_per_m[i]
+        p[o + PID_C_KI] = pid.ki_per_m_s[i]
+        p[o + PID_C_KD] = pid.kd_s_per_m[i]
+        p[o + PID_C_KV] = pid.kv_s_per_m[i]
+        p[o + PID_C_DEADBAND] = pid.deadband_compensation[i]
         ki = pid.ki_per_m_s[i]
-        p[o + C_INT_LIMIT] = pid.integral_limit / ki if ki > 0.0 else 0.0
+        p[o + PID_C_INT_LIMIT] = pid.integral_limit / ki if ki > 0.0 else 0.0
     return p
 
 
@@ -196,7 +105,7 @@ class PIDController:
         self.params = params or load_controller_params()
         self.param_vector = pack_pid_params(nominal, self.params)
         self.table = np.zeros(1)
-        self.state = np.zeros(NSTATE)
+        self.state = np.zeros(PID_NSTATE)
         self.diag = np.zeros(N_DIAG)
         self.dt_s = self.params.rates.dt_s
         self._u = np.zeros(N_VALVE_INPUTS)

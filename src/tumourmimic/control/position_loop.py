@@ -17,6 +17,9 @@ reference (the reference jerk):
 
     \Delta\dot F_d = \hat m\, \dddot x_d .
 
+(Differentiating the feedback terms as well, along the estimated motion, was tried: the
+estimated acceleration it needs is too noisy and it made tracking worse.)
+
 With a perfect force and disturbance estimate the tracking error
 :math:`e = x - x_d` obeys :math:`\dddot e + k_1 \ddot e + k_0 \dot e + k_I e = 0`; the gains
 place its poles at :math:`(s^2 + 2\zeta\omega s + \omega^2)(s + r\omega)`,
@@ -43,14 +46,20 @@ of :math:`F_U`, so that at a reversal it has the flip of the friction force
 Anti-windup: the integral stops integrating while the force allocation saturates in the
 direction that would grow it, and its force contribution :math:`\hat m k_I \int e` is
 clamped to :math:`\pm F_{I,max}`.
+
+Compiled kernels (:mod:`tumourmimic.control._kernels`): :func:`position_law`
+``(x_hat, v_hat, F_U_hat, ref, i, integral, m, k0, k1, kI) -> (dF_d, dF_d')``,
+:func:`friction_feedforward` ``(x_d', x_d'', kappa F_C, v_f) -> (F_ff, F_ff')``,
+:func:`integrate_error` ``(integral, e, T_outer, saturation, limit) -> integral``.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba as nb
-import numpy as np
+from tumourmimic.control._kernels import friction_feedforward, integrate_error, position_law
+
+__all__ = ["friction_feedforward", "integrate_error", "position_gains", "position_law"]
 
 
 def position_gains(bandwidth_hz: float, damping: float, integral_ratio: float
@@ -59,68 +68,3 @@ def position_gains(bandwidth_hz: float, damping: float, integral_ratio: float
     w = 2.0 * math.pi * bandwidth_hz
     r = integral_ratio
     return (1.0 + 2.0 * damping * r) * w * w, (2.0 * damping + r) * w, r * w**3
-
-
-@nb.njit(cache=True)
-def position_law(x_hat: float, v_hat: float, f_u_hat: float, ref: np.ndarray, i: int,
-                 integral: float, mass: float, k0: float, k1: float, k_i: float
-                 ) -> tuple[float, float]:
-    """Desired force and its rate (module docstring); the integral is passed in, not updated.
-
-    Parameters
-    ----------
-    x_hat, v_hat, f_u_hat : float
-        Observer estimates, m, m/s, N.
-    ref : ndarray, shape (4, 3)
-        Reference flag of the cylinders: ``ref[k, i]`` the k-th derivative of ``x_d``, m.
-    i : int
-        Cylinder.
-    integral : float, m s
-        :math:`\\int (\\hat x - x_d) dt`.
-    mass, k0, k1, k_i : float
-        Nominal reduced mass (kg) and gains.
-
-    Returns
-    -------
-    force, force_rate : float, N and N/s
-    """
-    e = x_hat - ref[0, i]
-    de = v_hat - ref[1, i]
-    force = mass * (ref[2, i] - k1 * de - k0 * e - k_i * integral) + f_u_hat
-    return force, mass * ref[3, i]
-
-
-@nb.njit(cache=True)
-def friction_feedforward(v_ref: float, a_ref: float, amplitude: float, v_scale: float
-                         ) -> tuple[float, float]:
-    """Friction feed-forward ``F_ff`` (N) and its rate (N/s), module docstring.
-
-    Parameters
-    ----------
-    v_ref, a_ref : float, m/s and m/s^2, reference velocity and acceleration
-    amplitude : float, N, ``kappa F_C,nom`` (0: off)
-    v_scale : float, m/s, ``v_f``
-    """
-    if amplitude == 0.0:
-        return 0.0, 0.0
-    th = math.tanh(v_ref / v_scale)
-    return amplitude * th, amplitude * (1.0 - th * th) * a_ref / v_scale
-
-
-@nb.njit(cache=True)
-def integrate_error(integral: float, error: float, dt: float, saturation: int,
-                    limit: float) -> float:
-    """Anti-windup integration of the position error ``error = x_hat - x_d`` (m).
-
-    ``saturation`` is the force allocation's flag of the last outer step: +1 (force at its
-    maximum) blocks integration of negative errors (they ask for more force), -1 blocks
-    positive ones. ``limit`` (m s) clamps the result.
-    """
-    if (saturation > 0 and error < 0.0) or (saturation < 0 and error > 0.0):
-        return integral
-    out = integral + dt * error
-    if out > limit:
-        return limit
-    if out < -limit:
-        return -limit
-    return out

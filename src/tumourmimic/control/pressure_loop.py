@@ -55,13 +55,20 @@ whose trace and determinant are linear in :math:`(k_e, k_s)`:
 pressure-loop time constant) and :math:`z_2 = e^{-T/\tau_c}` (the closed-loop spool pole;
 ``tau_c = 0`` puts it at 0, deadbeat). Both poles real: no resonance, so the observer,
 which sees the measured force, cannot close a second loop around a peak.
+
+Compiled kernels (:mod:`tumourmimic.control._kernels`): :func:`flow_demand`
+``(p_d, p_d', p, V, V', k_p, n, RT) -> m'_d``; :func:`spool_command`
+``(s_d, s_hat, g) -> u``; :func:`chamber_command` ``(table, valve, p_d, p_d', p, V, V', k_p,
+g, s_hat, a, n, RT) -> (u, s_hat_next)``, the whole loop of one chamber for one sample.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba as nb
+from tumourmimic.control._kernels import chamber_command, flow_demand, spool_command
+
+__all__ = ["chamber_command", "flow_demand", "pressure_loop_gains", "spool_command"]
 
 
 def pressure_loop_gains(dt_s: float, spool_tau_s: float, time_constant_s: float,
@@ -97,38 +104,3 @@ def pressure_loop_gains(dt_s: float, spool_tau_s: float, time_constant_s: float,
     k_s = (m11 * r2 - m21 * r1) / det
     g = 1.0 - k_s
     return k_e / g, g
-
-
-@nb.njit(cache=True)
-def flow_demand(p_d: float, dp_d: float, p: float, volume: float, volume_rate: float,
-                k_p: float, n_poly: float, rt: float) -> float:
-    """Desired mass flow into the chamber, kg/s (module docstring).
-
-    Parameters
-    ----------
-    p_d, dp_d : float, Pa and Pa/s
-        Desired pressure and its rate.
-    p : float, Pa
-        Measured pressure.
-    volume : float, m^3
-        Chamber volume from the nominal dead volume and the estimated position.
-    volume_rate : float, m^3/s
-        ``A_A x'`` (chamber A) or ``-A_B x'`` (chamber B) from the estimated velocity.
-    k_p : float, 1/s
-        Pressure feedback gain (:func:`pressure_loop_gains`).
-    n_poly, rt : float
-        Polytropic exponent and ``R T``, J/kg.
-    """
-    dp_cmd = dp_d + k_p * (p_d - p)
-    return (volume * dp_cmd / n_poly + p * volume_rate) / rt
-
-
-@nb.njit(cache=True)
-def spool_command(s_d: float, s_hat: float, gain: float) -> float:
-    """Valve input from the desired spool position with the lag compensation, in [-1, 1]."""
-    u = s_hat + gain * (s_d - s_hat)
-    if u > 1.0:
-        return 1.0
-    if u < -1.0:
-        return -1.0
-    return u

@@ -19,8 +19,8 @@ The default motion (DESIGN, "Motion"): Seppenwoolde's model per end-effector axi
 The search itself needs a closed loop, which lives in experiment/ (control/ never sees the
 twin); it is passed in as ``evaluate(settings) -> rms_mm`` (see
 :func:`tumourmimic.experiment.closed_loop.simulate_closed_loop`). :func:`tune_pid` is the
-documented PID search: a coarse grid over ``(kp, ki, kv, d)`` (log-spaced gains, the
-dead-band compensation around the nominal dead zone), then Nelder-Mead over
+documented PID search: a coarse grid over ``(kp, ki, kd, kv, d)`` (log-spaced gains,
+the dead-band compensation up to the nominal dead zone), then Nelder-Mead over
 ``log(kp), log(ki), log(kd + kd_0), log(kv), d`` from the best grid points, minimising the
 3D end-effector RMS error after the settling time. :func:`tune_cascaded` does the same
 over the cascaded controller's three bandwidths (outer, observer, pressure time
@@ -108,16 +108,17 @@ def _safe(evaluate: Evaluate, settings: ControllerParams) -> float:
 
 
 def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
-             kp_grid: Sequence[float] = (20.0, 50.0, 120.0, 300.0),
-             ki_grid: Sequence[float] = (0.0, 100.0, 1000.0),
-             kv_grid: Sequence[float] = (0.5, 1.5, 4.0),
-             deadband_grid: Sequence[float] = (0.0, 0.04, 0.055),
-             kd: float = 0.0, n_starts: int = 2, max_evals: int = 60,
+             kp_grid: Sequence[float] = (50.0, 150.0, 400.0, 1000.0, 2500.0),
+             ki_grid: Sequence[float] = (0.0, 30.0, 300.0, 3000.0),
+             kd_grid: Sequence[float] = (0.0, 1.0, 3.0),
+             kv_grid: Sequence[float] = (1.0, 3.0, 8.0),
+             deadband_grid: Sequence[float] = (0.0, 0.03, 0.05),
+             n_starts: int = 3, max_evals: int = 80,
              log: Callable[[str], None] | None = None) -> tuple[ControllerParams, SearchLog]:
     """Search the PID gains (same gains on all cylinders) for the lowest RMS error.
 
-    Stage 1: every combination of the grids (``kp`` 1/m, ``ki`` 1/(m s), ``kv`` s/m,
-    dead-band compensation ``d``; ``kd`` fixed). Stage 2: Nelder-Mead from the
+    Stage 1: every combination of the grids (``kp`` 1/m, ``ki`` 1/(m s), ``kd`` s/m,
+    ``kv`` s/m, dead-band compensation ``d``). Stage 2: Nelder-Mead from the
     ``n_starts`` best grid points over ``(ln kp, ln(ki + 1), ln(kd + 1e-3), ln kv, d)``,
     at most ``max_evals`` evaluations each.
 
@@ -149,8 +150,9 @@ def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
                 + f" -> {rms:.4f} mm")
         return rms
 
-    for kp, ki, kv, d in itertools.product(kp_grid, ki_grid, kv_grid, deadband_grid):
-        run((kp, ki, kd, kv, d))
+    for kp, ki, kdv, kv, d in itertools.product(kp_grid, ki_grid, kd_grid, kv_grid,
+                                                deadband_grid):
+        run((kp, ki, kdv, kv, d))
 
     def to_point(z: np.ndarray) -> tuple[float, ...]:
         return (math.exp(z[0]), max(0.0, math.exp(z[1]) - 1.0),

@@ -21,7 +21,8 @@ For the compiled controller the map is packed into one flat float64 array
 
     [N_u, N_p, u_0 .. u_{N_u-1}, p_0 .. p_{N_p-1}, F (6, N_p, N_u) row-major]
 
-read by :func:`valve_flow` and :func:`valve_inverse` (numba kernels).
+read by :func:`valve_flow` and :func:`valve_inverse` (numba kernels in
+:mod:`tumourmimic.control._kernels`).
 """
 
 from __future__ import annotations
@@ -30,15 +31,22 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numba as nb
 import numpy as np
 
+from tumourmimic.control._kernels import (
+    valve_flow,
+    valve_flow_many,
+    valve_inverse,
+    valve_inverse_many,
+)
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.io.atomic import write_text_atomic
 from tumourmimic.rig.params import N_VALVES, VALVE_NAMES
 
 FORMAT = "tumourmimic valve map 1"
-HEADER = 2  # N_u, N_p
+
+__all__ = ["FORMAT", "ValveMap", "load_valve_map", "parse_valve_map", "valve_flow",
+           "valve_inverse"]
 
 
 @dataclass(frozen=True)
@@ -98,7 +106,7 @@ class ValveMap:
         table = self.packed()
         u_b, p_b = np.broadcast_arrays(np.asarray(u, float), np.asarray(p_pa, float))
         out = np.empty(u_b.shape)
-        _flow_many(table, valve, u_b.ravel(), p_b.ravel(), out.reshape(-1))
+        valve_flow_many(table, valve, u_b.ravel(), p_b.ravel(), out.reshape(-1))
         return out
 
     def inverse(self, valve: int, mdot_kg_s: np.ndarray | float,
@@ -115,7 +123,7 @@ class ValveMap:
         table = self.packed()
         m_b, p_b = np.broadcast_arrays(np.asarray(mdot_kg_s, float), np.asarray(p_pa, float))
         out = np.empty(m_b.shape)
-        _inverse_many(table, valve, m_b.ravel(), p_b.ravel(), out.reshape(-1))
+        valve_inverse_many(table, valve, m_b.ravel(), p_b.ravel(), out.reshape(-1))
         return out
 
     # ------------------------------------------------------------------ file
@@ -267,120 +275,3 @@ def load_valve_map(path: str | Path) -> ValveMap:
     except (OSError, UnicodeDecodeError) as err:
         raise ControllerParameterError(f"cannot read the file: {err}", source=str(path)) from None
     return parse_valve_map(text, str(path))
-
-
-# ----------------------------------------------------------------------------- kernels
-
-
-@nb.njit(cache=True, inline="always")
-def _pressure_cell(table: np.ndarray, p: float) -> tuple[int, float]:
-    """Row index ``j`` and weight ``w`` with ``p = (1-w) p_j + w p_{j+1}`` (clamped)."""
-    nu = int(table[0])
-    npr = int(table[1])
-    p0 = table[HEADER + nu]
-    dp = table[HEADER + nu + 1] - p0
-    s = (p - p0) / dp
-    if s <= 0.0:
-        return 0, 0.0
-    if s >= npr - 1:
-        return npr - 2, 1.0
-    j = int(s)
-    if j > npr - 2:
-        j = npr - 2
-    return j, s - j
-
-
-@nb.njit(cache=True)
-def valve_flow(table: np.ndarray, valve: int, u: float, p: float) -> float:
-    """Mass flow ``f_k(u, p)``, kg/s, bilinear on the packed table (inputs clamped).
-
-    Parameters
-    ----------
-    table : ndarray, packed by :meth:`ValveMap.packed`
-    valve : int, 0..5
-    u : float, valve input
-    p : float, Pa absolute, chamber pressure
-    """
-    nu = int(table[0])
-    npr = int(table[1])
-    ug = HEADER
-    fo = HEADER + nu + npr + valve * npr * nu
-    j, w = _pressure_cell(table, p)
-    if u <= table[ug]:
-        i = 0
-        a = 0.0
-    elif u >= table[ug + nu - 1]:
-        i = nu - 2
-        a = 1.0
-    else:
-        lo = 0
-        hi = nu - 1
-        while hi - lo > 1:
-            mid = (lo + hi) >> 1
-            if table[ug + mid] <= u:
-                lo = mid
-            else:
-                hi = mid
-        i = lo
-        a = (u - table[ug + i]) / (table[ug + i + 1] - table[ug + i])
-    r0 = fo + j * nu + i
-    r1 = r0 + nu
-    f_lo = (1.0 - w) * table[r0] + w * table[r1]
-    f_hi = (1.0 - w) * table[r0 + 1] + w * table[r1 + 1]
-    return f_lo + a * (f_hi - f_lo)
-
-
-@nb.njit(cache=True)
-def valve_inverse(table: np.ndarray, valve: int, mdot: float, p: float) -> float:
-    """Valve input ``u = f_k^-1(m'_d, p)`` on the packed table; saturates at the grid ends.
-
-    Parameters
-    ----------
-    table : ndarray, packed by :meth:`ValveMap.packed`
-    valve : int, 0..5
-    mdot : float, kg/s, desired flow into the chamber
-    p : float, Pa absolute, chamber pressure
-    """
-    nu = int(table[0])
-    npr = int(table[1])
-    ug = HEADER
-    fo = HEADER + nu + npr + valve * npr * nu
-    j, w = _pressure_cell(table, p)
-    r0 = fo + j * nu
-    r1 = r0 + nu
-    w0 = 1.0 - w
-    f_first = w0 * table[r0] + w * table[r1]
-    if mdot <= f_first:
-        return table[ug]
-    f_last = w0 * table[r0 + nu - 1] + w * table[r1 + nu - 1]
-    if mdot >= f_last:
-        return table[ug + nu - 1]
-    lo = 0
-    hi = nu - 1
-    f_lo = f_first
-    f_hi = f_last
-    while hi - lo > 1:
-        mid = (lo + hi) >> 1
-        f_mid = w0 * table[r0 + mid] + w * table[r1 + mid]
-        if f_mid <= mdot:
-            lo = mid
-            f_lo = f_mid
-        else:
-            hi = mid
-            f_hi = f_mid
-    a = (mdot - f_lo) / (f_hi - f_lo)
-    return table[ug + lo] + a * (table[ug + hi] - table[ug + lo])
-
-
-@nb.njit(cache=True)
-def _flow_many(table: np.ndarray, valve: int, u: np.ndarray, p: np.ndarray,
-               out: np.ndarray) -> None:
-    for n in range(u.size):
-        out[n] = valve_flow(table, valve, u[n], p[n])
-
-
-@nb.njit(cache=True)
-def _inverse_many(table: np.ndarray, valve: int, mdot: np.ndarray, p: np.ndarray,
-                  out: np.ndarray) -> None:
-    for n in range(mdot.size):
-        out[n] = valve_inverse(table, valve, mdot[n], p[n])

@@ -1,0 +1,571 @@
+r"""Compiled kernels of the controllers: array layouts, valve map, loops, step functions.
+
+Everything the compiled controller step touches lives in this one module, and it imports
+no other compiled code, so that numba's on-disk cache (keyed on this file alone) can never
+hold a kernel compiled against an older version of a function it calls. The equations are
+documented where the Python side of each part lives:
+
+- valve map lookup and inverse: :mod:`tumourmimic.control.valve_map`;
+- force allocation: :mod:`tumourmimic.control.force_allocation`;
+- observer: :mod:`tumourmimic.control.observer`;
+- position law, friction feed-forward, anti-windup: :mod:`tumourmimic.control.position_loop`;
+- pressure loop: :mod:`tumourmimic.control.pressure_loop`;
+- the cascaded step: :mod:`tumourmimic.control.cascaded`; the PID: :mod:`tumourmimic.control.pid`.
+
+Layouts (named once, here)
+--------------------------
+Cascaded ``param_vector``: globals ``P_*``, the two slider-cranks at ``GEO0`` (``K_*``
+offsets, ``NCRANK_PAR`` each), per cylinder a block of ``NCYL_PAR`` at
+``CYL0 + NCYL_PAR i`` (``C_*``), per valve ``NVALVE_PAR`` at ``VALVE0 + NVALVE_PAR k``
+(``V_*``). Cascaded ``state``: ``S_COUNT``, then per cylinder ``NCYL_STATE`` at
+``SC0 + NCYL_STATE i`` (``X_HAT`` ...). PID: ``PID_*`` names. Diagnostics (both
+controllers, shape ``(N_DIAG,)``): ``D_*``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+N_CYL = 3
+
+# ====================================================================== shared layouts
+
+# Slider-crank block (cylinders 1 and 2): x_C = sqrt(a^2 + r^2 - 2 a r cos(theta + g0))
+#                                               - s_home + x_home
+K_A, K_R, K_GAMMA0, K_S_HOME, K_X_HOME = range(5)
+NCRANK_PAR = 5
+
+# Diagnostics vector
+D_F_U = 0            # (3,) N, estimated lumped disturbance F_U (incl. friction feed-forward)
+D_P_D = 3            # (6,) Pa, desired pressures, valve order (PID: the measured ones)
+D_FORCE_D = 9        # (3,) N, desired piston force
+D_X_HAT = 12         # (3,) m, position estimate (PID: measured)
+D_V_HAT = 15         # (3,) m/s, velocity estimate (PID: filtered difference)
+D_SAT = 18           # (3,) force allocation (PID: output) saturation flag
+N_DIAG = 21
+
+# ====================================================================== cascaded layout
+(
+    P_DT,            # s, control sample time T
+    P_DT_OUTER,      # s, outer sample time D T
+    P_DIVIDER,       # 1, D (control samples per outer sample)
+    P_P_AMB,         # Pa, p_0
+    P_N_POLY,        # 1, polytropic exponent n
+    P_RT,            # J/kg, R T
+    P_P_LO,          # Pa, lower bound of desired pressures
+    P_P_HI,          # Pa, upper bound
+    P_FORCE_FILTER,  # 1, first-order filter coefficient of the measured force (1: off)
+    P_FRIC_VEL,      # m/s, velocity scale of the friction feed-forward tanh(x_d' / v_f)
+) = range(10)
+GEO0 = 10
+CYL0 = GEO0 + 2 * NCRANK_PAR
+(
+    C_MASS,          # kg, nominal reduced mass
+    C_INV_MASS,      # 1/kg
+    C_AREA_A,        # m^2
+    C_AREA_B,        # m^2
+    C_VA0,           # m^3, nominal dead volume A
+    C_VB0,           # m^3, nominal dead volume B
+    C_STROKE,        # m
+    C_AMB_FORCE,     # N, p_0 (A_A - A_B)
+    C_K0,            # 1/s^2
+    C_K1,            # 1/s
+    C_KI,            # 1/s^3
+    C_INT_LIMIT,     # m s, clamp of the error integral
+    C_LEVEL_SUM,     # N, S = A_A p_A + A_B p_B of the level condition
+    C_LX,            # 1, observer gains
+    C_LV,            # 1/s
+    C_LF,            # N/m
+    C_FRIC_FF,       # N, amplitude of the friction feed-forward
+) = range(17)
+NCYL_PAR = 17
+VALVE0 = CYL0 + NCYL_PAR * N_CYL
+(
+    V_SPOOL_A,       # 1, exp(-T / tau_spool), nominal spool model
+    V_SPOOL_GAIN,    # 1, spool gain g of the pressure loop
+    V_KP,            # 1/s, pressure gain k_p of the pressure loop
+) = range(3)
+NVALVE_PAR = 3
+NPARAM = VALVE0 + NVALVE_PAR * 2 * N_CYL
+
+S_COUNT = 0          # control samples since the last outer sample
+SC0 = 1
+(
+    X_HAT,           # m
+    V_HAT,           # m/s
+    F_HAT,           # N, estimated residual disturbance (F_U minus the friction feed-forward)
+    INTEGRAL,        # m s, integral of (x_hat - x_d)
+    FORCE_D,         # N
+    PA_D,            # Pa, desired pressures at the last outer sample
+    PB_D,
+    DPA_D,           # Pa/s, their rates
+    DPB_D,
+    SAT,             # force allocation saturation flag of the last outer sample
+    FORCE_PREV,      # N, (filtered) measured force of the previous sample
+    SPOOL_A_HAT,     # 1, spool model of valve A
+    SPOOL_B_HAT,     # 1, spool model of valve B
+    F_FF,            # N, friction feed-forward of the last outer sample
+) = range(14)
+NCYL_STATE = 14
+NSTATE = SC0 + NCYL_STATE * N_CYL
+
+# ====================================================================== PID layout
+PID_P_DT = 0             # s
+PID_P_D_FILTER = 1       # 1, filter coefficient 1 - exp(-T / T_D)
+PID_GEO0 = 2
+PID_CYL0 = PID_GEO0 + 2 * NCRANK_PAR
+(
+    PID_C_KP,            # 1/m
+    PID_C_KI,            # 1/(m s)
+    PID_C_KD,            # s/m
+    PID_C_KV,            # s/m
+    PID_C_DEADBAND,      # 1
+    PID_C_INT_LIMIT,     # m s, clamp of the error integral
+) = range(6)
+PID_NCYL_PAR = 6
+PID_NPARAM = PID_CYL0 + PID_NCYL_PAR * N_CYL
+(
+    PID_INTEGRAL,        # m s
+    PID_Y_PREV,          # m, previous measured position
+    PID_DY_FILT,         # m/s, filtered measured velocity
+    PID_U_PREV,          # 1, last output (for the anti-windup)
+) = range(4)
+PID_NCYL_STATE = 4
+PID_NSTATE = PID_NCYL_STATE * N_CYL
+
+# Sensor vector (tumourmimic.rig.ports): alpha, beta, x_C3, then six pressures
+_SENSOR_X3 = 2
+_SENSOR_P0 = 3
+
+# ====================================================================== small kernels
+
+
+@nb.njit(cache=True)
+def crank_position(params: np.ndarray, base: int, theta: float) -> float:
+    """Cylinder position (m) of a slider-crank at rod angle ``theta`` (rad): ``T1^-1``.
+
+    The block at ``base`` holds ``(a, r, gamma0, s_home, x_home)`` (``K_*``).
+    """
+    a = params[base + K_A]
+    r = params[base + K_R]
+    s = math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(theta + params[base + K_GAMMA0]))
+    return s - params[base + K_S_HOME] + params[base + K_X_HOME]
+
+
+@nb.njit(cache=True, inline="always")
+def _pressure_cell(table: np.ndarray, p: float) -> tuple[int, float]:
+    # Row j and weight w with p = (1-w) p_j + w p_{j+1} on the uniform pressure grid.
+    nu = int(table[0])
+    npr = int(table[1])
+    p0 = table[2 + nu]
+    dp = table[3 + nu] - p0
+    s = (p - p0) / dp
+    if s <= 0.0:
+        return 0, 0.0
+    if s >= npr - 1:
+        return npr - 2, 1.0
+    j = int(s)
+    if j > npr - 2:
+        j = npr - 2
+    return j, s - j
+
+
+@nb.njit(cache=True)
+def valve_flow(table: np.ndarray, valve: int, u: float, p: float) -> float:
+    """Mass flow ``f_k(u, p)``, kg/s, bilinear on the packed table (inputs clamped)."""
+    nu = int(table[0])
+    npr = int(table[1])
+    ug = 2
+    fo = 2 + nu + npr + valve * npr * nu
+    j, w = _pressure_cell(table, p)
+    if u <= table[ug]:
+        i = 0
+        a = 0.0
+    elif u >= table[ug + nu - 1]:
+        i = nu - 2
+        a = 1.0
+    else:
+        lo = 0
+        hi = nu - 1
+        while hi - lo > 1:
+            mid = (lo + hi) >> 1
+            if table[ug + mid] <= u:
+                lo = mid
+            else:
+                hi = mid
+        i = lo
+        a = (u - table[ug + i]) / (table[ug + i + 1] - table[ug + i])
+    r0 = fo + j * nu + i
+    r1 = r0 + nu
+    f_lo = (1.0 - w) * table[r0] + w * table[r1]
+    f_hi = (1.0 - w) * table[r0 + 1] + w * table[r1 + 1]
+    return f_lo + a * (f_hi - f_lo)
+
+
+@nb.njit(cache=True)
+def valve_inverse(table: np.ndarray, valve: int, mdot: float, p: float) -> float:
+    """Valve input ``u = f_k^-1(m'_d, p)`` on the packed table; saturates at the grid ends."""
+    nu = int(table[0])
+    npr = int(table[1])
+    ug = 2
+    fo = 2 + nu + npr + valve * npr * nu
+    j, w = _pressure_cell(table, p)
+    r0 = fo + j * nu
+    r1 = r0 + nu
+    w0 = 1.0 - w
+    f_first = w0 * table[r0] + w * table[r1]
+    if mdot <= f_first:
+        return table[ug]
+    f_last = w0 * table[r0 + nu - 1] + w * table[r1 + nu - 1]
+    if mdot >= f_last:
+        return table[ug + nu - 1]
+    lo = 0
+    hi = nu - 1
+    f_lo = f_first
+    f_hi = f_last
+    while hi - lo > 1:
+        mid = (lo + hi) >> 1
+        f_mid = w0 * table[r0 + mid] + w * table[r1 + mid]
+        if f_mid <= mdot:
+            lo = mid
+            f_lo = f_mid
+        else:
+            hi = mid
+            f_hi = f_mid
+    a = (mdot - f_lo) / (f_hi - f_lo)
+    return table[ug + lo] + a * (table[ug + hi] - table[ug + lo])
+
+
+@nb.njit(cache=True)
+def valve_flow_many(table: np.ndarray, valve: int, u: np.ndarray, p: np.ndarray,
+                    out: np.ndarray) -> None:
+    """:func:`valve_flow` elementwise over 1-D arrays."""
+    for n in range(u.size):
+        out[n] = valve_flow(table, valve, u[n], p[n])
+
+
+@nb.njit(cache=True)
+def valve_inverse_many(table: np.ndarray, valve: int, mdot: np.ndarray, p: np.ndarray,
+                       out: np.ndarray) -> None:
+    """:func:`valve_inverse` elementwise over 1-D arrays."""
+    for n in range(mdot.size):
+        out[n] = valve_inverse(table, valve, mdot[n], p[n])
+
+
+@nb.njit(cache=True)
+def allocate(force_n: float, force_rate_n_s: float, area_a: float, area_b: float,
+             p_ambient: float, level_sum: float, p_lo: float, p_hi: float
+             ) -> tuple[float, float, float, float, int]:
+    """Desired pressures ``(p_A, p_B)`` Pa, their rates Pa/s and the saturation flag."""
+    f = force_n + p_ambient * (area_a - area_b)
+    df = force_rate_n_s
+    f_max = area_a * p_hi - area_b * p_lo
+    f_min = area_a * p_lo - area_b * p_hi
+    if f >= f_max:
+        return p_hi, p_lo, 0.0, 0.0, 1
+    if f <= f_min:
+        return p_lo, p_hi, 0.0, 0.0, -1
+    p_a = (level_sum + f) / (2.0 * area_a)
+    dp_a = df / (2.0 * area_a)
+    dp_b = -df / (2.0 * area_b)
+    # Interval of p_A for which p_B = (A_A p_A - F') / A_B stays inside [p_lo, p_hi].
+    a_lo = max(p_lo, (f + area_b * p_lo) / area_a)
+    a_hi = min(p_hi, (f + area_b * p_hi) / area_a)
+    if p_a < a_lo:
+        p_a = a_lo
+        if a_lo == p_lo:
+            dp_a = 0.0
+            dp_b = -df / area_b
+        else:
+            dp_a = df / area_a
+            dp_b = 0.0
+    elif p_a > a_hi:
+        p_a = a_hi
+        if a_hi == p_hi:
+            dp_a = 0.0
+            dp_b = -df / area_b
+        else:
+            dp_a = df / area_a
+            dp_b = 0.0
+    return p_a, (area_a * p_a - f) / area_b, dp_a, dp_b, 0
+
+
+@nb.njit(cache=True)
+def observer_update(est: np.ndarray, j: int, y: float, force_prev: float, dt: float,
+                    inv_mass: float, l_x: float, l_v: float, l_f: float) -> None:
+    """One predict-correct step of the current estimator of ``(x, v, F_U)`` at ``est[j:]``."""
+    x = est[j]
+    v = est[j + 1]
+    f_u = est[j + 2]
+    acc = (force_prev - f_u) * inv_mass
+    x_bar = x + dt * v + 0.5 * dt * dt * acc
+    v_bar = v + dt * acc
+    innov = y - x_bar
+    est[j] = x_bar + l_x * innov
+    est[j + 1] = v_bar + l_v * innov
+    est[j + 2] = f_u + l_f * innov
+
+
+@nb.njit(cache=True)
+def position_law(x_hat: float, v_hat: float, f_u_hat: float, ref: np.ndarray, i: int,
+                 integral: float, mass: float, k0: float, k1: float, k_i: float
+                 ) -> tuple[float, float]:
+    """Desired force (N) and its rate (N/s, from the reference jerk) of the flat law."""
+    e = x_hat - ref[0, i]
+    de = v_hat - ref[1, i]
+    force = mass * (ref[2, i] - k1 * de - k0 * e - k_i * integral) + f_u_hat
+    return force, mass * ref[3, i]
+
+
+@nb.njit(cache=True)
+def friction_feedforward(v_ref: float, a_ref: float, amplitude: float, v_scale: float
+                         ) -> tuple[float, float]:
+    """Friction feed-forward ``amplitude tanh(v_ref / v_scale)`` (N) and its rate (N/s)."""
+    if amplitude == 0.0:
+        return 0.0, 0.0
+    th = math.tanh(v_ref / v_scale)
+    return amplitude * th, amplitude * (1.0 - th * th) * a_ref / v_scale
+
+
+@nb.njit(cache=True)
+def integrate_error(integral: float, error: float, dt: float, saturation: int,
+                    limit: float) -> float:
+    """Anti-windup integration of ``error = x_hat - x_d`` (m); result clamped to ``limit``."""
+    if (saturation > 0 and error < 0.0) or (saturation < 0 and error > 0.0):
+        return integral
+    out = integral + dt * error
+    if out > limit:
+        return limit
+    if out < -limit:
+        return -limit
+    return out
+
+
+@nb.njit(cache=True)
+def flow_demand(p_d: float, dp_d: float, p: float, volume: float, volume_rate: float,
+                k_p: float, n_poly: float, rt: float) -> float:
+    """Mass flow (kg/s) of the inverse pressure dynamics for the commanded pressure rate."""
+    dp_cmd = dp_d + k_p * (p_d - p)
+    return (volume * dp_cmd / n_poly + p * volume_rate) / rt
+
+
+@nb.njit(cache=True)
+def spool_command(s_d: float, s_hat: float, gain: float) -> float:
+    """Valve input from the desired spool position with the spool feedback, in [-1, 1]."""
+    u = s_hat + gain * (s_d - s_hat)
+    if u > 1.0:
+        return 1.0
+    if u < -1.0:
+        return -1.0
+    return u
+
+
+@nb.njit(cache=True)
+def chamber_command(table: np.ndarray, valve: int, p_d: float, dp_d: float, p: float,
+                    volume: float, volume_rate: float, k_p: float, gain: float, s_hat: float,
+                    spool_a: float, n_poly: float, rt: float) -> tuple[float, float]:
+    """Inner loop of one chamber: flow demand, inverse map, spool command, spool model.
+
+    Returns ``(u, s_hat_next)``.
+    """
+    mdot = flow_demand(p_d, dp_d, p, volume, volume_rate, k_p, n_poly, rt)
+    s_d = valve_inverse(table, valve, mdot, p)
+    u = spool_command(s_d, s_hat, gain)
+    return u, spool_a * s_hat + (1.0 - spool_a) * u
+
+
+# ====================================================================== cascaded step
+
+
+@nb.njit(cache=True)
+def _measured_position(params: np.ndarray, geo0: int, sensors: np.ndarray, i: int) -> float:
+    if i == 2:
+        return sensors[_SENSOR_X3]
+    return crank_position(params, geo0 + NCRANK_PAR * i, sensors[i])
+
+
+@nb.njit(cache=True)
+def _measured_force(params: np.ndarray, o: int, p_a: float, p_b: float) -> float:
+    return params[o + C_AREA_A] * p_a - params[o + C_AREA_B] * p_b - params[o + C_AMB_FORCE]
+
+
+@nb.njit(cache=True)
+def cascaded_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
+                   sensors: np.ndarray) -> None:
+    """Start the cascaded controller at rest at the measured state (``table`` unused)."""
+    state[S_COUNT] = 0.0
+    for i in range(N_CYL):
+        o = CYL0 + NCYL_PAR * i
+        s = SC0 + NCYL_STATE * i
+        p_a = sensors[_SENSOR_P0 + 2 * i]
+        p_b = sensors[_SENSOR_P0 + 2 * i + 1]
+        force = _measured_force(params, o, p_a, p_b)
+        state[s + X_HAT] = _measured_position(params, GEO0, sensors, i)
+        state[s + V_HAT] = 0.0
+        state[s + F_HAT] = force
+        state[s + INTEGRAL] = 0.0
+        state[s + FORCE_D] = force
+        state[s + PA_D] = p_a
+        state[s + PB_D] = p_b
+        state[s + DPA_D] = 0.0
+        state[s + DPB_D] = 0.0
+        state[s + SAT] = 0.0
+        state[s + FORCE_PREV] = force
+        state[s + SPOOL_A_HAT] = 0.0
+        state[s + SPOOL_B_HAT] = 0.0
+        state[s + F_FF] = 0.0
+
+
+@nb.njit(cache=True)
+def _chamber(params: np.ndarray, table: np.ndarray, state: np.ndarray, k: int, s_hat: int,
+             p_d: float, dp_d: float, p: float, volume: float, volume_rate: float) -> float:
+    v = VALVE0 + NVALVE_PAR * k
+    u, state[s_hat] = chamber_command(table, k, p_d, dp_d, p, volume, volume_rate,
+                                      params[v + V_KP], params[v + V_SPOOL_GAIN], state[s_hat],
+                                      params[v + V_SPOOL_A], params[P_N_POLY], params[P_RT])
+    return u
+
+
+@nb.njit(cache=True)
+def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
+                  sensors: np.ndarray, ref: np.ndarray, u_out: np.ndarray,
+                  diag: np.ndarray) -> None:
+    """One control sample of the cascaded controller, in place (see
+    :mod:`tumourmimic.control.cascaded`).
+
+    ``state`` (NSTATE,), ``params`` (NPARAM,), ``table`` packed valve map, ``sensors``
+    (9,), ``ref`` (4, 3) cylinder flag, ``u_out`` (6,), ``diag`` (N_DIAG,).
+    """
+    dt = params[P_DT]
+    count = state[S_COUNT]
+    outer = count == 0.0
+    t_hold = count * dt
+    p_lo = params[P_P_LO]
+    p_hi = params[P_P_HI]
+    c_f = params[P_FORCE_FILTER]
+    for i in range(N_CYL):
+        o = CYL0 + NCYL_PAR * i
+        s = SC0 + NCYL_STATE * i
+        y = _measured_position(params, GEO0, sensors, i)
+        p_a = sensors[_SENSOR_P0 + 2 * i]
+        p_b = sensors[_SENSOR_P0 + 2 * i + 1]
+        # The observer sees the force minus the known friction feed-forward, so that F_HAT
+        # is the residual disturbance (the whole F_U when the feed-forward is off).
+        observer_update(state, s + X_HAT, y, state[s + FORCE_PREV] - state[s + F_FF], dt,
+                        params[o + C_INV_MASS], params[o + C_LX], params[o + C_LV],
+                        params[o + C_LF])
+        force = _measured_force(params, o, p_a, p_b)
+        state[s + FORCE_PREV] += c_f * (force - state[s + FORCE_PREV])
+        x_hat = state[s + X_HAT]
+        v_hat = state[s + V_HAT]
+        if outer:
+            integral = integrate_error(state[s + INTEGRAL], x_hat - ref[0, i],
+                                       params[P_DT_OUTER], int(state[s + SAT]),
+                                       params[o + C_INT_LIMIT])
+            state[s + INTEGRAL] = integral
+            f_d, df_d = position_law(x_hat, v_hat, state[s + F_HAT], ref, i, integral,
+                                     params[o + C_MASS], params[o + C_K0], params[o + C_K1],
+                                     params[o + C_KI])
+            f_ff, df_ff = friction_feedforward(ref[1, i], ref[2, i], params[o + C_FRIC_FF],
+                                               params[P_FRIC_VEL])
+            state[s + F_FF] = f_ff
+            f_d += f_ff
+            df_d += df_ff
+            pa0, pb0, dpa, dpb, sat = allocate(
+                f_d, df_d, params[o + C_AREA_A], params[o + C_AREA_B], params[P_P_AMB],
+                params[o + C_LEVEL_SUM], p_lo, p_hi)
+            state[s + FORCE_D] = f_d
+            state[s + PA_D] = pa0
+            state[s + PB_D] = pb0
+            state[s + DPA_D] = dpa
+            state[s + DPB_D] = dpb
+            state[s + SAT] = sat
+        pa_d = min(p_hi, max(p_lo, state[s + PA_D] + t_hold * state[s + DPA_D]))
+        pb_d = min(p_hi, max(p_lo, state[s + PB_D] + t_hold * state[s + DPB_D]))
+        stroke = params[o + C_STROKE]
+        x_v = min(stroke, max(0.0, x_hat))
+        area_a = params[o + C_AREA_A]
+        area_b = params[o + C_AREA_B]
+        u_out[2 * i] = _chamber(params, table, state, 2 * i, s + SPOOL_A_HAT, pa_d,
+                                state[s + DPA_D], p_a, params[o + C_VA0] + area_a * x_v,
+                                area_a * v_hat)
+        u_out[2 * i + 1] = _chamber(params, table, state, 2 * i + 1, s + SPOOL_B_HAT, pb_d,
+                                    state[s + DPB_D], p_b,
+                                    params[o + C_VB0] + area_b * (stroke - x_v),
+                                    -area_b * v_hat)
+        diag[D_F_U + i] = state[s + F_HAT] + state[s + F_FF]
+        diag[D_P_D + 2 * i] = pa_d
+        diag[D_P_D + 2 * i + 1] = pb_d
+        diag[D_FORCE_D + i] = state[s + FORCE_D]
+        diag[D_X_HAT + i] = x_hat
+        diag[D_V_HAT + i] = v_hat
+        diag[D_SAT + i] = state[s + SAT]
+    count += 1.0
+    state[S_COUNT] = 0.0 if count >= params[P_DIVIDER] else count
+
+
+# ====================================================================== PID step
+
+
+@nb.njit(cache=True)
+def pid_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
+              sensors: np.ndarray) -> None:
+    """Zero integral and velocity, previous position = the measured one (``table`` unused)."""
+    for i in range(N_CYL):
+        s = PID_NCYL_STATE * i
+        state[s + PID_INTEGRAL] = 0.0
+        state[s + PID_Y_PREV] = _measured_position(params, PID_GEO0, sensors, i)
+        state[s + PID_DY_FILT] = 0.0
+        state[s + PID_U_PREV] = 0.0
+
+
+@nb.njit(cache=True)
+def pid_step(state: np.ndarray, params: np.ndarray, table: np.ndarray, sensors: np.ndarray,
+             ref: np.ndarray, u_out: np.ndarray, diag: np.ndarray) -> None:
+    """One control sample of the PID baseline, in place (see :mod:`tumourmimic.control.pid`)."""
+    dt = params[PID_P_DT]
+    c_d = params[PID_P_D_FILTER]
+    for i in range(N_CYL):
+        o = PID_CYL0 + PID_NCYL_PAR * i
+        s = PID_NCYL_STATE * i
+        y = _measured_position(params, PID_GEO0, sensors, i)
+        dy = (y - state[s + PID_Y_PREV]) / dt
+        state[s + PID_Y_PREV] = y
+        state[s + PID_DY_FILT] += c_d * (dy - state[s + PID_DY_FILT])
+        e = ref[0, i] - y
+        u_last = state[s + PID_U_PREV]
+        blocked = (u_last >= 1.0 and e > 0.0) or (u_last <= -1.0 and e < 0.0)
+        integral = state[s + PID_INTEGRAL]
+        if not blocked:
+            integral += dt * e
+            lim = params[o + PID_C_INT_LIMIT]
+            integral = min(lim, max(-lim, integral))
+            state[s + PID_INTEGRAL] = integral
+        u = (params[o + PID_C_KP] * e + params[o + PID_C_KI] * integral
+             + params[o + PID_C_KD] * (ref[1, i] - state[s + PID_DY_FILT])
+             + params[o + PID_C_KV] * ref[1, i])
+        db = params[o + PID_C_DEADBAND]
+        if u > 0.0:
+            u += db
+        elif u < 0.0:
+            u -= db
+        sat = 0.0
+        if u >= 1.0:
+            u = 1.0
+            sat = 1.0
+        elif u <= -1.0:
+            u = -1.0
+            sat = -1.0
+        state[s + PID_U_PREV] = u
+        u_out[2 * i] = u
+        u_out[2 * i + 1] = -u
+        diag[D_F_U + i] = 0.0
+        diag[D_FORCE_D + i] = 0.0
+        diag[D_P_D + 2 * i] = sensors[_SENSOR_P0 + 2 * i]
+        diag[D_P_D + 2 * i + 1] = sensors[_SENSOR_P0 + 2 * i + 1]
+        diag[D_X_HAT + i] = y
+        diag[D_V_HAT + i] = state[s + PID_DY_FILT]
+        diag[D_SAT + i] = sat

@@ -1,0 +1,445 @@
+r"""The closed loop: a controller (control/) against the digital twin (twin/), compiled.
+
+This module is where plant and controller meet (only experiment/ may import both). One
+numba loop runs, per control sample ``k`` (``t_k = k T``, default ``T`` = 1 ms):
+
+.. code-block:: text
+
+    sensors_k = read_sensors(twin state at t_k)            # noise drawn up front, seeded
+    u_k       = controller kernel(sensors_k, ref[:, k, :])  # valve vector (6,)
+    twin state -> t_{k+1}: RK4 with u_k held              # twin._kernels.advance_work
+
+so the valve inputs computed from the readings at ``t_k`` act over ``[t_k, t_k+1)`` (no
+extra computation delay). The true state, the readings, the valve inputs and the
+controller's diagnostics are recorded at every ``t_k``.
+
+Public API
+----------
+- :class:`ClosedLoop` ``(true_params, controller, *, seed=0, sensor_noise=True,
+  step_s=1e-4)``: twin and controller with persistent state; ``run(ref_flag)`` simulates
+  a reference (continuing from where the last ``run`` stopped), ``restart(x_c0=None)``
+  starts over at rest.
+- :func:`simulate_closed_loop` ``(true_params, controller, ref_flag, *, seed=0,
+  sensor_noise=True, x_c0=None)``: one run from rest, the common case.
+- :func:`identification_plant` ``(true_params, *, seed=0, sensor_noise=True)``: the twin
+  behind the :class:`~tumourmimic.control.identification.Plant` interface, and
+  :func:`identify_on_twin` ``(true_params, nominal, *, seed=0)`` running the valve
+  identification on it (what ``tumourmimic identify`` does).
+- :func:`tune_on_twin` ``(kind, nominal, true_params, valve_map=None, ...)``: the
+  documented gain search of :mod:`tumourmimic.control.tuning` on the default motion.
+
+The reference is a cylinder flag ``ref_flag`` of shape (4, N, 3) (m, m/s, m/s^2, m/s^3;
+cylinders 1, 2, 3) at the controller's rate, e.g. from
+:func:`tumourmimic.rig.kinematics.cylinder_flag_from_end_effector`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numba as nb
+import numpy as np
+
+from tumourmimic.control import _kernels as ck
+from tumourmimic.control import tuning
+from tumourmimic.control.cascaded import D_F_U, D_P_D, CascadedController
+from tumourmimic.control.identification import (
+    IdentificationResult,
+    IdentificationSettings,
+    identify_valves,
+)
+from tumourmimic.control.parameters import ControllerParams, load_controller_params
+from tumourmimic.control.pid import PIDController
+from tumourmimic.control.valve_map import ValveMap
+from tumourmimic.errors import ControllerParameterError
+from tumourmimic.rig import kinematics
+from tumourmimic.rig.params import N_CYLINDERS, RigParams
+from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS
+from tumourmimic.twin import _kernels as tk
+from tumourmimic.twin.model import equilibrium_state
+from tumourmimic.twin.plant import DEFAULT_STEP_S, Twin
+
+_N_NOISE = 7
+_NOISE_BLOCK = 1024  # same block structure as the Twin's noise stream
+
+
+class CompiledController(Protocol):
+    """What the compiled loop needs from a controller (cascaded or PID).
+
+    ``name`` selects the compiled step ("cascaded" or "pid"); the arrays are the
+    controller's own (its state is advanced in place).
+    """
+
+    name: str
+    state: np.ndarray
+    param_vector: np.ndarray
+    table: np.ndarray
+    dt_s: float
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """Time series of one closed-loop run, sampled at the control rate.
+
+    Attributes
+    ----------
+    t_s : (N,), s, from the start of this run
+    x_ref : (N, 3), m, reference cylinder positions
+    x_true : (N, 3), m, true cylinder positions (twin state)
+    x_meas : (N, 3), m, measured cylinder positions (``T1^-1`` of the encoder angles, the
+        position sensor)
+    r_ref : (N, 3), m, reference end effector (LR, AP, CC) from the home pose (forward
+        kinematics of ``x_ref``)
+    r_true : (N, 3), m, true end effector
+    r_meas : (N, 3), m, end effector from the measured cylinder positions
+    p_true : (N, 6), Pa, true chamber pressures, valve order (1A, 1B, 2A, ...)
+    p_meas : (N, 6), Pa, measured chamber pressures
+    p_des : (N, 6), Pa, desired pressures of the controller (the measured ones for the PID)
+    u : (N, 6), valve inputs applied over ``[t_k, t_k+1)``
+    f_u_hat : (N, 3), N, estimated lumped disturbance (zeros for the PID)
+    diag : (N, N_DIAG), the controller's whole diagnostics vector
+    """
+
+    t_s: np.ndarray
+    x_ref: np.ndarray
+    x_true: np.ndarray
+    x_meas: np.ndarray
+    r_ref: np.ndarray
+    r_true: np.ndarray
+    r_meas: np.ndarray
+    p_true: np.ndarray
+    p_meas: np.ndarray
+    p_des: np.ndarray
+    u: np.ndarray
+    f_u_hat: np.ndarray
+    diag: np.ndarray
+
+    def error_mm(self, settle_s: float = 0.0) -> np.ndarray:
+        """3D end-effector error ``|r_true - r_ref|`` in mm for ``t >= settle_s``, shape (M,)."""
+        keep = self.t_s >= settle_s
+        return np.linalg.norm(self.r_true[keep] - self.r_ref[keep], axis=1) * 1e3
+
+    def rms_max_mm(self, settle_s: float = 0.0) -> tuple[float, float]:
+        """3D RMS and maximum end-effector error (true state), mm, after ``settle_s``."""
+        e = self.error_mm(settle_s)
+        return float(np.sqrt(np.mean(e * e))), float(np.max(e))
+
+
+_KIND = {"cascaded": 0, "pid": 1}
+
+
+@nb.njit(cache=True)
+def _control(kind, state, params, table, sensors, ref, u, diag):
+    if kind == 0:
+        ck.cascaded_step(state, params, table, sensors, ref, u, diag)
+    else:
+        ck.pid_step(state, params, table, sensors, ref, u, diag)
+
+
+@nb.njit(cache=True)
+def _run(kind, ctrl_state, ctrl_params, table, twin_state, twin_params, dt, n_sub, noise, ref,
+         x_true, p_true, sensors_out, u_out, diag_out):
+    # ref: (N, 4, 3) contiguous; noise: (N + 1, 7); every output has N rows.
+    work = np.empty((5, N_CYLINDERS, tk.NSTATE))
+    sensors = np.empty(N_SENSORS)
+    u = np.zeros(N_VALVE_INPUTS)
+    diag = np.zeros(ck.N_DIAG)
+    tk.read_sensors(twin_state, twin_params, noise[0], sensors)
+    for k in range(ref.shape[0]):
+        for i in range(N_CYLINDERS):
+            x_true[k, i] = twin_state[i, tk.X]
+            p_true[k, 2 * i] = twin_state[i, tk.P_A]
+            p_true[k, 2 * i + 1] = twin_state[i, tk.P_B]
+        sensors_out[k] = sensors
+        _control(kind, ctrl_state, ctrl_params, table, sensors, ref[k], u, diag)
+        u_out[k] = u
+        diag_out[k] = diag
+        tk.advance_work(twin_state, u, twin_params, dt, n_sub, work)
+        tk.read_sensors(twin_state, twin_params, noise[k + 1], sensors)
+
+
+@nb.njit(cache=True)
+def _reset(kind, ctrl_state, ctrl_params, table, twin_state, twin_params, noise0):
+    sensors = np.empty(N_SENSORS)
+    tk.read_sensors(twin_state, twin_params, noise0, sensors)
+    if kind == 0:
+        ck.cascaded_reset(ctrl_state, ctrl_params, table, sensors)
+    else:
+        ck.pid_reset(ctrl_state, ctrl_params, table, sensors)
+
+
+def _flush_if_stale(dispatcher, modules) -> None:
+    """Drop ``dispatcher``'s on-disk numba cache when a module compiled into it changed.
+
+    numba keys a cached function on its own source file only; ``_run`` and ``_reset``
+    compile the twin's and the controller's kernels in, so an edited kernel module would
+    otherwise leave a stale loop on disk. A stamp (mtime and size of those files) is kept
+    next to the cache.
+    """
+    cache = getattr(dispatcher, "_cache", None)
+    path = getattr(cache, "_cache_path", None)
+    if cache is None or not path:
+        return
+    stamp = ";".join(f"{m.__name__}:{os.stat(m.__file__).st_mtime_ns}:"
+                     f"{os.stat(m.__file__).st_size}" for m in modules)
+    marker = Path(path) / f"closed_loop.{dispatcher.py_func.__name__}.deps"
+    try:
+        old = marker.read_text(encoding="utf-8")
+    except OSError:
+        old = None
+    if old != stamp:
+        cache.flush()
+        with contextlib.suppress(OSError):
+            marker.write_text(stamp, encoding="utf-8")
+
+
+for _dispatcher in (_control, _run, _reset):
+    _flush_if_stale(_dispatcher, (tk, ck))
+
+
+class ClosedLoop:
+    """Twin and controller with persistent state, for one or several consecutive runs.
+
+    Parameters
+    ----------
+    true_params : RigParams
+        The twin's true rig (e.g. ``apply_mismatch(nominal, ParameterMismatch(), seed)``).
+    controller : CascadedController or PIDController
+        Built from the NOMINAL rig; its state is reset by :meth:`restart`.
+    seed : int
+        Seed of the sensor noise.
+    sensor_noise : bool
+    step_s : float, s
+        RK4 step of the twin.
+    """
+
+    def __init__(self, true_params: RigParams, controller: CompiledController, *,
+                 seed: int = 0, sensor_noise: bool = True, step_s: float = DEFAULT_STEP_S):
+        self.true_params = true_params
+        self.controller = controller
+        self.dt_s = float(controller.dt_s)
+        n_sub = round(self.dt_s / step_s)
+        if n_sub < 1 or abs(n_sub * step_s - self.dt_s) > 1e-9 * self.dt_s:
+            raise ControllerParameterError(
+                f"the control period {self.dt_s * 1e3:g} ms must be a whole number of twin "
+                f"steps ({step_s * 1e3:g} ms)", source="rates.control_rate_hz")
+        self._n_sub = int(n_sub)
+        if controller.name not in _KIND:
+            raise ControllerParameterError(f"unknown controller {controller.name!r}",
+                                           source="controller")
+        self._kind = _KIND[controller.name]
+        self._twin_params = tk.pack_params(true_params)
+        self._rng = np.random.default_rng(seed)
+        self._sensor_noise = bool(sensor_noise)
+        self._pending_noise: np.ndarray | None = None
+        self.twin_state = np.zeros((N_CYLINDERS, tk.NSTATE))
+        self.time_s = 0.0
+        self.restart()
+
+    def _noise(self, rows: int) -> np.ndarray:
+        if not self._sensor_noise:
+            return np.zeros((rows, _N_NOISE))
+        blocks = -(-rows // _NOISE_BLOCK)
+        return self._rng.standard_normal((blocks * _NOISE_BLOCK, _N_NOISE))[:rows]
+
+    def restart(self, x_c0: np.ndarray | None = None) -> None:
+        """Start over at rest at ``x_c0`` (m, default home), pressures balancing the load.
+
+        The controller is reset on the readings at that state.
+        """
+        self.twin_state[:] = equilibrium_state(self.true_params, x_c0)
+        first = self._noise(1)
+        c = self.controller
+        _reset(self._kind, c.state, c.param_vector, c.table, self.twin_state,
+               self._twin_params, first[0])
+        self._pending_noise = first[0]
+        self.time_s = 0.0
+
+    def run(self, ref_flag: np.ndarray) -> ClosedLoopResult:
+        """Simulate the reference ``ref_flag`` (4, N, 3), continuing from the current state.
+
+        Returns
+        -------
+        ClosedLoopResult
+            ``t_s`` counts from the start of this run.
+        """
+        ref = np.asarray(ref_flag, dtype=np.float64)
+        if ref.ndim != 3 or ref.shape[0] != 4 or ref.shape[2] != N_CYLINDERS:
+            raise ValueError(f"ref_flag must have shape (4, N, 3), got {ref.shape}")
+        if not np.all(np.isfinite(ref)):
+            raise ValueError("ref_flag must be finite")
+        n = ref.shape[1]
+        ref_k = np.ascontiguousarray(ref.transpose(1, 0, 2))
+        noise = np.empty((n + 1, _N_NOISE))
+        noise[0] = self._pending_noise
+        noise[1:] = self._noise(n)
+        x_true = np.empty((n, N_CYLINDERS))
+        p_true = np.empty((n, 2 * N_CYLINDERS))
+        sensors = np.empty((n, N_SENSORS))
+        u = np.empty((n, N_VALVE_INPUTS))
+        diag = np.empty((n, ck.N_DIAG))
+        c = self.controller
+        _run(self._kind, c.state, c.param_vector, c.table, self.twin_state, self._twin_params,
+             self.dt_s, self._n_sub, noise, ref_k, x_true, p_true, sensors, u, diag)
+        self._pending_noise = noise[n]
+        geometry = self.true_params.geometry
+        phi = sensors[:, :3].copy()
+        x_meas = kinematics.t1_inverse(phi, geometry)
+        x_meas[:, 2] = sensors[:, 2]
+        self.time_s += n * self.dt_s
+        return ClosedLoopResult(
+            t_s=np.arange(n) * self.dt_s,
+            x_ref=ref[0].copy(),
+            x_true=x_true,
+            x_meas=x_meas,
+            r_ref=kinematics.end_effector_from_cylinders(ref[0], geometry),
+            r_true=kinematics.end_effector_from_cylinders(x_true, geometry),
+            r_meas=kinematics.end_effector_from_cylinders(x_meas, geometry),
+            p_true=p_true,
+            p_meas=sensors[:, 3:].copy(),
+            p_des=diag[:, D_P_D:D_P_D + 6].copy(),
+            u=u,
+            f_u_hat=diag[:, D_F_U:D_F_U + 3].copy(),
+            diag=diag,
+        )
+
+
+def simulate_closed_loop(true_params: RigParams, controller: CompiledController,
+                         ref_flag: np.ndarray, *, seed: int = 0, sensor_noise: bool = True,
+                         x_c0: np.ndarray | None = None) -> ClosedLoopResult:
+    """One closed-loop run from rest.
+
+    Parameters
+    ----------
+    true_params : RigParams
+        The twin's true rig.
+    controller : CascadedController or PIDController
+        Built on the nominal rig; reset here.
+    ref_flag : ndarray, shape (4, N, 3)
+        Cylinder reference flag at the controller's rate, m and derivatives.
+    seed : int
+        Sensor-noise seed.
+    sensor_noise : bool
+    x_c0 : ndarray, shape (3,), m, optional
+        Start position; default the reference's first position (no initial error).
+
+    Returns
+    -------
+    ClosedLoopResult
+    """
+    ref = np.asarray(ref_flag, dtype=np.float64)
+    loop = ClosedLoop(true_params, controller, seed=seed, sensor_noise=sensor_noise)
+    loop.restart(ref[0, 0] if x_c0 is None and ref.ndim == 3 and ref.shape[1] else x_c0)
+    return loop.run(ref)
+
+
+class TwinPlant:
+    """The twin behind the :class:`~tumourmimic.control.identification.Plant` interface."""
+
+    def __init__(self, twin: Twin):
+        self.twin = twin
+
+    def reset(self) -> np.ndarray:
+        """Restart the twin at rest at home; the readings."""
+        return self.twin.reset()
+
+    def hold_pistons(self, hold: bool) -> None:
+        """Clamp (True) or release (False) all three pistons where they are."""
+        for i in range(N_CYLINDERS):
+            if hold:
+                self.twin.clamp_piston(i)
+            else:
+                self.twin.release_piston(i)
+
+    def advance(self, u6: np.ndarray, dt_s: float) -> np.ndarray:
+        """Hold ``u6`` for ``dt_s``; the readings."""
+        return self.twin.advance(u6, dt_s)
+
+
+def identification_plant(true_params: RigParams, *, seed: int = 0,
+                         sensor_noise: bool = True) -> TwinPlant:
+    """A twin on the true rig wrapped as an identification plant."""
+    return TwinPlant(Twin(true_params, seed=seed, sensor_noise=sensor_noise))
+
+
+def identify_on_twin(true_params: RigParams, nominal: RigParams, *, seed: int = 0,
+                     sensor_noise: bool = True,
+                     settings: IdentificationSettings | None = None) -> IdentificationResult:
+    """Run the valve identification on a twin of ``true_params`` (what the CLI does).
+
+    Parameters
+    ----------
+    true_params : RigParams
+        The twin's true rig.
+    nominal : RigParams
+        The controller's nominal rig (volumes used to convert pressure rates to flows).
+    seed : int
+        Sensor-noise seed of the identification twin.
+    """
+    plant = identification_plant(true_params, seed=seed, sensor_noise=sensor_noise)
+    info = {"plant": f"digital twin: {true_params.name}", "noise_seed": str(seed)}
+    return identify_valves(plant, nominal, settings, info)
+
+
+def make_controller(kind: str, nominal: RigParams, settings: ControllerParams,
+                    valve_map: ValveMap | None = None) -> CompiledController:
+    """``"cascaded"`` (needs ``valve_map``) or ``"pid"``, built on the nominal rig."""
+    if kind == "cascaded":
+        if valve_map is None:
+            raise ControllerParameterError("the cascaded controller needs a valve map",
+                                           source="valve_map")
+        return CascadedController(nominal, valve_map, settings)
+    if kind == "pid":
+        return PIDController(nominal, settings)
+    raise ControllerParameterError(f"unknown controller {kind!r} (cascaded, pid)",
+                                   source="controller")
+
+
+def tracking_evaluator(kind: str, nominal: RigParams, true_params: RigParams, *,
+                       valve_map: ValveMap | None = None,
+                       duration_s: float = 3.0 * tuning.DEFAULT_PERIOD_S,
+                       settle_s: float = tuning.DEFAULT_SETTLE_S,
+                       seed: int = 0) -> Callable[[ControllerParams], float]:
+    """``evaluate(settings) -> rms_mm`` on the default motion (for the tuning searches).
+
+    The 3D end-effector RMS error of the twin's TRUE state after ``settle_s``, for the
+    default motion of :func:`tumourmimic.control.tuning.default_motion_flag` over
+    ``duration_s`` at the control rate.
+    """
+
+    def evaluate(settings: ControllerParams) -> float:
+        dt = settings.rates.dt_s
+        t = np.arange(round(duration_s / dt)) * dt
+        x_flag = kinematics.cylinder_flag_from_end_effector(tuning.default_motion_flag(t),
+                                                            nominal.geometry)
+        controller = make_controller(kind, nominal, settings, valve_map)
+        res = simulate_closed_loop(true_params, controller, x_flag, seed=seed)
+        return res.rms_max_mm(settle_s)[0]
+
+    return evaluate
+
+
+def tune_on_twin(kind: str, nominal: RigParams, true_params: RigParams, *,
+                 valve_map: ValveMap | None = None, base: ControllerParams | None = None,
+                 seed: int = 0, log: Callable[[str], None] | None = None, **search: object
+                 ) -> tuple[ControllerParams, tuning.SearchLog]:
+    """The documented gain search for ``kind`` ("pid" or "cascaded") on the twin.
+
+    Runs :func:`tumourmimic.control.tuning.tune_pid` or
+    :func:`~tumourmimic.control.tuning.tune_cascaded` with :func:`tracking_evaluator`
+    (default motion, three periods, the first one not judged); ``search`` is passed on
+    (grids, evaluation budget).
+    """
+    base = base or load_controller_params()
+    evaluate = tracking_evaluator(kind, nominal, true_params, valve_map=valve_map, seed=seed)
+    if kind == "pid":
+        return tuning.tune_pid(evaluate, base, log=log, **search)  # type: ignore[arg-type]
+    if kind == "cascaded":
+        return tuning.tune_cascaded(evaluate, base, log=log, **search)  # type: ignore[arg-type]
+    raise ControllerParameterError(f"unknown controller {kind!r} (cascaded, pid)",
+                                   source="controller")

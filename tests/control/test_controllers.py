@@ -1,0 +1,98 @@
+"""Controller classes and kernels: shapes, reset at rest, antagonistic PID, kernel cost."""
+
+from __future__ import annotations
+
+import time
+
+import numba as nb
+import numpy as np
+import pytest
+
+from tumourmimic.control.cascaded import D_F_U, D_P_D, N_DIAG, CascadedController
+from tumourmimic.control.identification import nominal_valve_map
+from tumourmimic.control.pid import PIDController
+from tumourmimic.rig.kinematics import t1
+
+
+def _sensors_at_rest(nominal, x_c, p_a=2.0e5):
+    phi = t1(np.asarray(x_c), nominal.geometry)
+    s = np.empty(9)
+    s[0], s[1], s[2] = phi[0], phi[1], x_c[2]
+    for i, c in enumerate(nominal.cylinders):
+        s[3 + 2 * i] = p_a
+        s[4 + 2 * i] = (c.area_a_m2 * p_a - 1e5 * (c.area_a_m2 - c.area_b_m2)) / c.area_b_m2
+    return s
+
+
+@pytest.fixture(scope="module")
+def cascaded(nominal):
+    return CascadedController(nominal, nominal_valve_map(nominal))
+
+
+def test_cascaded_holds_still_at_rest(cascaded, nominal):
+    x = np.asarray(nominal.geometry.home_cylinder_position_m)
+    s = _sensors_at_rest(nominal, x)
+    cascaded.reset(s)
+    ref = np.zeros((4, 3))
+    ref[0] = x
+    for _ in range(20):
+        u = cascaded.step(s, ref)
+    assert u.shape == (6,) and np.all(np.abs(u) <= 1.0)
+    assert cascaded.diag.shape == (N_DIAG,)
+    # at rest on the reference with balanced pressures: no disturbance, pressures kept
+    np.testing.assert_allclose(cascaded.diag[D_F_U:D_F_U + 3], 0.0, atol=1e-6)
+    np.testing.assert_allclose(cascaded.diag[D_P_D:D_P_D + 6], s[3:], rtol=0.05)
+
+
+def test_cascaded_pushes_towards_the_reference(cascaded, nominal):
+    x = np.asarray(nominal.geometry.home_cylinder_position_m)
+    s = _sensors_at_rest(nominal, x)
+    cascaded.reset(s)
+    ref = np.zeros((4, 3))
+    ref[0] = x + 1e-3           # every cylinder asked 1 mm further out
+    cascaded.step(s, ref)
+    p_d = cascaded.diag[D_P_D:D_P_D + 6]
+    assert np.all(p_d[0::2] > s[3::2]) and np.all(p_d[1::2] < s[4::2])
+
+
+def test_pid_drives_valves_antagonistically(nominal):
+    pid = PIDController(nominal)
+    x = np.asarray(nominal.geometry.home_cylinder_position_m)
+    s = _sensors_at_rest(nominal, x)
+    pid.reset(s)
+    ref = np.zeros((4, 3))
+    ref[0] = x + np.array([1e-3, -1e-3, 0.5e-3])
+    u = pid.step(s, ref)
+    np.testing.assert_allclose(u[1::2], -u[0::2])
+    assert u[0] > 0 and u[2] < 0 and u[4] > 0
+
+
+def test_bad_shapes_are_refused(cascaded):
+    with pytest.raises(ValueError):
+        cascaded.step(np.zeros(8), np.zeros((4, 3)))
+    with pytest.raises(ValueError):
+        cascaded.step(np.zeros(9), np.zeros((3, 3)))
+
+
+@nb.njit(cache=True)
+def _loop(kernel, n, state, params, table, sensors, ref, u, diag):
+    for k in range(n):
+        sensors[3] = 2.0e5 + 50.0 * (k % 5)
+        kernel(state, params, table, sensors, ref, u, diag)
+
+
+def test_step_cost_well_below_budget(cascaded, nominal):
+    """All three axes per 1 kHz step from a compiled loop: budget 20 us (measured ~1 us)."""
+    x = np.asarray(nominal.geometry.home_cylinder_position_m)
+    s = _sensors_at_rest(nominal, x)
+    cascaded.reset(s)
+    ref = np.zeros((4, 3))
+    ref[0] = x
+    u, diag = np.zeros(6), np.zeros(N_DIAG)
+    args = (cascaded.state, cascaded.param_vector, cascaded.table, s, ref, u, diag)
+    _loop(cascaded.kernel, 10, *args)
+    n = 20000
+    t0 = time.perf_counter()
+    _loop(cascaded.kernel, n, *args)
+    per_step_us = (time.perf_counter() - t0) / n * 1e6
+    assert per_step_us < 20.0
