@@ -59,8 +59,9 @@ N_DIAG = 21
     P_P_HI,          # Pa, upper bound
     P_FORCE_FILTER,  # 1, first-order filter coefficient of the measured force (1: off)
     P_FRIC_VEL,      # m/s, velocity scale of the friction feed-forward tanh(x_d' / v_f)
-) = range(10)
-GEO0 = 10
+    P_FAST_DOB,      # 1: the disturbance estimate enters the force at the control rate
+) = range(11)
+GEO0 = 11
 CYL0 = GEO0 + 2 * NCRANK_PAR
 (
     C_MASS,          # kg, nominal reduced mass
@@ -79,9 +80,12 @@ CYL0 = GEO0 + 2 * NCRANK_PAR
     C_LX,            # 1, observer gains
     C_LV,            # 1/s
     C_LF,            # N/m
-    C_FRIC_FF,       # N, amplitude of the friction feed-forward
-) = range(17)
-NCYL_PAR = 17
+    C_FRIC_FF,       # N, kappa F_C: Coulomb part of the friction feed-forward
+    C_FRIC_STRIBECK, # N, kappa (F_S - F_C): Stribeck part
+    C_FRIC_VISC,     # N s/m, kappa sigma_2: viscous part
+    C_INV_VS2,       # s^2/m^2, 1 / v_s^2 (nominal Stribeck velocity)
+) = range(20)
+NCYL_PAR = 20
 VALVE0 = CYL0 + NCYL_PAR * N_CYL
 (
     V_SPOOL_A,       # 1, exp(-T / tau_spool), nominal spool model
@@ -108,8 +112,10 @@ SC0 = 1
     SPOOL_A_HAT,     # 1, spool model of valve A
     SPOOL_B_HAT,     # 1, spool model of valve B
     F_FF,            # N, friction feed-forward of the last outer sample
-) = range(14)
-NCYL_STATE = 14
+    FORCE_RATE_D,    # N/s, desired force rate of the last outer sample
+    F_HAT_TICK,      # N, F_HAT at the last outer sample
+) = range(16)
+NCYL_STATE = 16
 NSTATE = SC0 + NCYL_STATE * N_CYL
 
 # ====================================================================== PID layout
@@ -321,13 +327,26 @@ def position_law(x_hat: float, v_hat: float, f_u_hat: float, ref: np.ndarray, i:
 
 
 @nb.njit(cache=True)
-def friction_feedforward(v_ref: float, a_ref: float, amplitude: float, v_scale: float
-                         ) -> tuple[float, float]:
-    """Friction feed-forward ``amplitude tanh(v_ref / v_scale)`` (N) and its rate (N/s)."""
-    if amplitude == 0.0:
+def friction_feedforward(v_ref: float, a_ref: float, params: np.ndarray, o: int,
+                         v_scale: float) -> tuple[float, float]:
+    """Nominal static friction along the reference velocity (N) and its rate (N/s).
+
+    ``F_ff = (F_C + (F_S - F_C) exp(-v^2/v_s^2)) tanh(v/v_f) + sigma_2 v`` (each part
+    scaled by kappa in the packed block at ``o``), ``F_ff' = dF_ff/dv * a_ref``.
+    """
+    f_c = params[o + C_FRIC_FF]
+    if f_c == 0.0:
         return 0.0, 0.0
+    f_s = params[o + C_FRIC_STRIBECK]
+    visc = params[o + C_FRIC_VISC]
+    ivs2 = params[o + C_INV_VS2]
     th = math.tanh(v_ref / v_scale)
-    return amplitude * th, amplitude * (1.0 - th * th) * a_ref / v_scale
+    ex = math.exp(-v_ref * v_ref * ivs2)
+    g = f_c + f_s * ex
+    force = g * th + visc * v_ref
+    dg = -2.0 * v_ref * ivs2 * f_s * ex
+    dforce = dg * th + g * (1.0 - th * th) / v_scale + visc
+    return force, dforce * a_ref
 
 
 @nb.njit(cache=True)
@@ -417,6 +436,8 @@ def cascaded_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
         state[s + SPOOL_A_HAT] = 0.0
         state[s + SPOOL_B_HAT] = 0.0
         state[s + F_FF] = 0.0
+        state[s + FORCE_RATE_D] = 0.0
+        state[s + F_HAT_TICK] = force
 
 
 @nb.njit(cache=True)
@@ -469,7 +490,7 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
             f_d, df_d = position_law(x_hat, v_hat, state[s + F_HAT], ref, i, integral,
                                      params[o + C_MASS], params[o + C_K0], params[o + C_K1],
                                      params[o + C_KI])
-            f_ff, df_ff = friction_feedforward(ref[1, i], ref[2, i], params[o + C_FRIC_FF],
+            f_ff, df_ff = friction_feedforward(ref[1, i], ref[2, i], params, o,
                                                params[P_FRIC_VEL])
             state[s + F_FF] = f_ff
             f_d += f_ff
@@ -478,22 +499,35 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
                 f_d, df_d, params[o + C_AREA_A], params[o + C_AREA_B], params[P_P_AMB],
                 params[o + C_LEVEL_SUM], p_lo, p_hi)
             state[s + FORCE_D] = f_d
+            state[s + FORCE_RATE_D] = df_d
+            state[s + F_HAT_TICK] = state[s + F_HAT]
             state[s + PA_D] = pa0
             state[s + PB_D] = pb0
             state[s + DPA_D] = dpa
             state[s + DPB_D] = dpb
             state[s + SAT] = sat
-        pa_d = min(p_hi, max(p_lo, state[s + PA_D] + t_hold * state[s + DPA_D]))
-        pb_d = min(p_hi, max(p_lo, state[s + PB_D] + t_hold * state[s + DPB_D]))
+        dpa_d = state[s + DPA_D]
+        dpb_d = state[s + DPB_D]
+        if params[P_FAST_DOB] != 0.0 and not outer:
+            # Between outer samples the force follows its rate and the observer's latest
+            # disturbance estimate (available at the control rate).
+            f_now = (state[s + FORCE_D] + t_hold * state[s + FORCE_RATE_D]
+                     + state[s + F_HAT] - state[s + F_HAT_TICK])
+            pa_d, pb_d, dpa_d, dpb_d, _ = allocate(
+                f_now, state[s + FORCE_RATE_D], params[o + C_AREA_A], params[o + C_AREA_B],
+                params[P_P_AMB], params[o + C_LEVEL_SUM], p_lo, p_hi)
+        else:
+            pa_d = min(p_hi, max(p_lo, state[s + PA_D] + t_hold * state[s + DPA_D]))
+            pb_d = min(p_hi, max(p_lo, state[s + PB_D] + t_hold * state[s + DPB_D]))
         stroke = params[o + C_STROKE]
         x_v = min(stroke, max(0.0, x_hat))
         area_a = params[o + C_AREA_A]
         area_b = params[o + C_AREA_B]
         u_out[2 * i] = _chamber(params, table, state, 2 * i, s + SPOOL_A_HAT, pa_d,
-                                state[s + DPA_D], p_a, params[o + C_VA0] + area_a * x_v,
+                                dpa_d, p_a, params[o + C_VA0] + area_a * x_v,
                                 area_a * v_hat)
         u_out[2 * i + 1] = _chamber(params, table, state, 2 * i + 1, s + SPOOL_B_HAT, pb_d,
-                                    state[s + DPB_D], p_b,
+                                    dpb_d, p_b,
                                     params[o + C_VB0] + area_b * (stroke - x_v),
                                     -area_b * v_hat)
         diag[D_F_U + i] = state[s + F_HAT] + state[s + F_FF]

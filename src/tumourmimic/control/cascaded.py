@@ -44,7 +44,6 @@ from tumourmimic.control._kernels import (
     C_AMB_FORCE,
     C_AREA_A,
     C_AREA_B,
-    C_FRIC_FF,
     C_INT_LIMIT,
     C_INV_MASS,
     C_K0,
@@ -177,6 +176,7 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
             f"pressure range with its margins",
             source=f"{settings.source}: cascaded.pressure_level_bar")
     p[P_FRIC_VEL] = c.friction_velocity_m_s
+    p[k.P_FAST_DOB] = 1.0 if c.disturbance_at_control_rate else 0.0
     p[P_FORCE_FILTER] = 1.0 if c.force_filter_s <= 0 else 1.0 - math.exp(-dt / c.force_filter_s)
     pack_cranks(nominal.geometry, p, GEO0)
     k0, k1, k_i = position_gains(c.outer_bandwidth_hz, c.outer_damping, c.integral_ratio)
@@ -197,7 +197,12 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
         p[o + C_INT_LIMIT] = c.integral_limit_n / (m * k_i) if k_i > 0 else 0.0
         p[o + C_LEVEL_SUM] = (cyl.area_a_m2 + cyl.area_b_m2) * level
         p[o + C_LX], p[o + C_LV], p[o + C_LF] = observer_gain(m, dt, c.observer_bandwidth_hz)
-        p[o + C_FRIC_FF] = c.friction_feedforward * cyl.coulomb_force_n
+        kappa = c.friction_feedforward
+        p[o + k.C_FRIC_FF] = kappa * cyl.coulomb_force_n
+        p[o + k.C_FRIC_STRIBECK] = kappa * c.friction_stribeck * (cyl.static_force_n
+                                                                 - cyl.coulomb_force_n)
+        p[o + k.C_FRIC_VISC] = kappa * cyl.lugre_sigma2_n_s_m
+        p[o + k.C_INV_VS2] = 1.0 / cyl.stribeck_velocity_m_s**2
     for kv, v in enumerate(nominal.valves):
         o = VALVE0 + NVALVE_PAR * kv
         p[o + V_SPOOL_A] = math.exp(-dt / v.spool_time_constant_s)

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -156,6 +156,8 @@ class IdentificationResult:
     volumes_m3 : ndarray, shape (6,)
         Nominal chamber volumes at the held piston positions.
     sweeps : tuple of SweepRecord
+    simulated_s : float, s
+        Plant time the experiment took (sweeps and preconditioning).
     """
 
     valve_map: ValveMap
@@ -165,6 +167,7 @@ class IdentificationResult:
     residual_rms_kg_s: np.ndarray
     volumes_m3: np.ndarray
     sweeps: tuple[SweepRecord, ...]
+    simulated_s: float = 0.0
 
 
 def cylinder_positions_from_sensors(sensors: np.ndarray, nominal: RigParams) -> np.ndarray:
@@ -406,7 +409,9 @@ def identify_valves(plant: Plant, nominal: RigParams,
     """
     settings = settings or IdentificationSettings()
     sweeps, volumes = run_sweeps(plant, nominal, settings)
-    return fit_valve_map(sweeps, volumes, nominal, settings, info)
+    result = fit_valve_map(sweeps, volumes, nominal, settings, info)
+    simulated = sum(float(s.t_s[-1]) + settings.precondition_s for s in sweeps)
+    return replace(result, simulated_s=simulated)
 
 
 def nominal_valve_map(nominal: RigParams, settings: IdentificationSettings | None = None

@@ -78,9 +78,15 @@ class CascadedParams:
         Desired pressures stay inside ``[p_0 + margin, p_S - margin]``.
     force_filter_s : float, s
         Time constant of a first-order filter on the measured piston force (0: off).
+    disturbance_at_control_rate : bool
+        True: between two outer samples the desired force follows the observer's latest
+        disturbance estimate (the observer runs at the control rate), so the disturbance
+        compensation is not held for the whole outer sample.
     friction_feedforward : float
         Fraction ``kappa`` of the nominal Coulomb force fed forward in the direction of the
         reference velocity (0: off).
+    friction_stribeck : float
+        0 or 1: include the Stribeck part ``(F_S - F_C) exp(-(v/v_s)^2)`` in it.
     friction_velocity_m_s : float, m/s
         Velocity scale ``v_f`` of that feed-forward (``tanh(x_d' / v_f)``).
     """
@@ -95,7 +101,9 @@ class CascadedParams:
     pressure_level_pa: float
     pressure_margin_pa: float
     force_filter_s: float
+    disturbance_at_control_rate: bool
     friction_feedforward: float
+    friction_stribeck: float
     friction_velocity_m_s: float
 
 
@@ -179,6 +187,17 @@ def _check(value: Any, where: str, low: float, high: float, low_open: bool) -> f
     return v
 
 
+def _flag(doc: dict[str, Any], table: str, key: str, source: str) -> bool:
+    tab = doc.get(table, {})
+    where = _where(source, table, key)
+    if key not in tab:
+        raise ControllerParameterError("missing key", source=where)
+    value = tab[key]
+    if not isinstance(value, bool):
+        raise ControllerParameterError(f"must be true or false, got {value!r}", source=where)
+    return value
+
+
 def _per_cylinder(doc: dict[str, Any], table: str, key: str, source: str, *, low: float,
                   high: float = math.inf, low_open: bool = False) -> tuple[float, float, float]:
     tab = doc.get(table, {})
@@ -202,7 +221,8 @@ _KNOWN = {
     "cascaded": {"outer_bandwidth_hz", "outer_damping", "integral_ratio", "integral_limit_n",
                  "observer_bandwidth_hz", "pressure_time_constant_ms", "spool_pole_ms",
                  "pressure_level_bar", "pressure_margin_kpa", "force_filter_ms",
-                 "friction_feedforward", "friction_velocity_mm_s"},
+                 "disturbance_at_control_rate",
+                 "friction_feedforward", "friction_stribeck", "friction_velocity_mm_s"},
     "pid": {"kp_per_mm", "ki_per_mm_s", "kd_s_per_mm", "kv_s_per_mm", "deadband_compensation",
             "derivative_filter_ms", "integral_limit"},
 }
@@ -242,8 +262,12 @@ def _parse(doc: dict[str, Any], source: str) -> ControllerParams:
         pressure_margin_pa=num("cascaded", "pressure_margin_kpa", low=0.0,
                                low_open=False) * 1.0e3,
         force_filter_s=num("cascaded", "force_filter_ms", low=0.0, low_open=False) * ms,
+        disturbance_at_control_rate=_flag(doc, "cascaded", "disturbance_at_control_rate",
+                                          source),
         friction_feedforward=num("cascaded", "friction_feedforward", low=0.0, high=1.5,
                                  low_open=False),
+        friction_stribeck=num("cascaded", "friction_stribeck", low=0.0, high=1.0,
+                              low_open=False),
         friction_velocity_m_s=num("cascaded", "friction_velocity_mm_s", low=0.0) * 1e-3,
     )
 
@@ -304,7 +328,7 @@ def validate(params: ControllerParams) -> None:
             source=_where(src, "cascaded", "spool_pole_ms"))
     for f in fields(c):
         v = getattr(c, f.name)
-        if not math.isfinite(v):
+        if not isinstance(v, bool) and not math.isfinite(v):
             raise ControllerParameterError(f"must be finite, got {v}",
                                            source=_where(src, "cascaded", f.name))
 

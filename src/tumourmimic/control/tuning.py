@@ -24,7 +24,7 @@ the dead-band compensation up to the nominal dead zone), then Nelder-Mead over
 ``log(kp), log(ki), log(kd + kd_0), log(kv), d`` from the best grid points, minimising the
 3D end-effector RMS error after the settling time. :func:`tune_cascaded` does the same
 over the cascaded controller's three bandwidths (outer, observer, pressure time
-constant) and the spool pole.
+constant) and the outer damping ratio.
 """
 
 from __future__ import annotations
@@ -109,8 +109,8 @@ def _safe(evaluate: Evaluate, settings: ControllerParams) -> float:
 
 def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
              kp_grid: Sequence[float] = (50.0, 150.0, 400.0, 1000.0, 2500.0),
-             ki_grid: Sequence[float] = (0.0, 30.0, 300.0, 3000.0),
-             kd_grid: Sequence[float] = (0.0, 1.0, 3.0),
+             ki_grid: Sequence[float] = (0.0, 30.0, 300.0),
+             kd_grid: Sequence[float] = (0.0, 3.0, 10.0, 30.0),
              kv_grid: Sequence[float] = (1.0, 3.0, 8.0),
              deadband_grid: Sequence[float] = (0.0, 0.03, 0.05),
              n_starts: int = 3, max_evals: int = 80,
@@ -171,25 +171,30 @@ def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
 
 
 def tune_cascaded(evaluate: Evaluate, base: ControllerParams, *,
-                  outer_hz: Sequence[float] = (12.0, 20.0, 30.0),
-                  observer_hz: Sequence[float] = (60.0, 100.0, 150.0),
-                  pressure_ms: Sequence[float] = (1.0, 2.0, 4.0),
-                  spool_ms: Sequence[float] = (0.0, 0.5),
-                  max_evals: int = 40,
+                  outer_hz: Sequence[float] = (25.0, 35.0, 45.0),
+                  observer_hz: Sequence[float] = (120.0, 160.0, 200.0),
+                  pressure_ms: Sequence[float] = (0.4, 0.8),
+                  damping: Sequence[float] = (1.0, 1.3),
+                  spool_ms: float = 0.3,
+                  max_evals: int = 50,
                   log: Callable[[str], None] | None = None
                   ) -> tuple[ControllerParams, SearchLog]:
-    """Grid, then Nelder-Mead, over (outer Hz, observer Hz, pressure ms, spool ms).
+    """Grid, then Nelder-Mead, over (outer Hz, observer Hz, pressure ms, damping).
 
-    Same structure as :func:`tune_pid`; Nelder-Mead runs over the logarithms of the three
-    bandwidths and the spool pole time constant (ms) from the best grid point.
+    Same structure as :func:`tune_pid`: every combination of the grids, then Nelder-Mead
+    from the best grid point over the logarithms of the three bandwidths and the damping
+    ratio. The spool pole stays at ``spool_ms`` (no more than half the pressure time
+    constant); the other settings come from ``base``. A setting the validation refuses
+    (for instance an outer bandwidth above a quarter of the outer rate) counts as 1 m.
     """
-    names = ("outer_hz", "observer_hz", "pressure_ms", "spool_ms")
+    names = ("outer_hz", "observer_hz", "pressure_ms", "damping")
     rec = SearchLog(names)
 
-    def settings_of(fo: float, fobs: float, tp: float, ts: float) -> ControllerParams:
+    def settings_of(fo: float, fobs: float, tp: float, zeta: float) -> ControllerParams:
         return base.with_cascaded(outer_bandwidth_hz=fo, observer_bandwidth_hz=fobs,
                                   pressure_time_constant_s=tp * 1e-3,
-                                  spool_pole_s=max(0.0, ts) * 1e-3)
+                                  spool_pole_s=min(spool_ms, 0.5 * tp) * 1e-3,
+                                  outer_damping=zeta)
 
     def run(point: Sequence[float]) -> float:
         try:
@@ -203,16 +208,12 @@ def tune_cascaded(evaluate: Evaluate, base: ControllerParams, *,
                 + f" -> {rms:.4f} mm")
         return rms
 
-    for point in itertools.product(outer_hz, observer_hz, pressure_ms, spool_ms):
+    for point in itertools.product(outer_hz, observer_hz, pressure_ms, damping):
         run(point)
-    (fo, fobs, tp, ts), _ = rec.best()
-    z0 = np.array([math.log(fo), math.log(fobs), math.log(tp), ts])
-    simplex = [z0] + [z0 + np.eye(4)[j] * (0.25 if j < 3 else 0.5) for j in range(4)]
-
-    def point_of(z: np.ndarray) -> tuple[float, float, float, float]:
-        return (math.exp(z[0]), math.exp(z[1]), math.exp(z[2]), max(0.0, z[3]))
-
-    minimize(lambda z: run(point_of(z)), z0, method="Nelder-Mead",
+    best, _ = rec.best()
+    z0 = np.log(np.asarray(best))
+    simplex = [z0] + [z0 + np.eye(4)[j] * 0.15 for j in range(4)]
+    minimize(lambda z: run(tuple(np.exp(z))), z0, method="Nelder-Mead",
              options={"maxfev": max_evals, "initial_simplex": np.array(simplex),
                       "xatol": 1e-3, "fatol": 1e-4})
     best, _ = rec.best()

@@ -237,15 +237,23 @@ class ClosedLoop:
         self._rng = np.random.default_rng(seed)
         self._sensor_noise = bool(sensor_noise)
         self._pending_noise: np.ndarray | None = None
+        self._buffer = np.empty((0, _N_NOISE))
         self.twin_state = np.zeros((N_CYLINDERS, tk.NSTATE))
         self.time_s = 0.0
         self.restart()
 
     def _noise(self, rows: int) -> np.ndarray:
+        # One continuous stream, drawn in blocks like the Twin's, so that consecutive runs
+        # see exactly the readings one long run would.
         if not self._sensor_noise:
             return np.zeros((rows, _N_NOISE))
-        blocks = -(-rows // _NOISE_BLOCK)
-        return self._rng.standard_normal((blocks * _NOISE_BLOCK, _N_NOISE))[:rows]
+        missing = rows - self._buffer.shape[0]
+        if missing > 0:
+            blocks = -(-missing // _NOISE_BLOCK)
+            fresh = self._rng.standard_normal((blocks * _NOISE_BLOCK, _N_NOISE))
+            self._buffer = np.concatenate((self._buffer, fresh))
+        out, self._buffer = self._buffer[:rows], self._buffer[rows:]
+        return out
 
     def restart(self, x_c0: np.ndarray | None = None) -> None:
         """Start over at rest at ``x_c0`` (m, default home), pressures balancing the load.
@@ -404,12 +412,13 @@ def tracking_evaluator(kind: str, nominal: RigParams, true_params: RigParams, *,
                        valve_map: ValveMap | None = None,
                        duration_s: float = 3.0 * tuning.DEFAULT_PERIOD_S,
                        settle_s: float = tuning.DEFAULT_SETTLE_S,
-                       seed: int = 0) -> Callable[[ControllerParams], float]:
+                       seeds: tuple[int, ...] = (0,)) -> Callable[[ControllerParams], float]:
     """``evaluate(settings) -> rms_mm`` on the default motion (for the tuning searches).
 
     The 3D end-effector RMS error of the twin's TRUE state after ``settle_s``, for the
     default motion of :func:`tumourmimic.control.tuning.default_motion_flag` over
-    ``duration_s`` at the control rate.
+    ``duration_s`` at the control rate, averaged over the sensor-noise ``seeds`` (stick-slip
+    makes a single noise realisation a rough judge).
     """
 
     def evaluate(settings: ControllerParams) -> float:
@@ -417,26 +426,29 @@ def tracking_evaluator(kind: str, nominal: RigParams, true_params: RigParams, *,
         t = np.arange(round(duration_s / dt)) * dt
         x_flag = kinematics.cylinder_flag_from_end_effector(tuning.default_motion_flag(t),
                                                             nominal.geometry)
-        controller = make_controller(kind, nominal, settings, valve_map)
-        res = simulate_closed_loop(true_params, controller, x_flag, seed=seed)
-        return res.rms_max_mm(settle_s)[0]
+        rms = []
+        for seed in seeds:
+            controller = make_controller(kind, nominal, settings, valve_map)
+            res = simulate_closed_loop(true_params, controller, x_flag, seed=seed)
+            rms.append(res.rms_max_mm(settle_s)[0])
+        return float(np.mean(rms))
 
     return evaluate
 
 
 def tune_on_twin(kind: str, nominal: RigParams, true_params: RigParams, *,
                  valve_map: ValveMap | None = None, base: ControllerParams | None = None,
-                 seed: int = 0, log: Callable[[str], None] | None = None, **search: object
-                 ) -> tuple[ControllerParams, tuning.SearchLog]:
+                 seeds: tuple[int, ...] = (0, 1), log: Callable[[str], None] | None = None,
+                 **search: object) -> tuple[ControllerParams, tuning.SearchLog]:
     """The documented gain search for ``kind`` ("pid" or "cascaded") on the twin.
 
     Runs :func:`tumourmimic.control.tuning.tune_pid` or
     :func:`~tumourmimic.control.tuning.tune_cascaded` with :func:`tracking_evaluator`
-    (default motion, three periods, the first one not judged); ``search`` is passed on
-    (grids, evaluation budget).
+    (default motion, three periods, the first one not judged, mean over the noise
+    ``seeds``); ``search`` is passed on (grids, evaluation budget).
     """
     base = base or load_controller_params()
-    evaluate = tracking_evaluator(kind, nominal, true_params, valve_map=valve_map, seed=seed)
+    evaluate = tracking_evaluator(kind, nominal, true_params, valve_map=valve_map, seeds=seeds)
     if kind == "pid":
         return tuning.tune_pid(evaluate, base, log=log, **search)  # type: ignore[arg-type]
     if kind == "cascaded":
