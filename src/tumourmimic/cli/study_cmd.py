@@ -1,0 +1,182 @@
+"""``tumourmimic study``: Monte Carlo over rig-parameter mismatch, run in parallel."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from tumourmimic.cli.motion_options import build_motion, motion_options, parse_count, parse_number
+from tumourmimic.errors import ControllerParameterError, TumourMimicError
+
+DEFAULT_SAMPLES = 100
+DEFAULT_TRIALS = 10
+DEFAULT_WORST = 5
+_CONTROLLERS = ("cascaded", "pid")
+_ILCS = ("heuristic", "norm-optimal", "off")
+
+
+class SchedulerError(TumourMimicError):
+    """The dask scheduler named by ``--scheduler`` cannot be used."""
+
+
+def _choice(value: str, choices: tuple[str, ...], option: str) -> str:
+    # Checked here rather than by click.Choice, whose error is a usage block, not one line.
+    if value not in choices:
+        raise ControllerParameterError(f"{value!r} is not one of {', '.join(choices)}",
+                                       source=option)
+    return value
+
+
+def _dask_executor(address: str) -> tuple[Any, Any]:
+    """Connect a dask.distributed client to ``address``; ``(client, its executor)``."""
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise SchedulerError(
+            "needs the optional dask extra: pip install 'tumourmimic[study]' "
+            "(dask[distributed])", source="--scheduler") from None
+    try:
+        client = Client(address, timeout=10)
+    except (OSError, TimeoutError, ValueError) as err:
+        raise SchedulerError(f"cannot connect to {address!r}: {err}".splitlines()[0],
+                             source="--scheduler") from None
+    return client, client.get_executor()
+
+
+@click.command("study")
+@click.option("--motion", "source", metavar="SOURCE", default="seppenwoolde", show_default=True,
+              help="Model name (seppenwoolde, sin, cos4, cos6, sawtooth, sharkfin, "
+              "hysteresis3d) or trace file.")
+@motion_options
+@click.option("--duration", metavar="S",
+              help="Trace or irregular model: length of the replayed segment, s (default 60).")
+@click.option("--controller", default="cascaded", show_default=True,
+              help="cascaded (flatness-based) or pid (baseline).")
+@click.option("--ilc", default="heuristic", show_default=True,
+              help="Iterative learning control: heuristic, norm-optimal or off.")
+@click.option("--samples", metavar="N", help=f"Mismatched rigs to draw (default "
+              f"{DEFAULT_SAMPLES}).")
+@click.option("--trials", metavar="N", help=f"Trials per sample; the last is scored (default "
+              f"{DEFAULT_TRIALS}).")
+@click.option("--workers", metavar="N", help="Local worker processes (default: the number of "
+              "CPUs; 1 runs in this process).")
+@click.option("--seed", metavar="N", help="Study seed: every sample's seed derives from it "
+              "(default 0).")
+@click.option("--worst", metavar="K", help=f"Worst samples to report (default {DEFAULT_WORST}).")
+@click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
+@click.option("--scheduler", metavar="ADDRESS",
+              help="Run on a dask.distributed scheduler (e.g. tcp://host:8786) instead of a "
+              "local pool; needs the 'study' extra, and tumourmimic on the workers.")
+@click.option("--out", "out_dir", metavar="DIR",
+              help="Write study.json, samples.csv and histogram.png here.")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print one JSON object: percentiles and worst cases.")
+def study(source: str, duration: str | None, controller: str, ilc: str, samples: str | None,
+          trials: str | None, workers: str | None, seed: str | None, worst: str | None,
+          rig_path: str | None, scheduler: str | None, out_dir: str | None, as_json: bool,
+          **motion_opts: Any) -> None:
+    """Monte Carlo study over rig-parameter mismatch.
+
+    Each sample draws a true rig from the nominal one (masses and friction +-50 %, valve
+    conductances +-20 %, dead volumes +-30 %, supply pressure +-10 %, sensor noise
+    +-50 %) and runs the motion with the controller and ILC on it. Reported: percentiles
+    of the final trial's 3D RMS and maximum end-effector error (mm, twin's true state),
+    the worst samples with their parameter factors, wall time. The same --seed gives the
+    same numbers with any number of workers.
+    """
+    from tumourmimic.experiment.study import StudySettings, run_study, write_study_outputs
+    from tumourmimic.rig import load_rig
+
+    _choice(controller, _CONTROLLERS, "--controller")
+    _choice(ilc, _ILCS, "--ilc")
+    n_samples = (parse_count(samples, "--samples", minimum=1) if samples is not None
+                 else DEFAULT_SAMPLES)
+    n_trials = (parse_count(trials, "--trials", minimum=1) if trials is not None
+                else DEFAULT_TRIALS)
+    n_worst = parse_count(worst, "--worst") if worst is not None else DEFAULT_WORST
+    seed_n = parse_count(seed, "--seed") if seed is not None else 0
+    if workers is not None and scheduler is not None:
+        raise ControllerParameterError("the scheduler's workers run the samples; give "
+                                       "--workers or --scheduler, not both", source="--workers")
+    n_workers = (parse_count(workers, "--workers", minimum=1) if workers is not None
+                 else os.cpu_count() or 1)
+    duration_s = (parse_number(duration, "--duration", positive=True)
+                  if duration is not None else None)
+    nominal = load_rig(rig_path)
+    choice = build_motion(source, motion_opts, seed_n)
+    settings = StudySettings(controller=controller, ilc=ilc, samples=n_samples,
+                             trials=n_trials, seed=seed_n, worst=n_worst,
+                             start_s=choice.start_s, duration_s=duration_s)
+    if out_dir is not None:
+        from tumourmimic.experiment.outputs import prepare_out_dir
+
+        prepare_out_dir(out_dir)
+
+    client, executor = _dask_executor(scheduler) if scheduler else (None, None)
+    bar = None
+    if not as_json:
+        bar = click.progressbar(length=n_samples, label="study", file=sys.stderr,
+                                show_pos=True, show_eta=True)
+        bar.__enter__()
+
+    def progress(sample: Any, done: int, total: int) -> None:
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        result = run_study(choice.motion, nominal, settings, workers=n_workers,
+                           executor=executor, progress=progress)
+    finally:
+        if bar is not None:
+            bar.__exit__(None, None, None)
+        if client is not None:
+            client.close()
+
+    written = write_study_outputs(result, out_dir) if out_dir is not None else []
+    if as_json:
+        from tumourmimic.experiment.study import jsonable
+
+        click.echo(json.dumps(jsonable(result.summary()), allow_nan=False))
+        return
+    _print(result.summary(), written)
+
+
+def _print(summary: dict[str, Any], written: list[Path]) -> None:
+    echo = click.echo
+    echo(f"controller: {summary['controller']}, ILC: {summary['ilc']}, "
+         f"{summary['samples']} samples x {summary['trials']} trials, seed {summary['seed']}")
+    echo(f"motion: {summary['motion']}")
+    echo(f"rig: {summary['rig']}; mismatch +-" + ", ".join(
+        f"{k} {100 * v[1]:g} %" for k, v in summary["parameter_mismatch"].items()))
+    echo(f"error: {summary['error_basis']}, mm")
+    echo(f"  {'':14s} {'p5':>8s} {'p25':>8s} {'p50':>8s} {'p75':>8s} {'p95':>8s} "
+         f"{'mean':>8s} {'max':>8s}")
+    for key, label in (("final_rms_mm", "final RMS 3D"), ("final_max_mm", "final max 3D")):
+        p = summary["percentiles"][key]
+        echo(f"  {label:14s} " + " ".join(f"{p[k]:8.4f}" for k in (
+            "p5", "p25", "p50", "p75", "p95", "mean", "max")))
+    if summary["non_finite_samples"]:
+        echo(f"  diverged (non-finite error), left out of the percentiles: samples "
+             f"{summary['non_finite_samples']}")
+    if summary["worst"]:
+        echo("worst samples (factors furthest from nominal):")
+    for w in summary["worst"]:
+        far = sorted(w["factors"].items(), key=lambda kv: -abs(kv[1] - 1.0))[:4]
+        guard = f", guard acted {len(w['guard_actions'])}x" if w["guard_actions"] else ""
+        echo(f"  #{w['index']:<4d} seed {w['seed']:<10d} RMS {w['final_rms_mm']:.4f} mm, "
+             f"max {w['final_max_mm']:.4f} mm, best trial {w['best_trial']}{guard}: "
+             + ", ".join(f"{k} {v:.2f}" for k, v in far))
+    if summary["sensitivity"]:
+        echo("final RMS follows (Spearman rho): " + ", ".join(
+            f"{s['factor']} {s['spearman_rho']:+.2f}" for s in summary["sensitivity"][:5]))
+    compile_s = [w["compile_s"] for w in summary["worker_load"]]
+    echo(f"{summary['samples']} samples in {summary['wall_s']:.1f} s wall "
+         f"({summary['samples_per_s']:.3g} samples/s) on {summary['executor']}; numba "
+         f"compile/cache load per worker {min(compile_s):.2f}-{max(compile_s):.2f} s")
+    for path in written:
+        echo(f"  wrote {path}")
