@@ -15,4 +15,7 @@ from tumourmimic.cli.run_cmd import run  # noqa: E402
 
 ALL.append(run)
 
+from tumourmimic.cli.study_cmd import study  # noqa: E402
+
+ALL.append(study)
 import tumourmimic.cli.identify_cmd  # noqa: E402, F401  (adds itself to ALL)
