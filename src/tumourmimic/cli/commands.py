@@ -18,4 +18,8 @@ ALL.append(run)
 from tumourmimic.cli.study_cmd import study  # noqa: E402
 
 ALL.append(study)
+
+from tumourmimic.cli.bench_cmd import bench  # noqa: E402
+
+ALL.append(bench)
 import tumourmimic.cli.identify_cmd  # noqa: E402, F401  (adds itself to ALL)
