@@ -10,8 +10,8 @@ import pytest
 from motion_helpers import BAD_FILES, good_rows, write
 
 from tumourmimic.cli import main
+from tumourmimic.io.atomic import atomic_path
 from tumourmimic.motion import load_trace
-from tumourmimic.motion._atomic import atomic_path
 
 JSON_KEYS = {
     "duration_s",

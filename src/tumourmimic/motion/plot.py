@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from tumourmimic.motion._atomic import atomic_path
+from tumourmimic.io.atomic import atomic_path
 from tumourmimic.motion.feasibility import FeasibilityReport
 from tumourmimic.motion.trajectory import AXES, MotionSamples
 

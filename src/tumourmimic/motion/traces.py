@@ -50,7 +50,7 @@ from numpy.typing import ArrayLike
 from scipy.interpolate import BSpline, make_interp_spline, splrep
 
 from tumourmimic.errors import MotionParameterError, TraceFormatError
-from tumourmimic.motion._atomic import atomic_path
+from tumourmimic.io.atomic import atomic_path
 from tumourmimic.motion.trajectory import AXES, AXIS_INDEX, Motion, MotionSamples, as_times
 
 #: Fewest samples a trace may have (a quintic spline needs 6; a breathing cycle 10 or so).
