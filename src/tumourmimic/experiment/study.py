@@ -214,7 +214,8 @@ class SampleResult:
     factors : :func:`mismatch_factors` of the sample's true rig
     wall_s : wall time of the run, s (valve identification and compile included)
     compile_s : part of ``wall_s`` numba spent compiling kernels or loading them from its
-        cache: the first sample of a fresh worker process pays it
+        cache: the first sample of a fresh worker process pays it (numba's event hooks are
+        per process, so with a thread pool the threads' figures overlap)
     worker : ``host:pid:thread`` that ran it
     """
 
@@ -547,37 +548,37 @@ def _csv_text(result: StudyResult) -> str:
 
 
 def plot_histogram(result: StudyResult, path: str | Path) -> None:
-    """Histograms of the final 3D RMS and maximum error with the percentiles marked (PNG)."""
-    import matplotlib
+    """Histograms of the final 3D RMS and maximum error with the percentiles marked (PNG).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Drawn on a bare :class:`matplotlib.figure.Figure`: no pyplot, so the caller's
+    matplotlib backend (a notebook's, say) is left alone.
+    """
+    from matplotlib.figure import Figure
 
     pct = result.percentiles()
-    fig, axs = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig = Figure(figsize=(11, 4.2), layout="tight")
+    axs = fig.subplots(1, 2)
     styles = {"p5": ":", "p25": "--", "p50": "-", "p75": "--", "p95": ":"}
     for ax, metric, label in zip(axs, METRICS, ("final-trial 3D RMS error, mm",
                                                 "final-trial 3D maximum error, mm"),
                                  strict=True):
         values = np.array([getattr(s, metric) for s in result.samples])
         values = values[np.isfinite(values)]
-        ax.hist(values, bins=max(5, min(30, values.size // 3 or 1)), color="tab:blue",
+        ax.hist(values, bins=max(5, min(30, values.size // 3)), color="tab:blue",
                 alpha=0.6, edgecolor="white", label=f"{values.size} samples")
-        for key, style in styles.items():
-            ax.axvline(pct[metric][key], color="tab:red", ls=style, lw=1.2,
-                       label=f"{key} = {pct[metric][key]:.4g} mm")
-        ax.axvline(pct[metric]["mean"], color="black", ls="-.", lw=1.0,
-                   label=f"mean = {pct[metric]['mean']:.4g} mm")
+        marks = [(key, "tab:red", style) for key, style in styles.items()]
+        for key, color, style in [*marks, ("mean", "black", "-.")]:
+            if math.isfinite(pct[metric][key]):
+                ax.axvline(pct[metric][key], color=color, ls=style, lw=1.2,
+                           label=f"{key} = {pct[metric][key]:.4g} mm")
         ax.set_xlabel(label)
         ax.set_ylabel("samples")
         ax.legend(fontsize=7)
     s = result.settings
     fig.suptitle(f"{s.controller} + ILC {s.ilc}, {len(result.samples)} mismatched rigs, "
                  f"{s.trials} trials each (seed {s.seed})", fontsize=10)
-    fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
 
 
 def write_study_outputs(result: StudyResult, out_dir: str | Path) -> list[Path]:
