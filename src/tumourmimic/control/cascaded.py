@@ -10,10 +10,19 @@ Per cylinder ``i`` and control sample ``k`` (rate ``1/T``, default 1 kHz):
    position law ``dF_d, dF_d'`` (:mod:`tumourmimic.control.position_loop`) and the force
    allocation ``p_A,d, p_B,d, p_A,d', p_B,d'``
    (:mod:`tumourmimic.control.force_allocation`);
-4. between outer samples the desired pressures move on along their rates (first-order
-   hold, kept inside the pressure bounds);
-5. per chamber the inverse pressure dynamics, the inverse valve map and the spool-lag
-   compensation (:mod:`tumourmimic.control.pressure_loop`), giving ``u`` in [-1, 1].
+4. between outer samples the desired force moves on along its rate and, with
+   ``disturbance_at_control_rate`` (default), follows the observer's latest disturbance
+   estimate, :math:`\Delta F_d(t) = \Delta F_{d,k} + (t - t_k) \Delta\dot F_{d,k}
+   + \hat F_U(t) - \hat F_U(t_k)`, and is allocated again (without it the desired
+   pressures move on along their rates, a first-order hold). The observer runs at the
+   control rate anyway; holding its compensation for a whole outer sample was what
+   limited the outer bandwidth to about 30 Hz;
+5. per chamber the inverse pressure dynamics, the inverse valve map and the spool
+   feedback (:mod:`tumourmimic.control.pressure_loop`), giving ``u`` in [-1, 1].
+
+An optional friction feed-forward (nominal Coulomb, viscous and Stribeck force along the
+reference velocity) is off by default: on the twin it did not pay (the observer already
+carries the friction).
 
 Everything runs in one numba kernel :func:`cascaded_step` over float64 arrays; the class
 :class:`CascadedController` builds the arrays from the nominal rig, the identified valve

@@ -19,12 +19,12 @@ The default motion (DESIGN, "Motion"): Seppenwoolde's model per end-effector axi
 The search itself needs a closed loop, which lives in experiment/ (control/ never sees the
 twin); it is passed in as ``evaluate(settings) -> rms_mm`` (see
 :func:`tumourmimic.experiment.closed_loop.simulate_closed_loop`). :func:`tune_pid` is the
-documented PID search: a coarse grid over ``(kp, ki, kd, kv, d)`` (log-spaced gains,
-the dead-band compensation up to the nominal dead zone), then Nelder-Mead over
-``log(kp), log(ki), log(kd + kd_0), log(kv), d`` from the best grid points, minimising the
-3D end-effector RMS error after the settling time. :func:`tune_cascaded` does the same
-over the cascaded controller's three bandwidths (outer, observer, pressure time
-constant) and the outer damping ratio.
+documented PID search: a coarse grid over ``(kp, ki, kd, kv, d, T_D)`` (log-spaced
+gains, the dead-band compensation up to the nominal dead zone, the derivative filter),
+then Nelder-Mead over ``log(kp), log(ki), log(kd), log(kv), d, log(T_D)`` from the best
+grid points, minimising the 3D end-effector RMS error after the settling time.
+:func:`tune_cascaded` does the same over the cascaded controller's three bandwidths
+(outer, observer, pressure time constant) and the outer damping ratio.
 """
 
 from __future__ import annotations
@@ -108,19 +108,21 @@ def _safe(evaluate: Evaluate, settings: ControllerParams) -> float:
 
 
 def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
-             kp_grid: Sequence[float] = (50.0, 150.0, 400.0, 1000.0, 2500.0),
+             kp_grid: Sequence[float] = (100.0, 250.0, 600.0, 1500.0),
              ki_grid: Sequence[float] = (0.0, 30.0, 300.0),
-             kd_grid: Sequence[float] = (0.0, 3.0, 10.0, 30.0),
-             kv_grid: Sequence[float] = (1.0, 3.0, 8.0),
-             deadband_grid: Sequence[float] = (0.0, 0.03, 0.05),
-             n_starts: int = 3, max_evals: int = 80,
+             kd_grid: Sequence[float] = (3.0, 10.0, 30.0, 60.0),
+             kv_grid: Sequence[float] = (1.0, 3.0),
+             deadband_grid: Sequence[float] = (0.0, 0.03, 0.06),
+             filter_ms_grid: Sequence[float] = (1.5, 4.0),
+             n_starts: int = 3, max_evals: int = 100,
              log: Callable[[str], None] | None = None) -> tuple[ControllerParams, SearchLog]:
     """Search the PID gains (same gains on all cylinders) for the lowest RMS error.
 
     Stage 1: every combination of the grids (``kp`` 1/m, ``ki`` 1/(m s), ``kd`` s/m,
-    ``kv`` s/m, dead-band compensation ``d``). Stage 2: Nelder-Mead from the
-    ``n_starts`` best grid points over ``(ln kp, ln(ki + 1), ln(kd + 1e-3), ln kv, d)``,
-    at most ``max_evals`` evaluations each.
+    ``kv`` s/m, dead-band compensation ``d``, derivative filter ``T_D`` ms). Stage 2:
+    Nelder-Mead from the ``n_starts`` best grid points over
+    ``(ln kp, ln(ki + 1), ln(kd + 1e-3), ln kv, d, ln T_D)``, at most ``max_evals``
+    evaluations each.
 
     Parameters
     ----------
@@ -133,14 +135,16 @@ def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
     -------
     best : ControllerParams
     log : SearchLog
-        All evaluated points (kp, ki, kd, kv, d) with their RMS.
+        All evaluated points (kp, ki, kd, kv, d, T_D ms) with their RMS.
     """
-    names = ("kp_per_m", "ki_per_m_s", "kd_s_per_m", "kv_s_per_m", "deadband")
+    names = ("kp_per_m", "ki_per_m_s", "kd_s_per_m", "kv_s_per_m", "deadband", "filter_ms")
     rec = SearchLog(names)
 
-    def settings_of(kp: float, ki: float, kdv: float, kv: float, d: float) -> ControllerParams:
+    def settings_of(kp: float, ki: float, kdv: float, kv: float, d: float,
+                    td: float) -> ControllerParams:
         return base.with_pid(kp_per_m=(kp,) * 3, ki_per_m_s=(ki,) * 3, kd_s_per_m=(kdv,) * 3,
-                             kv_s_per_m=(kv,) * 3, deadband_compensation=(d,) * 3)
+                             kv_s_per_m=(kv,) * 3, deadband_compensation=(d,) * 3,
+                             derivative_filter_s=td * 1e-3)
 
     def run(point: Sequence[float]) -> float:
         rms = _safe(evaluate, settings_of(*point))
@@ -150,19 +154,22 @@ def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
                 + f" -> {rms:.4f} mm")
         return rms
 
-    for kp, ki, kdv, kv, d in itertools.product(kp_grid, ki_grid, kd_grid, kv_grid,
-                                                deadband_grid):
-        run((kp, ki, kdv, kv, d))
+    for point in itertools.product(kp_grid, ki_grid, kd_grid, kv_grid, deadband_grid,
+                                   filter_ms_grid):
+        run(point)
 
     def to_point(z: np.ndarray) -> tuple[float, ...]:
         return (math.exp(z[0]), max(0.0, math.exp(z[1]) - 1.0),
-                max(0.0, math.exp(z[2]) - 1e-3), math.exp(z[3]), min(0.5, max(0.0, z[4])))
+                max(0.0, math.exp(z[2]) - 1e-3), math.exp(z[3]), min(0.5, max(0.0, z[4])),
+                math.exp(z[5]))
 
     order = np.argsort(np.asarray(rec.rms_mm))[:n_starts]
     starts = [rec.points[i] for i in order]
-    for kp, ki, kdv, kv, d in starts:
-        z0 = np.array([math.log(kp), math.log(ki + 1.0), math.log(kdv + 1e-3), math.log(kv), d])
-        simplex = [z0] + [z0 + np.eye(5)[j] * (0.4 if j < 4 else 0.01) for j in range(5)]
+    for kp, ki, kdv, kv, d, td in starts:
+        z0 = np.array([math.log(kp), math.log(ki + 1.0), math.log(kdv + 1e-3), math.log(kv), d,
+                       math.log(td)])
+        steps = (0.4, 0.4, 0.4, 0.4, 0.01, 0.3)
+        simplex = [z0] + [z0 + np.eye(6)[j] * steps[j] for j in range(6)]
         minimize(lambda z: run(to_point(z)), z0, method="Nelder-Mead",
                  options={"maxfev": max_evals, "initial_simplex": np.array(simplex),
                           "xatol": 1e-3, "fatol": 1e-4})
@@ -171,10 +178,10 @@ def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
 
 
 def tune_cascaded(evaluate: Evaluate, base: ControllerParams, *,
-                  outer_hz: Sequence[float] = (25.0, 35.0, 45.0),
+                  outer_hz: Sequence[float] = (30.0, 40.0, 50.0),
                   observer_hz: Sequence[float] = (120.0, 160.0, 200.0),
-                  pressure_ms: Sequence[float] = (0.4, 0.8),
-                  damping: Sequence[float] = (1.0, 1.3),
+                  pressure_ms: Sequence[float] = (0.5, 0.8, 1.2),
+                  damping: Sequence[float] = (0.8, 1.05, 1.3),
                   spool_ms: float = 0.3,
                   max_evals: int = 50,
                   log: Callable[[str], None] | None = None
