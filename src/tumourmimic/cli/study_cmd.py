@@ -65,8 +65,8 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
               f"{DEFAULT_TRIALS}).")
 @click.option("--workers", metavar="N", help="Local worker processes (default: the number of "
               "CPUs; 1 runs in this process).")
-@click.option("--seed", metavar="N", help="Study seed: every sample's seed derives from it "
-              "(default 0).")
+@click.option("--seed", metavar="N", help="Study seed: every sample's seed derives from it, "
+              "and an --irregular motion is drawn from it (default 0).")
 @click.option("--worst", metavar="K", help=f"Worst samples to report (default {DEFAULT_WORST}).")
 @click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
 @click.option("--scheduler", metavar="ADDRESS",
