@@ -39,6 +39,9 @@ def test_bench_quick_json(cli_runner):
     assert math.isfinite(diff) and 0.0 <= diff < 1.0, diff
     # ... and within a few encoder counts (about 5 um each) with the shipped quantisation
     assert 0.0 <= report["position_difference_quantised_um"] < 50.0
+    for key in ("position_difference_horizon_um", "compiled_step_halving_um"):
+        assert math.isfinite(report[key]) and report[key] >= 0.0, key
+    assert report["accuracy_window_s"] == pytest.approx(0.25)
     assert report["scipy_rhs_evaluations_per_ms"] > 6.0
     assert set(report["targets_met"]) == set(TARGETS)
     if affinity is not None:

@@ -20,14 +20,18 @@ r"""Speed benchmark (issue 6): the compiled closed loop, a scipy baseline, the c
    :class:`~tumourmimic.experiment.closed_loop.ClosedLoop` over the same horizon and
    reference (the lead-in of the default run).
    ``position_difference_um``: largest difference of the true cylinder positions of the
-   two loops, with the sensors' quantisation switched off in both (noise on, same
-   sequence): a quantised reading is a discontinuous function of the state, so once the
-   two integrators' sub-micrometre difference moves one encoder count across a threshold
-   the loops part by about a count; ``position_difference_quantised_um`` shows that case.
+   two loops over the first second (:data:`ACCURACY_WINDOW_S`), with the sensors'
+   quantisation switched off in both (noise on, same sequence): a quantised reading is a
+   discontinuous function of the state, so a sub-micrometre difference that moves one
+   encoder count across a threshold parts the loops by about a count
+   (``position_difference_quantised_um`` shows that case). Later the closed loop's
+   stick-slip amplifies every difference: over the whole horizon the compiled loop at
+   0.1 ms and at 0.05 ms part as far as scipy and the compiled loop do
+   (``compiled_step_halving_um`` next to ``position_difference_horizon_um``).
 3. ``controller_step_us``: one 1 kHz step of the cascaded controller for all three axes,
    the kernel called from a compiled loop over recorded readings and references of the
-   closed loop; the same loop around a kernel that does nothing (``loop_overhead_us``) is
-   subtracted.
+   closed loop; the same loop around a kernel that does nothing
+   (``controller_loop_overhead_us``) is subtracted.
 4. ``cold_start_s`` / ``warm_start_s``: wall time of ``tumourmimic run --trials N`` in a
    subprocess (identification included) with an empty numba cache (``NUMBA_CACHE_DIR`` a
    fresh temporary directory), then again with that cache warm.
@@ -68,6 +72,10 @@ TARGETS: dict[str, tuple[str, float]] = {
 #: the same relative accuracy (a chamber holds some 1e-8 kg of air, a bristle deflects
 #: some 1e-5 m).
 STATE_SCALE = (1e-2, 1e-2, 1e-5, 1e5, 1e5, 1e-8, 1e-8, 1.0, 1.0)
+
+#: s, stretch at the start of the scipy comparison over which the position difference
+#: counts: before the closed loop's stick-slip amplifies the integrators' differences.
+ACCURACY_WINDOW_S = 1.0
 
 #: Environment that keeps numba, OpenMP and BLAS to one thread in the subprocesses.
 SINGLE_THREAD_ENV = {
@@ -135,9 +143,44 @@ def pin_to_one_core() -> tuple[int | None, set[int] | None]:
     if not hasattr(os, "sched_setaffinity"):
         return None, None
     previous = set(os.sched_getaffinity(0))
-    cpu = min(previous)
+    cpu = least_busy_cpu(previous)
     os.sched_setaffinity(0, {cpu})
     return cpu, previous
+
+
+def _cpu_busy_ticks() -> dict[int, tuple[int, int]]:
+    # /proc/stat per CPU: user nice system idle iowait irq softirq steal ...
+    out: dict[int, tuple[int, int]] = {}
+    with open("/proc/stat", encoding="ascii") as handle:
+        for line in handle:
+            name, *fields = line.split()
+            if name.startswith("cpu") and name[3:].isdigit():
+                ticks = [int(f) for f in fields[:8]]
+                idle = ticks[3] + ticks[4]
+                out[int(name[3:])] = (sum(ticks) - idle, sum(ticks))
+    return out
+
+
+def least_busy_cpu(cpus: set[int], sample_s: float = 0.3) -> int:
+    """The CPU of ``cpus`` that other processes used least over ``sample_s`` (Linux).
+
+    On a shared machine this keeps the benchmark off the core another job keeps busy;
+    elsewhere (no ``/proc/stat``) the lowest-numbered CPU.
+    """
+    try:
+        before = _cpu_busy_ticks()
+        time.sleep(sample_s)
+        after = _cpu_busy_ticks()
+    except OSError:
+        return min(cpus)
+
+    def busy(cpu: int) -> float:
+        if cpu not in before or cpu not in after:
+            return math.inf
+        total = after[cpu][1] - before[cpu][1]
+        return (after[cpu][0] - before[cpu][0]) / total if total > 0 else 0.0
+
+    return min(sorted(cpus), key=busy)
 
 
 def restore_affinity(previous: set[int] | None) -> None:
@@ -246,8 +289,9 @@ def measure_realtime(setup: BenchSetup, settings: BenchSettings,
     Returns
     -------
     dict
-        ``realtime_factor``, ``simulated_s``, ``run_wall_s``, ``compile_s``,
-        ``compile_cache_hit``, ``loop_realtime_factor``, ``runner_overhead_ms_per_trial``.
+        ``realtime_factor`` (and ``realtime_factor_cpu``, in CPU time), ``simulated_s``,
+        ``run_wall_s``, ``compile_s``, ``compile_cache_hit``, ``loop_realtime_factor``,
+        ``runner_overhead_ms_per_trial``.
     """
     from tumourmimic.experiment import closed_loop
     from tumourmimic.experiment.closed_loop import ClosedLoop
@@ -267,13 +311,16 @@ def measure_realtime(setup: BenchSetup, settings: BenchSettings,
     hits = sum(kernel.stats.cache_hits.values()) if hasattr(kernel, "stats") else 0
 
     walls: list[float] = []
+    cpus: list[float] = []
     simulated = 0.0
     for r in range(settings.repeats):
         if progress:
             progress(f"closed loop with ILC, run {r + 1}/{settings.repeats}")
         t0 = time.perf_counter()
+        c0 = time.process_time()
         result = run_experiment(setup.motion, setup.nominal, base)
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         simulated = result.simulated_s
     wall = _median(walls)
 
@@ -289,6 +336,9 @@ def measure_realtime(setup: BenchSetup, settings: BenchSettings,
     pieces = settings.trials + 2
     return {
         "realtime_factor": simulated / wall,
+        # CPU time instead of wall time: what the code costs on this core, whatever else
+        # the machine runs (equal to the wall-time figure on an idle machine).
+        "realtime_factor_cpu": simulated / _median(cpus),
         "simulated_s": simulated,
         "run_wall_s": wall,
         "compile_s": max(0.0, first_s - second_s),
@@ -402,22 +452,22 @@ def unquantised(rig: Any) -> Any:
     return replace(rig, sensors=sensors)
 
 
-def _compare(setup: BenchSetup, settings: BenchSettings, ref: np.ndarray,
-             noise: np.ndarray) -> tuple[ScipyLoopResult, Any, float]:
-    from tumourmimic.experiment.closed_loop import ClosedLoop
-
-    scipy_res = scipy_closed_loop(setup.true_rig, _controller(setup), ref, noise,
-                                  rtol=settings.rtol)
-    loop = ClosedLoop(setup.true_rig, _controller(setup), seed=settings.seed)
-    compiled = loop.run(ref)
-    diff_um = float(np.max(np.abs(scipy_res.x_true - compiled.x_true))) * 1e6
-    return scipy_res, compiled, diff_um
+def _max_difference_um(a: np.ndarray, b: np.ndarray, rows: int | None = None) -> float:
+    return float(np.max(np.abs(a[:rows] - b[:rows]))) * 1e6
 
 
 def measure_scipy(setup: BenchSetup, settings: BenchSettings,
                   progress: Progress | None = None) -> tuple[dict[str, Any], ScipyLoopResult,
                                                              np.ndarray]:
-    """scipy baseline against the compiled loop: speed ratio and position difference.
+    """scipy baseline against the compiled loop: speed ratio and position differences.
+
+    The position differences are taken over the first :data:`ACCURACY_WINDOW_S` of the
+    horizon (``position_difference_um``: ideal-resolution sensors;
+    ``position_difference_quantised_um``: the shipped ones) and, shipped sensors, over the
+    whole horizon (``position_difference_horizon_um``), next to the compiled loop's own
+    difference between its 0.1 ms step and half of it (``compiled_step_halving_um``). Past
+    the first second the closed loop's stick-slip amplifies any difference, however small:
+    the two compiled step sizes then part as far as scipy and the compiled loop do.
 
     Returns
     -------
@@ -433,27 +483,36 @@ def measure_scipy(setup: BenchSetup, settings: BenchSettings,
     dt = 1.0 / setup.params.rates.control_rate_hz
     ref = reference_flag(setup, horizon)
     n = ref.shape[1]
+    window = min(n, round(ACCURACY_WINDOW_S / dt))
     noise = closed_loop_noise(setup, n, settings.seed)
     scipy_walls: list[float] = []
     result: ScipyLoopResult | None = None
-    diff_q = 0.0
     for r in range(settings.repeats):
         if progress:
             progress(f"scipy closed loop, run {r + 1}/{settings.repeats}")
-        result, _, diff_q = _compare(setup, settings, ref, noise)
+        result = scipy_closed_loop(setup.true_rig, _controller(setup), ref, noise,
+                                   rtol=settings.rtol)
         scipy_walls.append(result.wall_s)
     assert result is not None
     compiled_walls: list[float] = []
+    compiled = None
     for _ in range(max(3, settings.repeats)):
         loop = ClosedLoop(setup.true_rig, _controller(setup), seed=settings.seed)
         t0 = time.perf_counter()
-        loop.run(ref)
+        compiled = loop.run(ref)
         compiled_walls.append(time.perf_counter() - t0)
+    assert compiled is not None
+    fine = ClosedLoop(setup.true_rig, _controller(setup), seed=settings.seed,
+                      step_s=0.5 * DEFAULT_STEP_S).run(ref)
 
     if progress:
         progress("scipy closed loop, ideal-resolution sensors")
-    ideal = replace(setup, true_rig=unquantised(setup.true_rig))
-    _, _, diff = _compare(ideal, settings, ref, noise)
+    ideal_rig = unquantised(setup.true_rig)
+    ideal = replace(setup, true_rig=ideal_rig)
+    ideal_scipy = scipy_closed_loop(ideal_rig, _controller(ideal), ref[:, :window], noise,
+                                    rtol=settings.rtol)
+    ideal_compiled = ClosedLoop(ideal_rig, _controller(ideal), seed=settings.seed).run(
+        ref[:, :window])
 
     scipy_per_s = _median(scipy_walls) / horizon
     compiled_per_s = _median(compiled_walls) / horizon
@@ -466,8 +525,12 @@ def measure_scipy(setup: BenchSetup, settings: BenchSettings,
         "scipy_horizon_s": horizon,
         "scipy_method": f"RK45, rtol {settings.rtol:g}, atol rtol * {list(STATE_SCALE)} "
                         "(X, V, Z, P_A, P_B, M_A, M_B, SPOOL_A, SPOOL_B per cylinder)",
-        "position_difference_um": diff,
-        "position_difference_quantised_um": diff_q,
+        "accuracy_window_s": window * dt,
+        "position_difference_um": _max_difference_um(ideal_scipy.x_true, ideal_compiled.x_true),
+        "position_difference_quantised_um": _max_difference_um(result.x_true,
+                                                               compiled.x_true, window),
+        "position_difference_horizon_um": _max_difference_um(result.x_true, compiled.x_true),
+        "compiled_step_halving_um": _max_difference_um(fine.x_true, compiled.x_true),
     }, result, ref
 
 
@@ -666,6 +729,7 @@ def _rounded(value: Any) -> Any:
 
 _ROWS = (
     ("realtime_factor", "real-time factor, full run with ILC", "x"),
+    ("realtime_factor_cpu", "  the same in CPU time (load-independent)", "x"),
     ("loop_realtime_factor", "  compiled loop alone (no ILC)", "x"),
     ("runner_overhead_ms_per_trial", "  runner Python work per trial", "ms"),
     ("compile_s", "  first-call overhead (compile or cache load)", "s"),
@@ -673,8 +737,10 @@ _ROWS = (
     ("scipy_wall_s_per_sim_s", "  scipy loop, wall per simulated s", "s"),
     ("compiled_wall_s_per_sim_s", "  compiled loop, wall per simulated s", "s"),
     ("scipy_rhs_evaluations_per_ms", "  scipy RHS evaluations per ms (compiled: 40)", ""),
-    ("position_difference_um", "position difference, ideal-resolution sensors", "um"),
-    ("position_difference_quantised_um", "  with the shipped sensor quantisation", "um"),
+    ("position_difference_um", "position difference, window, ideal sensors", "um"),
+    ("position_difference_quantised_um", "  window, shipped sensor quantisation", "um"),
+    ("position_difference_horizon_um", "  whole horizon, shipped sensors", "um"),
+    ("compiled_step_halving_um", "  compiled 0.1 ms vs 0.05 ms step, whole horizon", "um"),
     ("controller_step_us", "controller step, 3 axes", "us"),
     ("controller_loop_overhead_us", "  timing-loop overhead subtracted", "us"),
     ("cold_start_s", "cold start, empty numba cache", "s"),
@@ -699,8 +765,9 @@ def format_table(report: dict[str, Any]) -> str:
     m = report["machine"]
     lines.append("")
     lines.append(f"median of {report['repeats']} runs; {report['trials']} trials; scipy horizon "
-                 f"{report['scipy_horizon_s']:g} s ({report['scipy_method']}); start-up with "
-                 f"--trials {report['start_trials']}")
+                 f"{report['scipy_horizon_s']:g} s, position window the first "
+                 f"{report.get('accuracy_window_s', 0.0):g} s ({report['scipy_method']}); "
+                 f"start-up with --trials {report['start_trials']}")
     lines.append(f"{m['cpu']}, {m['cpu_count']} CPUs, pinned to CPU {report['pinned_cpu']}; "
                  f"python {m['python']}, numba {m['numba']}, numpy {m['numpy']}, "
                  f"scipy {m['scipy']}; load {m.get('load_average_1min', '?')}")
