@@ -1,7 +1,9 @@
 """Pressure loop on the twin with the pistons clamped: a 5 kPa step.
 
 Stated performance at the default settings (the valves' spool lag, dead zone and the
-pressure-sensor noise of the twin included): 10-90 % rise time <= 4 ms, overshoot
+pressure-sensor noise of the twin included): 10-90 % rise time <= 25 ms (the shipped
+loop is a double pole at 5.75 ms, tuned under the valve-activity limit; it was <= 4 ms at
+the earlier, chattering 0.53 ms), overshoot
 <= 1 kPa, mean error over the last 50 ms <= 0.5 kPa, on all six chambers.
 """
 
@@ -56,6 +58,6 @@ def test_pressure_step(identified, true_rig, nominal):
         r = rise[:, ch]
         t10 = int(np.argmax(r >= 0.1 * STEP_PA))
         t90 = int(np.argmax(r >= 0.9 * STEP_PA))
-        assert 0 < t90 - t10 <= 4, (ch, t90 - t10)
+        assert 0 < t90 - t10 <= 25, (ch, t90 - t10)
         assert r.max() - STEP_PA <= 1e3, ch
         assert abs(np.mean(r[-50:]) - STEP_PA) <= 0.5e3, ch

@@ -60,8 +60,10 @@ N_DIAG = 21
     P_FORCE_FILTER,  # 1, first-order filter coefficient of the measured force (1: off)
     P_FRIC_VEL,      # m/s, velocity scale of the friction feed-forward tanh(x_d' / v_f)
     P_FAST_DOB,      # 1: the disturbance estimate enters the force at the control rate
-) = range(11)
-GEO0 = 11
+    P_PF_GAIN,       # 1, correction gain L_p of the pressure observer (1: measured pressure)
+    P_DZ_FRACTION,   # 1, linear band of the valve inverse, fraction eps of the full flow
+) = range(13)
+GEO0 = 13
 CYL0 = GEO0 + 2 * NCRANK_PAR
 (
     C_MASS,          # kg, nominal reduced mass
@@ -114,14 +116,17 @@ SC0 = 1
     F_FF,            # N, friction feed-forward of the last outer sample
     FORCE_RATE_D,    # N/s, desired force rate of the last outer sample
     F_HAT_TICK,      # N, F_HAT at the last outer sample
-) = range(16)
-NCYL_STATE = 16
+    PA_PRED,         # Pa, pressure observer: prediction of p_A for the next sample
+    PB_PRED,         # Pa, the same for p_B
+) = range(18)
+NCYL_STATE = 18
 NSTATE = SC0 + NCYL_STATE * N_CYL
 
 # ====================================================================== PID layout
 PID_P_DT = 0             # s
 PID_P_D_FILTER = 1       # 1, filter coefficient 1 - exp(-T / T_D)
-PID_GEO0 = 2
+PID_P_DB_WIDTH = 2       # 1, width w of the dead-band compensation's linear band (0: a step)
+PID_GEO0 = 3
 PID_CYL0 = PID_GEO0 + 2 * NCRANK_PAR
 (
     PID_C_KP,            # 1/m
@@ -383,15 +388,50 @@ def spool_command(s_d: float, s_hat: float, gain: float) -> float:
 
 
 @nb.njit(cache=True)
+def valve_inverse_smooth(table: np.ndarray, valve: int, mdot: float, p: float,
+                         eps: float) -> float:
+    """Valve inverse continuous through zero flow: linear inside the band ``|m'| < m_eps``.
+
+    ``m_eps = eps f(+1, p)`` for ``m' >= 0`` and ``eps |f(-1, p)|`` for ``m' < 0``; inside
+    the band ``u = (|m'| / m_eps) f^-1(+-m_eps, p)``, outside it the plain inverse
+    (:func:`valve_inverse`). ``eps = 0`` is the plain inverse.
+    """
+    if eps <= 0.0:
+        return valve_inverse(table, valve, mdot, p)
+    if mdot >= 0.0:
+        m_eps = eps * valve_flow(table, valve, 1.0, p)
+    else:
+        m_eps = -eps * valve_flow(table, valve, -1.0, p)
+    if m_eps <= 0.0 or abs(mdot) >= m_eps:
+        return valve_inverse(table, valve, mdot, p)
+    edge = valve_inverse(table, valve, m_eps if mdot >= 0.0 else -m_eps, p)
+    return abs(mdot) / m_eps * edge
+
+
+@nb.njit(cache=True)
+def pressure_predict(p_hat: float, s_mean: float, table: np.ndarray, valve: int,
+                     volume: float, volume_rate: float, dt: float, n_poly: float,
+                     rt: float) -> float:
+    """One Euler step of the chamber model with the mapped valve flow, Pa.
+
+    ``p_pred = p_hat + T (n / V) (R T f(s, p_hat) - p_hat V')``.
+    """
+    mdot = valve_flow(table, valve, s_mean, p_hat)
+    return p_hat + dt * n_poly / volume * (rt * mdot - p_hat * volume_rate)
+
+
+@nb.njit(cache=True)
 def chamber_command(table: np.ndarray, valve: int, p_d: float, dp_d: float, p: float,
                     volume: float, volume_rate: float, k_p: float, gain: float, s_hat: float,
-                    spool_a: float, n_poly: float, rt: float) -> tuple[float, float]:
+                    spool_a: float, n_poly: float, rt: float,
+                    eps: float = 0.0) -> tuple[float, float]:
     """Inner loop of one chamber: flow demand, inverse map, spool command, spool model.
 
-    Returns ``(u, s_hat_next)``.
+    ``p`` is the pressure the loop feeds back (measured or observed); ``eps`` the linear
+    band of :func:`valve_inverse_smooth`. Returns ``(u, s_hat_next)``.
     """
     mdot = flow_demand(p_d, dp_d, p, volume, volume_rate, k_p, n_poly, rt)
-    s_d = valve_inverse(table, valve, mdot, p)
+    s_d = valve_inverse_smooth(table, valve, mdot, p, eps)
     u = spool_command(s_d, s_hat, gain)
     return u, spool_a * s_hat + (1.0 - spool_a) * u
 
@@ -438,15 +478,27 @@ def cascaded_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
         state[s + F_FF] = 0.0
         state[s + FORCE_RATE_D] = 0.0
         state[s + F_HAT_TICK] = force
+        state[s + PA_PRED] = p_a
+        state[s + PB_PRED] = p_b
 
 
 @nb.njit(cache=True)
 def _chamber(params: np.ndarray, table: np.ndarray, state: np.ndarray, k: int, s_hat: int,
-             p_d: float, dp_d: float, p: float, volume: float, volume_rate: float) -> float:
+             pred: int, p_d: float, dp_d: float, p_meas: float, volume: float,
+             volume_rate: float) -> float:
+    # Pressure observer (correct the prediction with the reading), the chamber's loop on
+    # the observed pressure, then the prediction for the next sample with the spool's mean
+    # position over the sample.
     v = VALVE0 + NVALVE_PAR * k
-    u, state[s_hat] = chamber_command(table, k, p_d, dp_d, p, volume, volume_rate,
-                                      params[v + V_KP], params[v + V_SPOOL_GAIN], state[s_hat],
-                                      params[v + V_SPOOL_A], params[P_N_POLY], params[P_RT])
+    p_f = state[pred] + params[P_PF_GAIN] * (p_meas - state[pred])
+    s_old = state[s_hat]
+    u, s_new = chamber_command(table, k, p_d, dp_d, p_f, volume, volume_rate,
+                               params[v + V_KP], params[v + V_SPOOL_GAIN], s_old,
+                               params[v + V_SPOOL_A], params[P_N_POLY], params[P_RT],
+                               params[P_DZ_FRACTION])
+    state[s_hat] = s_new
+    state[pred] = pressure_predict(p_f, 0.5 * (s_old + s_new), table, k, volume, volume_rate,
+                                   params[P_DT], params[P_N_POLY], params[P_RT])
     return u
 
 
@@ -523,11 +575,11 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
         x_v = min(stroke, max(0.0, x_hat))
         area_a = params[o + C_AREA_A]
         area_b = params[o + C_AREA_B]
-        u_out[2 * i] = _chamber(params, table, state, 2 * i, s + SPOOL_A_HAT, pa_d,
-                                dpa_d, p_a, params[o + C_VA0] + area_a * x_v,
+        u_out[2 * i] = _chamber(params, table, state, 2 * i, s + SPOOL_A_HAT, s + PA_PRED,
+                                pa_d, dpa_d, p_a, params[o + C_VA0] + area_a * x_v,
                                 area_a * v_hat)
-        u_out[2 * i + 1] = _chamber(params, table, state, 2 * i + 1, s + SPOOL_B_HAT, pb_d,
-                                    dpb_d, p_b,
+        u_out[2 * i + 1] = _chamber(params, table, state, 2 * i + 1, s + SPOOL_B_HAT,
+                                    s + PB_PRED, pb_d, dpb_d, p_b,
                                     params[o + C_VB0] + area_b * (stroke - x_v),
                                     -area_b * v_hat)
         diag[D_F_U + i] = state[s + F_HAT] + state[s + F_FF]
@@ -582,7 +634,10 @@ def pid_step(state: np.ndarray, params: np.ndarray, table: np.ndarray, sensors: 
              + params[o + PID_C_KD] * (ref[1, i] - state[s + PID_DY_FILT])
              + params[o + PID_C_KV] * ref[1, i])
         db = params[o + PID_C_DEADBAND]
-        if u > 0.0:
+        w = params[PID_P_DB_WIDTH]
+        if w > 0.0 and abs(u) < w:
+            u += db * u / w
+        elif u > 0.0:
             u += db
         elif u < 0.0:
             u -= db

@@ -186,6 +186,9 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
             source=f"{settings.source}: cascaded.pressure_level_bar")
     p[P_FRIC_VEL] = c.friction_velocity_m_s
     p[k.P_FAST_DOB] = 1.0 if c.disturbance_at_control_rate else 0.0
+    f_po = c.pressure_observer_hz
+    p[k.P_PF_GAIN] = 1.0 if f_po <= 0 else 1.0 - math.exp(-2.0 * math.pi * f_po * dt)
+    p[k.P_DZ_FRACTION] = c.deadzone_linear_fraction
     p[P_FORCE_FILTER] = 1.0 if c.force_filter_s <= 0 else 1.0 - math.exp(-dt / c.force_filter_s)
     pack_cranks(nominal.geometry, p, GEO0)
     k0, k1, k_i = position_gains(c.outer_bandwidth_hz, c.outer_damping, c.integral_ratio)

@@ -89,6 +89,13 @@ class CascadedParams:
         0 or 1: include the Stribeck part ``(F_S - F_C) exp(-(v/v_s)^2)`` in it.
     friction_velocity_m_s : float, m/s
         Velocity scale ``v_f`` of that feed-forward (``tanh(x_d' / v_f)``).
+    pressure_observer_hz : float, Hz
+        Bandwidth of the per-chamber pressure observer whose estimate the pressure loop
+        feeds back (correction gain ``L_p = 1 - exp(-2 pi f T)``); 0 feeds back the
+        reading itself. See :mod:`tumourmimic.control.pressure_loop`.
+    deadzone_linear_fraction : float
+        ``eps``: the valve inverse is linear through zero flow for ``|m'| < eps m'_max(p)``
+        (no jump across the dead zone); 0 is the plain inverse.
     """
 
     outer_bandwidth_hz: float
@@ -105,6 +112,8 @@ class CascadedParams:
     friction_feedforward: float
     friction_stribeck: float
     friction_velocity_m_s: float
+    pressure_observer_hz: float = 0.0
+    deadzone_linear_fraction: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -124,6 +133,9 @@ class PIDParams:
     derivative_filter_s : float, s
     integral_limit : float
         Anti-windup clamp of ``|ki int(e)|`` (valve input).
+    deadband_width : float
+        Width ``w`` of the linear band of the dead-band compensation: ``u + d u / w`` for
+        ``|u| < w`` (continuous through zero), ``u + d sign(u)`` beyond; 0 is the step.
     """
 
     kp_per_m: tuple[float, float, float]
@@ -133,6 +145,7 @@ class PIDParams:
     deadband_compensation: tuple[float, float, float]
     derivative_filter_s: float
     integral_limit: float
+    deadband_width: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -222,9 +235,10 @@ _KNOWN = {
                  "observer_bandwidth_hz", "pressure_time_constant_ms", "spool_pole_ms",
                  "pressure_level_bar", "pressure_margin_kpa", "force_filter_ms",
                  "disturbance_at_control_rate",
-                 "friction_feedforward", "friction_stribeck", "friction_velocity_mm_s"},
+                 "friction_feedforward", "friction_stribeck", "friction_velocity_mm_s",
+                 "pressure_observer_hz", "deadzone_linear_fraction"},
     "pid": {"kp_per_mm", "ki_per_mm_s", "kd_s_per_mm", "kv_s_per_mm", "deadband_compensation",
-            "derivative_filter_ms", "integral_limit"},
+            "derivative_filter_ms", "integral_limit", "deadband_width"},
 }
 
 
@@ -269,6 +283,10 @@ def _parse(doc: dict[str, Any], source: str) -> ControllerParams:
         friction_stribeck=num("cascaded", "friction_stribeck", low=0.0, high=1.0,
                               low_open=False),
         friction_velocity_m_s=num("cascaded", "friction_velocity_mm_s", low=0.0) * 1e-3,
+        pressure_observer_hz=num("cascaded", "pressure_observer_hz", low=0.0,
+                                 low_open=False),
+        deadzone_linear_fraction=num("cascaded", "deadzone_linear_fraction", low=0.0,
+                                     high=0.5, low_open=False),
     )
 
     def cyl(key: str, scale: float, **kw: Any) -> tuple[float, float, float]:
@@ -283,6 +301,7 @@ def _parse(doc: dict[str, Any], source: str) -> ControllerParams:
         deadband_compensation=cyl("deadband_compensation", 1.0, low=0.0, high=0.5),
         derivative_filter_s=num("pid", "derivative_filter_ms", low=0.0, low_open=False) * ms,
         integral_limit=num("pid", "integral_limit", low=0.0, high=1.0, low_open=False),
+        deadband_width=num("pid", "deadband_width", low=0.0, high=1.0, low_open=False),
     )
     out = ControllerParams(rates=rates, cascaded=cascaded, pid=pid, source=source)
     validate(out)
@@ -326,6 +345,11 @@ def validate(params: ControllerParams) -> None:
             f"spool pole {c.spool_pole_s * 1e3:g} ms must not be slower than the pressure "
             f"time constant {c.pressure_time_constant_s * 1e3:g} ms",
             source=_where(src, "cascaded", "spool_pole_ms"))
+    if c.pressure_observer_hz >= r.control_rate_hz / 4.0:
+        raise ControllerParameterError(
+            f"pressure observer {c.pressure_observer_hz:g} Hz must stay below a quarter of "
+            f"the control rate ({r.control_rate_hz:g} Hz)",
+            source=_where(src, "cascaded", "pressure_observer_hz"))
     for f in fields(c):
         v = getattr(c, f.name)
         if not isinstance(v, bool) and not math.isfinite(v):

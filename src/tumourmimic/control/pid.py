@@ -47,6 +47,7 @@ from tumourmimic.control._kernels import (
     PID_NPARAM,
     PID_NSTATE,
     PID_P_D_FILTER,
+    PID_P_DB_WIDTH,
     PID_P_DT,
     pid_reset,
     pid_step,
@@ -67,6 +68,7 @@ def pack_pid_params(nominal: RigParams, settings: ControllerParams) -> np.ndarra
     p[PID_P_DT] = dt
     tf = pid.derivative_filter_s
     p[PID_P_D_FILTER] = 1.0 if tf <= 0.0 else 1.0 - math.exp(-dt / tf)
+    p[PID_P_DB_WIDTH] = pid.deadband_width
     pack_cranks(nominal.geometry, p, PID_GEO0)
     for i in range(N_CYLINDERS):
         o = PID_CYL0 + PID_NCYL_PAR * i

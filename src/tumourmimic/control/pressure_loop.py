@@ -56,19 +56,58 @@ pressure-loop time constant) and :math:`z_2 = e^{-T/\tau_c}` (the closed-loop sp
 ``tau_c = 0`` puts it at 0, deadbeat). Both poles real: no resonance, so the observer,
 which sees the measured force, cannot close a second loop around a peak.
 
+Valve smoothness. The plain inverse jumps across the dead zone when the demanded flow
+changes sign (a tiny flow of either sign maps to ``|s_d|`` just beyond the dead zone), so
+sensor noise on ``p`` flipped the valves between the two sides every sample. Two changes
+keep the command smooth without touching the loop equations above:
+
+- a valve inverse continuous through zero flow (:func:`valve_inverse_smooth`): with
+  :math:`\dot m_\varepsilon = \varepsilon\, |f(\pm 1, p)|` (a fraction
+  ``deadzone_linear_fraction`` of the full flow on the side the demand asks for),
+
+  .. math::
+
+      s_d = f^{-1}(\dot m_d, p) \ \text{for}\ |\dot m_d| \ge \dot m_\varepsilon,
+      \qquad
+      s_d = \frac{|\dot m_d|}{\dot m_\varepsilon} f^{-1}(\pm\dot m_\varepsilon, p)
+      \ \text{inside};
+
+- a pressure observer per chamber (``pressure_observer_hz`` ``f_o``, 0: off) whose
+  estimate the loop feeds back instead of the noisy reading: the chamber model with the
+  mapped flow of the modelled spool predicts, the reading corrects,
+
+  .. math::
+
+      \hat p_k = \bar p_k + L_p (p_{meas,k} - \bar p_k), \quad
+      \bar p_{k+1} = \hat p_k + T \frac{n}{V}\left(R T f(\tfrac{1}{2}(\hat s_k
+      + \hat s_{k+1}), \hat p_k) - \hat p_k \dot V\right), \quad
+      L_p = 1 - e^{-2\pi f_o T},
+
+  so the estimate follows the modelled pressure rate without lag and filters only the
+  unmodelled part (noise, flow-map error) with the bandwidth ``f_o``.
+
 Compiled kernels (:mod:`tumourmimic.control._kernels`): :func:`flow_demand`
 ``(p_d, p_d', p, V, V', k_p, n, RT) -> m'_d``; :func:`spool_command`
 ``(s_d, s_hat, g) -> u``; :func:`chamber_command` ``(table, valve, p_d, p_d', p, V, V', k_p,
-g, s_hat, a, n, RT) -> (u, s_hat_next)``, the whole loop of one chamber for one sample.
+g, s_hat, a, n, RT, eps) -> (u, s_hat_next)``, the whole loop of one chamber for one
+sample; :func:`valve_inverse_smooth` and :func:`pressure_predict` (the observer's
+prediction).
 """
 
 from __future__ import annotations
 
 import math
 
-from tumourmimic.control._kernels import chamber_command, flow_demand, spool_command
+from tumourmimic.control._kernels import (
+    chamber_command,
+    flow_demand,
+    pressure_predict,
+    spool_command,
+    valve_inverse_smooth,
+)
 
-__all__ = ["chamber_command", "flow_demand", "pressure_loop_gains", "spool_command"]
+__all__ = ["chamber_command", "flow_demand", "pressure_loop_gains", "pressure_predict",
+           "spool_command", "valve_inverse_smooth"]
 
 
 def pressure_loop_gains(dt_s: float, spool_tau_s: float, time_constant_s: float,

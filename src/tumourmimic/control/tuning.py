@@ -25,6 +25,19 @@ then Nelder-Mead over ``log(kp), log(ki), log(kd), log(kv), d, log(T_D)`` from t
 grid points, minimising the 3D end-effector RMS error after the settling time.
 :func:`tune_cascaded` does the same over the cascaded controller's three bandwidths
 (outer, observer, pressure time constant) and the outer damping ratio.
+
+Valve activity. A search for the lowest RMS alone drives both controllers to gains at
+which the valves chatter (inputs swinging across the whole range every few samples); no
+proportional valve would survive that. Both controllers are therefore tuned under one
+common limit on the valve activity :math:`a = \max_j \overline{|\Delta u|}_j` (the
+largest mean ``|u_k - u_{k-1}|`` over the six valves, see
+:mod:`tumourmimic.report.valve_activity`), with :func:`activity_penalised`:
+
+.. math::
+
+    J = \mathrm{RMS} + w \max\left(0, \frac{a}{a_{max}} - 1\right),
+
+``w`` = 10 mm, so that any setting beyond the limit loses against every setting within it.
 """
 
 from __future__ import annotations
@@ -107,13 +120,36 @@ def _safe(evaluate: Evaluate, settings: ControllerParams) -> float:
     return rms if math.isfinite(rms) else 1e3
 
 
+def activity_penalised(run: Callable[[ControllerParams], tuple[float, float]],
+                       limit: float, weight_mm: float = 10.0) -> Evaluate:
+    """``evaluate(settings) -> J`` of the module docstring from ``run``.
+
+    Parameters
+    ----------
+    run : callable
+        ``run(settings) -> (rms_mm, activity)`` on the plant and the motion to tune for;
+        ``activity`` the worst valve's mean ``|u_k - u_{k-1}|``.
+    limit : float, ``a_max``
+    weight_mm : float, mm, ``w``
+    """
+
+    def evaluate(settings: ControllerParams) -> float:
+        rms, act = run(settings)
+        if not (math.isfinite(rms) and math.isfinite(act)):
+            return math.inf
+        return rms + weight_mm * max(0.0, act / limit - 1.0)
+
+    return evaluate
+
+
 def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
              kp_grid: Sequence[float] = (100.0, 250.0, 600.0, 1500.0),
              ki_grid: Sequence[float] = (0.0, 30.0, 300.0),
              kd_grid: Sequence[float] = (3.0, 10.0, 30.0, 60.0),
              kv_grid: Sequence[float] = (1.0, 3.0),
              deadband_grid: Sequence[float] = (0.0, 0.03, 0.06),
-             filter_ms_grid: Sequence[float] = (1.5, 4.0),
+             filter_ms_grid: Sequence[float] = (1.5, 5.0, 15.0),
+             deadband_width: float = 0.1,
              n_starts: int = 3, max_evals: int = 100,
              log: Callable[[str], None] | None = None) -> tuple[ControllerParams, SearchLog]:
     """Search the PID gains (same gains on all cylinders) for the lowest RMS error.
@@ -122,7 +158,9 @@ def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
     ``kv`` s/m, dead-band compensation ``d``, derivative filter ``T_D`` ms). Stage 2:
     Nelder-Mead from the ``n_starts`` best grid points over
     ``(ln kp, ln(ki + 1), ln(kd + 1e-3), ln kv, d, ln T_D)``, at most ``max_evals``
-    evaluations each.
+    evaluations each. The dead-band compensation is continuous, with a linear band of
+    width ``deadband_width`` (the PID's counterpart of the cascaded controller's
+    continuous valve inverse).
 
     Parameters
     ----------
@@ -144,7 +182,7 @@ def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
                     td: float) -> ControllerParams:
         return base.with_pid(kp_per_m=(kp,) * 3, ki_per_m_s=(ki,) * 3, kd_s_per_m=(kdv,) * 3,
                              kv_s_per_m=(kv,) * 3, deadband_compensation=(d,) * 3,
-                             derivative_filter_s=td * 1e-3)
+                             derivative_filter_s=td * 1e-3, deadband_width=deadband_width)
 
     def run(point: Sequence[float]) -> float:
         rms = _safe(evaluate, settings_of(*point))
@@ -178,29 +216,32 @@ def tune_pid(evaluate: Evaluate, base: ControllerParams, *,
 
 
 def tune_cascaded(evaluate: Evaluate, base: ControllerParams, *,
-                  outer_hz: Sequence[float] = (30.0, 40.0, 50.0),
-                  observer_hz: Sequence[float] = (120.0, 160.0, 200.0),
-                  pressure_ms: Sequence[float] = (0.5, 0.8, 1.2),
+                  outer_hz: Sequence[float] = (10.0, 20.0, 35.0),
+                  observer_hz: Sequence[float] = (40.0, 80.0, 150.0),
+                  pressure_ms: Sequence[float] = (1.0, 2.5, 6.0),
                   damping: Sequence[float] = (0.8, 1.05, 1.3),
-                  spool_ms: float = 0.3,
-                  max_evals: int = 50,
+                  spool_fraction: Sequence[float] = (0.2, 0.5, 1.0),
+                  n_starts: int = 3, max_evals: int = 100,
                   log: Callable[[str], None] | None = None
                   ) -> tuple[ControllerParams, SearchLog]:
-    """Grid, then Nelder-Mead, over (outer Hz, observer Hz, pressure ms, damping).
+    """Grid, then Nelder-Mead, over (outer Hz, observer Hz, pressure ms, damping, spool).
 
-    Same structure as :func:`tune_pid`: every combination of the grids, then Nelder-Mead
-    from the best grid point over the logarithms of the three bandwidths and the damping
-    ratio. The spool pole stays at ``spool_ms`` (no more than half the pressure time
-    constant); the other settings come from ``base``. A setting the validation refuses
-    (for instance an outer bandwidth above a quarter of the outer rate) counts as 1 m.
+    Same structure and effort as :func:`tune_pid`: every combination of the grids, then
+    Nelder-Mead from the ``n_starts`` best grid points over the logarithms of the three
+    bandwidths, the damping ratio and the spool pole as a fraction of the pressure time
+    constant (``tau_c = phi T_p``, ``phi`` in (0, 1]), at most ``max_evals`` evaluations
+    each. The other settings (valve-inverse band, pressure observer ...) come from
+    ``base``. A setting the validation refuses (for instance an outer bandwidth above a
+    quarter of the outer rate) counts as 1 m.
     """
-    names = ("outer_hz", "observer_hz", "pressure_ms", "damping")
+    names = ("outer_hz", "observer_hz", "pressure_ms", "damping", "spool_fraction")
     rec = SearchLog(names)
 
-    def settings_of(fo: float, fobs: float, tp: float, zeta: float) -> ControllerParams:
+    def settings_of(fo: float, fobs: float, tp: float, zeta: float,
+                    phi: float) -> ControllerParams:
         return base.with_cascaded(outer_bandwidth_hz=fo, observer_bandwidth_hz=fobs,
                                   pressure_time_constant_s=tp * 1e-3,
-                                  spool_pole_s=min(spool_ms, 0.5 * tp) * 1e-3,
+                                  spool_pole_s=min(1.0, phi) * tp * 1e-3,
                                   outer_damping=zeta)
 
     def run(point: Sequence[float]) -> float:
@@ -215,13 +256,16 @@ def tune_cascaded(evaluate: Evaluate, base: ControllerParams, *,
                 + f" -> {rms:.4f} mm")
         return rms
 
-    for point in itertools.product(outer_hz, observer_hz, pressure_ms, damping):
+    for point in itertools.product(outer_hz, observer_hz, pressure_ms, damping,
+                                   spool_fraction):
         run(point)
-    best, _ = rec.best()
-    z0 = np.log(np.asarray(best))
-    simplex = [z0] + [z0 + np.eye(4)[j] * 0.15 for j in range(4)]
-    minimize(lambda z: run(tuple(np.exp(z))), z0, method="Nelder-Mead",
-             options={"maxfev": max_evals, "initial_simplex": np.array(simplex),
-                      "xatol": 1e-3, "fatol": 1e-4})
+    order = np.argsort(np.asarray(rec.rms_mm))[:n_starts]
+    for start in [rec.points[i] for i in order]:
+        z0 = np.log(np.asarray(start))
+        simplex = [z0] + [z0 + np.eye(5)[j] * 0.2 for j in range(5)]
+        minimize(lambda z: run(tuple(np.minimum(np.exp(z), [1e9] * 4 + [1.0]))), z0,
+                 method="Nelder-Mead",
+                 options={"maxfev": max_evals, "initial_simplex": np.array(simplex),
+                          "xatol": 1e-3, "fatol": 1e-4})
     best, _ = rec.best()
     return settings_of(*best), rec
