@@ -581,21 +581,25 @@ def measure_controller(setup: BenchSetup, settings: BenchSettings, sensors: np.n
     diag = np.zeros(N_DIAG)
     n = settings.controller_steps
 
-    def timed(kernel: Any) -> float:
+    def timed(kernel: Any) -> tuple[float, float]:
+        # (wall, CPU) µs per step, medians
         _step_loop(kernel, c.state, state0, c.param_vector, c.table, readings, ref_k, u, diag,
                    min(n, 100))
-        times = []
+        walls, cpus = [], []
         for _ in range(max(3, settings.repeats)):
             t0 = time.perf_counter()
+            c0 = time.thread_time()
             _step_loop(kernel, c.state, state0, c.param_vector, c.table, readings, ref_k, u,
                        diag, n)
-            times.append((time.perf_counter() - t0) / n * 1e6)
-        return _median(times)
+            cpus.append((time.thread_time() - c0) / n * 1e6)
+            walls.append((time.perf_counter() - t0) / n * 1e6)
+        return _median(walls), _median(cpus)
 
-    raw = timed(c.kernel)
-    overhead = timed(_noop_step)
+    raw, raw_cpu = timed(c.kernel)
+    overhead, overhead_cpu = timed(_noop_step)
     return {
         "controller_step_us": max(raw - overhead, 0.0),
+        "controller_step_cpu_us": max(raw_cpu - overhead_cpu, 0.0),
         "controller_step_raw_us": raw,
         "controller_loop_overhead_us": overhead,
         "controller_steps_timed": n,
@@ -742,6 +746,7 @@ _ROWS = (
     ("position_difference_horizon_um", "  whole horizon, shipped sensors", "um"),
     ("compiled_step_halving_um", "  compiled 0.1 ms vs 0.05 ms step, whole horizon", "um"),
     ("controller_step_us", "controller step, 3 axes", "us"),
+    ("controller_step_cpu_us", "  the same in CPU time", "us"),
     ("controller_loop_overhead_us", "  timing-loop overhead subtracted", "us"),
     ("cold_start_s", "cold start, empty numba cache", "s"),
     ("warm_start_s", "warm start, numba cache warm", "s"),
