@@ -28,8 +28,9 @@ def test_smooth_inverse_is_continuous_through_zero_flow(nominal):
 
 
 @pytest.mark.parametrize("kind", ["cascaded", "pid"])
-def test_shipped_gains_keep_valve_activity_below_limit(kind, nominal, true_rig, identified):
-    params = load_controller_params()
+def test_valve_friendly_gains_keep_valve_activity_below_limit(kind, nominal, true_rig,
+                                                             identified):
+    params = load_controller_params(profile="valve-friendly")
     dt = params.rates.dt_s
     t = np.arange(round(2.0 * DEFAULT_SETTLE_S / dt)) * dt
     flag = kinematics.cylinder_flag_from_end_effector(default_motion_flag(t), nominal.geometry)

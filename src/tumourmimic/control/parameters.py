@@ -373,17 +373,27 @@ def parse_controller_toml(text: str, source: str = "<string>") -> ControllerPara
     return _parse(doc, source)
 
 
-def load_controller_params(path: str | Path | None = None) -> ControllerParams:
-    """Load controller settings, or the shipped defaults when ``path`` is None.
+#: Shipped controller settings: ``accuracy`` (the default, tuned for the lowest tracking
+#: error) and ``valve-friendly`` (both controllers tuned under one valve-activity limit,
+#: see :mod:`tumourmimic.report.valve_activity`).
+PROFILES = {"accuracy": "controller.toml", "valve-friendly": "controller_valve_friendly.toml"}
+
+
+def load_controller_params(path: str | Path | None = None, *,
+                           profile: str = "accuracy") -> ControllerParams:
+    """Load controller settings from ``path``, or a shipped profile when ``path`` is None.
 
     Raises
     ------
     ControllerParameterError
-        Naming the file and the key that is wrong.
+        Naming the file and the key that is wrong, or an unknown profile.
     """
     if path is None:
-        text = resources.files("tumourmimic").joinpath("data", "controller.toml").read_text()
-        return parse_controller_toml(text, "<default controller>")
+        if profile not in PROFILES:
+            raise ControllerParameterError(
+                f"unknown profile {profile!r}; use {' or '.join(PROFILES)}", source="profile")
+        text = resources.files("tumourmimic").joinpath("data", PROFILES[profile]).read_text()
+        return parse_controller_toml(text, f"<shipped controller: {profile}>")
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
