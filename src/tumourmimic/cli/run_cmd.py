@@ -1,4 +1,9 @@
-"""``tumourmimic run``: drive the digital twin through a motion with the controller and ILC."""
+"""``tumourmimic run``: drive the digital twin through a motion with the controller and ILC.
+
+Exit status: 0 for a completed run, 2 for a user error (one line on stderr),
+:data:`EXIT_FAULT` (3) for a run the safety supervisor ended on a detected fault (the
+report is printed, the results written so far are complete).
+"""
 
 from __future__ import annotations
 
@@ -20,6 +25,8 @@ from tumourmimic.cli.motion_options import (
 from tumourmimic.errors import ControllerParameterError
 
 DEFAULT_TRIALS = 10
+#: Exit status of a run ended by a detected fault.
+EXIT_FAULT = 3
 
 
 @click.command("run")
@@ -56,13 +63,19 @@ DEFAULT_TRIALS = 10
               help="Let the twin be exactly the nominal rig (no parameter mismatch).")
 @click.option("--out", "out_dir", metavar="DIR",
               help="Write results.h5, metrics.csv, summary.json and figures here.")
+@click.option("--fault", "fault_texts", metavar="NAME[:TARGET][@TIME_S]", multiple=True,
+              help="Inject a fault into the twin (repeatable): pressure-dropout, "
+              "pressure-freeze (target chamber 1A..3B, default 3A), encoder-skip (alpha or "
+              "beta, default alpha), supply-loss, valve-stuck (valve 1A..3B, default 3A); "
+              "TIME_S from the start of the run, default 2 s after the lead-in. A detected "
+              "fault ends the run with exit status 3.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def run(source: str, duration: str | None, controller: str, ilc: str, trials: str | None,
         rig_path: str | None, controller_path: str | None, bandwidth: str | None,
         observer_bandwidth: str | None, pressure_time_constant: str | None,
         valves_path: str | None, save_learned: str | None, learned_path: str | None,
         seed: str | None, no_noise: bool, no_mismatch: bool, out_dir: str | None,
-        as_json: bool, **motion_opts: Any) -> None:
+        fault_texts: tuple[str, ...], as_json: bool, **motion_opts: Any) -> None:
     """Run the closed loop on the digital twin and report the tracking error.
 
     The twin (default rig with parameter mismatch and sensor noise) is driven through the
@@ -75,7 +88,9 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
     from tumourmimic.learning import storage
     from tumourmimic.rig import load_rig
     from tumourmimic.rig.mismatch import ParameterMismatch
+    from tumourmimic.twin.faults import parse_fault
 
+    faults = tuple(parse_fault(text) for text in fault_texts)
     n_trials = parse_count(trials, "--trials", minimum=1) if trials is not None else DEFAULT_TRIALS
     seed_n = parse_count(seed, "--seed") if seed is not None else 0
     duration_s = (parse_number(duration, "--duration", positive=True)
@@ -106,7 +121,7 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
         sensor_noise=not no_noise,
         mismatch=ParameterMismatch.none() if no_mismatch else ParameterMismatch(),
         controller_params=params, valve_map=valve_map, start_s=choice.start_s,
-        duration_s=duration_s, record=out_dir is not None,
+        duration_s=duration_s, record=out_dir is not None, faults=faults,
     )
     ids = None
     if save_learned or learned_path:
@@ -156,8 +171,10 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
     summary = result.summary()
     if as_json:
         click.echo(json.dumps(summary))
-        return
-    _print(summary, written)
+    else:
+        _print(summary, written)
+    if result.ended_by_fault:
+        sys.exit(EXIT_FAULT)
 
 
 def _with_cascaded(params: Any, changes: dict[str, float]) -> Any:
@@ -205,3 +222,31 @@ def _print(summary: dict[str, Any], written: list[Path]) -> None:
          f"(valve identification {summary['identification_s']:.1f} s)")
     for path in written:
         echo(f"  wrote {path}")
+    fault = summary.get("fault")
+    if fault is not None:
+        _print_fault(fault)
+
+
+def _print_fault(fault: dict[str, Any]) -> None:
+    """The fault report: what was injected, what was detected, when, the outcome."""
+    echo = click.echo
+    for f in fault["injected"]:
+        tgt = f" on {f['target']}" if f["target"] else ""
+        echo(f"fault injected: {f['name']}{tgt} at t = {f['t_s']:g} s")
+    det = fault["detected"]
+    if det is None:
+        echo("fault detected: none (the run completed)")
+        return
+    delay = fault["detection_delay_s"]
+    after = f", {delay * 1e3:.0f} ms after the injection" if delay is not None else ""
+    echo(f"FAULT DETECTED at t = {det['t_s']:.3f} s{after}: {det['name']} "
+         f"({det['channel']}): {det['detail']}")
+    echo(f"safe state: {fault['safe_state']}, reference frozen; the run was ended")
+    speed = fault["end_stop_hit_speed_mm_s"]
+    echo("end stops: no piston touched a stop" if speed is None
+         else f"end stops: a piston touched a stop at {speed:.1f} mm/s")
+    cut = fault["interrupted"]
+    if cut is not None:
+        what = f"trial {cut['trial']}" if cut["trial"] else cut["piece"]
+        echo(f"{what} interrupted (incomplete, {cut['recorded_s']:g} s recorded); the "
+             f"completed trials above keep their metrics")

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -46,6 +46,7 @@ import numba as nb
 import numpy as np
 
 from tumourmimic.control import _kernels as ck
+from tumourmimic.control import supervisor as sv
 from tumourmimic.control import tuning
 from tumourmimic.control.cascaded import D_F_U, D_P_D, CascadedController
 from tumourmimic.control.identification import (
@@ -61,10 +62,14 @@ from tumourmimic.rig import kinematics
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
 from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS
 from tumourmimic.twin import _kernels as tk
+from tumourmimic.twin import faults as fl
+from tumourmimic.twin.faults import FaultSpec
 from tumourmimic.twin.model import equilibrium_state
 from tumourmimic.twin.plant import DEFAULT_STEP_S, Twin
 
 _N_NOISE = 7
+#: How long the twin keeps running in the safe state after a supervisor trip, s.
+DEFAULT_HOLD_S = 0.5
 _NOISE_BLOCK = 1024  # same block structure as the Twin's noise stream
 
 
@@ -103,6 +108,11 @@ class ClosedLoopResult:
     u : (N, 6), valve inputs applied over ``[t_k, t_k+1)``
     f_u_hat : (N, 3), N, estimated lumped disturbance (zeros for the PID)
     diag : (N, N_DIAG), the controller's whole diagnostics vector
+    v_true : (N, 3), m/s, true piston velocities (twin state)
+    tripped_at : int or None, index of the sample at which the supervisor tripped (the
+        valve inputs are the safe state from there on, and ``x_ref`` holds the frozen
+        reference); None when it did not trip in this run. A tripped run returns only
+        the samples simulated up to the end of the safe-state hold.
     """
 
     t_s: np.ndarray
@@ -118,6 +128,8 @@ class ClosedLoopResult:
     u: np.ndarray
     f_u_hat: np.ndarray
     diag: np.ndarray
+    v_true: np.ndarray | None = None
+    tripped_at: int | None = None
 
     def error_mm(self, settle_s: float = 0.0) -> np.ndarray:
         """3D end-effector error ``|r_true - r_ref|`` in mm for ``t >= settle_s``, shape (M,)."""
@@ -142,30 +154,65 @@ def _control(kind, state, params, table, sensors, ref, u, diag):
 
 
 @nb.njit(cache=True)
-def _run(kind, ctrl_state, ctrl_params, table, twin_state, twin_params, dt, n_sub, noise, ref,
-         x_true, p_true, sensors_out, u_out, diag_out):
-    # ref: (N, 4, 3) contiguous; noise: (N + 1, 7); every output has N rows.
+def _run(kind, ctrl_state, ctrl_params, table, twin_state, base_params, twin_params, faults,
+         sv_on, sv_state, sv_params, t0, dt, n_sub, noise, ref, hold_left, contact,
+         x_true, v_true, p_true, sensors_out, u_out, diag_out):
+    # ref: (N, 4, 3) contiguous; noise: (N + 1, 7); every output has N rows. Returns the
+    # number of samples done: N, or fewer when the supervisor tripped and the safe state
+    # has been held for ``hold_left`` samples. ``contact`` (2, 3): row 0 piston in
+    # contact with a stop (1.0), row 1 the highest speed at the start of a contact, m/s
+    # (-1: none), both updated at every twin step.
     work = np.empty((5, N_CYLINDERS, tk.NSTATE))
     sensors = np.empty(N_SENSORS)
     u = np.zeros(N_VALVE_INPUTS)
+    u_valve = np.zeros(N_VALVE_INPUTS)
     diag = np.zeros(ck.N_DIAG)
+    v_before = np.empty(N_CYLINDERS)
+    h = dt / n_sub
+    tripped = sv_on and sv_state[sv.S_TRIPPED] != 0.0
     tk.read_sensors(twin_state, twin_params, noise[0], sensors)
+    fl.apply_sensor_faults(faults, t0, twin_params, sensors)
     for k in range(ref.shape[0]):
+        t = t0 + k * dt
         for i in range(N_CYLINDERS):
             x_true[k, i] = twin_state[i, tk.X]
+            v_true[k, i] = twin_state[i, tk.V]
             p_true[k, 2 * i] = twin_state[i, tk.P_A]
             p_true[k, 2 * i + 1] = twin_state[i, tk.P_B]
         sensors_out[k] = sensors
-        _control(kind, ctrl_state, ctrl_params, table, sensors, ref[k], u, diag)
+        if tripped:
+            u[:] = 0.0
+        else:
+            _control(kind, ctrl_state, ctrl_params, table, sensors, ref[k], u, diag)
+            if sv_on:
+                tripped = sv.supervisor_step(sv_state, sv_params, t, sensors, ref[k, 0], u)
         u_out[k] = u
         diag_out[k] = diag
-        tk.advance_work(twin_state, u, twin_params, dt, n_sub, work)
+        fl.apply_param_faults(faults, t, base_params, twin_params)
+        fl.apply_valve_faults(faults, t, u, u_valve)
+        for _ in range(n_sub):
+            for i in range(N_CYLINDERS):
+                v_before[i] = twin_state[i, tk.V]
+            tk.advance_work(twin_state, u_valve, twin_params, h, 1, work)
+            for i in range(N_CYLINDERS):
+                x = twin_state[i, tk.X]
+                stroke = twin_params[tk.CYL0 + tk.NCYL_PAR * i + tk.C_STROKE]
+                touching = x <= 0.0 or x >= stroke
+                if touching and contact[0, i] == 0.0:
+                    speed = max(abs(v_before[i]), abs(twin_state[i, tk.V]))
+                    contact[1, i] = max(contact[1, i], speed)
+                contact[0, i] = 1.0 if touching else 0.0
         tk.read_sensors(twin_state, twin_params, noise[k + 1], sensors)
+        fl.apply_sensor_faults(faults, t + dt, twin_params, sensors)
+        if tripped:
+            hold_left -= 1
+            if hold_left <= 0:
+                return k + 1
+    return ref.shape[0]
 
 
 @nb.njit(cache=True)
-def _reset(kind, ctrl_state, ctrl_params, table, twin_state, twin_params, noise0):
-    sensors = np.empty(N_SENSORS)
+def _reset(kind, ctrl_state, ctrl_params, table, twin_state, twin_params, noise0, sensors):
     tk.read_sensors(twin_state, twin_params, noise0, sensors)
     if kind == 0:
         ck.cascaded_reset(ctrl_state, ctrl_params, table, sensors)
@@ -199,7 +246,7 @@ def _flush_if_stale(dispatcher, modules) -> None:
 
 
 for _dispatcher in (_control, _run, _reset):
-    _flush_if_stale(_dispatcher, (tk, ck))
+    _flush_if_stale(_dispatcher, (tk, ck, fl, sv))
 
 
 class ClosedLoop:
@@ -216,10 +263,26 @@ class ClosedLoop:
     sensor_noise : bool
     step_s : float, s
         RK4 step of the twin.
+    nominal : RigParams, optional
+        The controller's nominal rig; needed when ``supervise`` is on (the supervisor's
+        limits come from it, never from the twin's true rig).
+    supervise : bool
+        Run the safety supervisor (:mod:`tumourmimic.control.supervisor`) after every
+        controller step. On a trip the loop stops calling the controller, holds the safe
+        state (all valves closed, reference frozen) for ``hold_s`` and returns.
+    faults : sequence of FaultSpec
+        Faults injected into the twin (:mod:`tumourmimic.twin.faults`), onsets in s from
+        the last :meth:`restart`.
+    hold_s : float, s
+        How long the twin keeps running in the safe state after a trip.
     """
 
     def __init__(self, true_params: RigParams, controller: CompiledController, *,
-                 seed: int = 0, sensor_noise: bool = True, step_s: float = DEFAULT_STEP_S):
+                 seed: int = 0, sensor_noise: bool = True, step_s: float = DEFAULT_STEP_S,
+                 nominal: RigParams | None = None, supervise: bool = False,
+                 faults: Sequence[FaultSpec] = (), hold_s: float = DEFAULT_HOLD_S):
+        if supervise and nominal is None:
+            raise ValueError("the supervisor needs the nominal rig")
         self.true_params = true_params
         self.controller = controller
         self.dt_s = float(controller.dt_s)
@@ -233,7 +296,19 @@ class ClosedLoop:
             raise ControllerParameterError(f"unknown controller {controller.name!r}",
                                            source="controller")
         self._kind = _KIND[controller.name]
-        self._twin_params = tk.pack_params(true_params)
+        self._twin_base = tk.pack_params(true_params)
+        self._twin_params = self._twin_base.copy()
+        self.faults = tuple(faults)
+        self._fault_table = fl.pack_faults(self.faults)
+        self.supervise = bool(supervise)
+        self._sv_params = (sv.pack_supervisor_params(nominal, self.dt_s) if nominal is not None
+                           else np.zeros(sv.NSPARAM))
+        self.supervisor_state = sv.new_supervisor_state()
+        self._hold_samples = max(1, round(hold_s / self.dt_s))
+        self._hold_left = self._hold_samples
+        #: (2, 3): piston at a stop (1.0) and the highest speed at the start of a stop
+        #: contact, m/s (-1: none) since the last restart.
+        self.stop_contact = np.zeros((2, N_CYLINDERS))
         self._rng = np.random.default_rng(seed)
         self._sensor_noise = bool(sensor_noise)
         self._pending_noise: np.ndarray | None = None
@@ -261,15 +336,41 @@ class ClosedLoop:
         The controller is reset on the readings at that state.
         """
         self.twin_state[:] = equilibrium_state(self.true_params, x_c0)
+        self._twin_params[:] = self._twin_base
+        self._fault_table = fl.pack_faults(self.faults)
         first = self._noise(1)
         c = self.controller
+        sensors = np.empty(N_SENSORS)
         _reset(self._kind, c.state, c.param_vector, c.table, self.twin_state,
-               self._twin_params, first[0])
+               self._twin_params, first[0], sensors)
+        sv.supervisor_reset(self.supervisor_state, self._sv_params, sensors)
+        self._hold_left = self._hold_samples
+        self._frozen = np.zeros((4, 1, N_CYLINDERS))
+        self.stop_contact[0] = 0.0
+        self.stop_contact[1] = -1.0
         self._pending_noise = first[0]
         self.time_s = 0.0
 
+    @property
+    def tripped(self) -> bool:
+        """True once the supervisor has tripped (latched until :meth:`restart`)."""
+        return self.supervise and self.supervisor_state[sv.S_TRIPPED] != 0.0
+
+    @property
+    def hold_done(self) -> bool:
+        """True when a trip's safe state has been held for the whole hold time."""
+        return self.tripped and self._hold_left <= 0
+
+    def trip_report(self) -> dict[str, object] | None:
+        """The supervisor's latched trip (:func:`~tumourmimic.control.supervisor.describe_trip`)."""
+        return sv.describe_trip(self.supervisor_state) if self.supervise else None
+
     def run(self, ref_flag: np.ndarray) -> ClosedLoopResult:
         """Simulate the reference ``ref_flag`` (4, N, 3), continuing from the current state.
+
+        With the supervisor on, a trip ends the run early: the safe state is held for the
+        hold time (across consecutive calls if this reference ends first) and the result
+        holds the samples up to there.
 
         Returns
         -------
@@ -287,13 +388,37 @@ class ClosedLoop:
         noise[0] = self._pending_noise
         noise[1:] = self._noise(n)
         x_true = np.empty((n, N_CYLINDERS))
+        v_true = np.empty((n, N_CYLINDERS))
         p_true = np.empty((n, 2 * N_CYLINDERS))
         sensors = np.empty((n, N_SENSORS))
         u = np.empty((n, N_VALVE_INPUTS))
-        diag = np.empty((n, ck.N_DIAG))
+        diag = np.zeros((n, ck.N_DIAG))
         c = self.controller
-        _run(self._kind, c.state, c.param_vector, c.table, self.twin_state, self._twin_params,
-             self.dt_s, self._n_sub, noise, ref_k, x_true, p_true, sensors, u, diag)
+        was_tripped = self.tripped
+        done = _run(self._kind, c.state, c.param_vector, c.table, self.twin_state,
+                    self._twin_base, self._twin_params, self._fault_table, self.supervise,
+                    self.supervisor_state, self._sv_params, self.time_s, self.dt_s,
+                    self._n_sub, noise, ref_k, self._hold_left, self.stop_contact,
+                    x_true, v_true, p_true, sensors, u, diag)
+        tripped_at = None
+        if self.tripped:
+            k_trip = 0 if was_tripped else round(
+                (self.supervisor_state[sv.S_T_TRIP] - self.time_s) / self.dt_s)
+            self._hold_left -= done - k_trip
+            tripped_at = None if was_tripped else k_trip
+            frozen = self._frozen if was_tripped else ref[:, k_trip:k_trip + 1, :].copy()
+            ref = ref[:, :done].copy()
+            ref[0, k_trip:] = frozen[0]
+            ref[1:, k_trip:] = 0.0
+            self._frozen = ref[:, max(0, done - 1):done].copy()
+            n = done
+            x_true, v_true, p_true = x_true[:n], v_true[:n], p_true[:n]
+            sensors, u, diag = sensors[:n], u[:n], diag[:n]
+        else:
+            self._frozen = ref[:, n - 1:n].copy()
+        # unused noise rows go back to the stream's front
+        if n < ref_k.shape[0]:
+            self._buffer = np.concatenate((noise[n + 1:], self._buffer))
         self._pending_noise = noise[n]
         geometry = self.true_params.geometry
         phi = sensors[:, :3].copy()
@@ -314,6 +439,8 @@ class ClosedLoop:
             u=u,
             f_u_hat=diag[:, D_F_U:D_F_U + 3].copy(),
             diag=diag,
+            v_true=v_true,
+            tripped_at=tripped_at,
         )
 
 

@@ -7,7 +7,11 @@
 ``DIR/pneumatics.png`` measured chamber pressures and valve inputs, last two trials
 ``DIR/convergence.png`` RMS and max error per trial, log scale (with more than one trial)
 
-Every file is written atomically.
+Every file is written atomically. A run a detected fault ended is written the same way:
+the complete trials as usual, the interrupted piece as one more group (attributes
+``piece``, ``trial``, ``complete = False``, ``tripped_at_s``) holding what was recorded up
+to the end of the safe-state hold, and the fault report in ``summary.json`` (and the
+``summary_json`` attribute of the HDF5 file) under ``"fault"``.
 """
 
 from __future__ import annotations
@@ -37,13 +41,20 @@ def prepare_out_dir(path: str | Path) -> Path:
     return out
 
 
-def _timeline(result: RunResult) -> dict[str, np.ndarray]:
+def _pieces(result: RunResult) -> list[dict[str, np.ndarray]]:
+    # every recorded piece in time order, the interrupted one last
     pieces = []
-    if result.unscored:
+    if result.unscored and result.unscored[0]["t"][0] == 0.0:
         pieces.append(result.unscored[0])
     pieces.extend(t.series for t in result.trials if t.series is not None)
-    if len(result.unscored) > 1:
-        pieces.append(result.unscored[1])
+    pieces.extend(p for p in result.unscored if p["t"][0] != 0.0)
+    if result.interrupted is not None and "series" in result.interrupted:
+        pieces.append(result.interrupted["series"])
+    return pieces
+
+
+def _timeline(result: RunResult) -> dict[str, np.ndarray]:
+    pieces = _pieces(result)
     return {k: np.concatenate([p[k] for p in pieces]) for k in ("t", "r_ref", "r_true",
                                                                "scored", "p_meas", "u")}
 
@@ -71,7 +82,7 @@ def write_run_outputs(result: RunResult, out_dir: str | Path) -> list[Path]:
         "scoring": result.schedule.describe(),
         "summary_json": json.dumps(summary),
     }
-    if all(t.series is not None for t in result.trials):
+    if result.settings.record and all(t.series is not None for t in result.trials):
         trials = [t.series for t in result.trials]
         attrs = []
         for t in result.trials:
@@ -81,12 +92,21 @@ def write_run_outputs(result: RunResult, out_dir: str | Path) -> list[Path]:
                 a[f"rms_{axis}_mm"] = m.rms_axis_mm[axis]
                 a[f"max_{axis}_mm"] = m.max_axis_mm[axis]
             attrs.append(a)
-        names = ["lead_in", "lead_out"][: len(result.unscored)]
+        names = [("lead_in" if p["t"][0] == 0.0 else "lead_out") for p in result.unscored]
         extra = [dict(s) for s in result.unscored]
+        extra_attrs: list[dict[str, object]] = [{"piece": nm} for nm in names]
+        cut = result.interrupted
+        if cut is not None and "series" in cut:
+            extra.append(dict(cut["series"]))
+            extra_attrs.append({"piece": cut["piece"].replace("-", "_"),
+                                "trial": cut["trial"] or 0, "complete": False,
+                                "tripped_at_s": (result.trip or {}).get("t_s", -1.0)})
         h5 = out / "results.h5"
         write_results_h5(h5, meta, [*trials, *extra],
-                         [*attrs, *({"piece": nm} for nm in names)], SERIES_UNITS,
-                         events=result.events)
+                         [*attrs, *extra_attrs], SERIES_UNITS,
+                         events=[*result.events, *result.guard_events,
+                                 *([{"fault": result.fault_summary()}]
+                                   if result.fault_summary() else [])])
         written.append(h5)
     rows = [{"trial": t.trial, **t.metrics.as_dict()} for t in result.trials]
     csv_path = out / "metrics.csv"
@@ -96,14 +116,14 @@ def write_run_outputs(result: RunResult, out_dir: str | Path) -> list[Path]:
     write_text_atomic(summary_path, json.dumps(summary, indent=2) + "\n")
     written.append(summary_path)
 
-    if result.trials and result.trials[0].series is not None:
+    if _pieces(result) and (not result.trials or result.trials[0].series is not None):
         tl = _timeline(result)
         title = (f"{result.settings.controller} controller, ILC {result.settings.ilc}: "
                  f"{result.schedule.motion.description}")
         plots.plot_tracking(out / "tracking.png", tl["t"], tl["r_ref"], tl["r_true"], title)
         plots.plot_error(out / "error.png", tl["t"], tl["r_ref"], tl["r_true"],
                          ~tl["scored"].astype(bool), title)
-        last = [t.series for t in result.trials[-2:] if t.series is not None]
+        last = _pieces(result)[-2:]
         t_p = np.concatenate([s["t"] for s in last])
         plots.plot_pneumatics(out / "pneumatics.png", t_p,
                               np.concatenate([s["p_meas"] for s in last]),

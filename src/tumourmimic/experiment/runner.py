@@ -14,6 +14,17 @@
    between periods); between trials the ILC, if on, computes the next correction from
    the measured cylinder positions;
 5. every trial is judged on the twin's TRUE end-effector position against the reference.
+
+Safety (issue 7): every cylinder-space reference chunk, the ILC-corrected ``x_d``
+included, passes :func:`guard_reference` before the controller sees it (strokes with
+:data:`GUARD_STROKE_MARGIN_M`, speed and valve-flow limits; clipped, with an event); the
+ILC correction is bounded (:func:`_bounded_guard`: ``|Delta| <= ILC_MAX_ABS_M``,
+``|Delta'| <= ILC_MAX_RATE_M_S``). The safety supervisor
+(:mod:`tumourmimic.control.supervisor`) runs in the loop; faults from
+``RunSettings.faults`` are injected into the twin (:mod:`tumourmimic.twin.faults`). A trip
+ends the run: the closed loop holds the safe state for its hold time, the interrupted
+piece is kept (marked incomplete), the trials done keep their metrics and
+``RunResult.summary()["fault"]`` says what was injected and detected, when.
 """
 
 from __future__ import annotations
@@ -26,22 +37,26 @@ from typing import Any
 import numpy as np
 
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
+from tumourmimic.control.supervisor import SAFE_STATE
 from tumourmimic.control.valve_map import ValveMap
 from tumourmimic.errors import ControllerParameterError, InfeasibleMotionError
 from tumourmimic.experiment.closed_loop import (
+    DEFAULT_HOLD_S,
     ClosedLoop,
     ClosedLoopResult,
     identify_on_twin,
     make_controller,
 )
 from tumourmimic.experiment.schedule import REPLAY_RAMP_S, Piece, Schedule, smooth_window
+from tumourmimic.learning.guard import GuardSettings
 from tumourmimic.learning.session import ILCLearner, ILCSettings
 from tumourmimic.motion import FeasibilityLimits, Motion, MotionSamples, check_feasibility
 from tumourmimic.motion._calculus import leibniz
 from tumourmimic.report.metrics import TrackingMetrics, tracking_metrics
 from tumourmimic.rig import kinematics
 from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
-from tumourmimic.rig.params import RigParams
+from tumourmimic.rig.params import N_CYLINDERS, RigParams
+from tumourmimic.twin.faults import DEFAULT_DELAY_AFTER_LEAD_S, FaultSpec
 
 ILC_CHOICES = ("off", "heuristic", "norm-optimal")
 CONTROLLER_CHOICES = ("cascaded", "pid")
@@ -62,7 +77,14 @@ SERIES_UNITS: dict[str, tuple[str, str]] = {
     "p_des": ("Pa", "desired chamber pressures of the controller, absolute"),
     "u": ("1", "valve inputs in [-1, 1] (1A, 1B, 2A, 2B, 3A, 3B)"),
     "f_u_hat": ("N", "estimated lumped disturbance force per cylinder"),
+    "v_true": ("m/s", "true piston velocities"),
 }
+
+#: Final reference guard: x_d keeps this far from both end stops, m.
+GUARD_STROKE_MARGIN_M = 1.0e-3
+#: Bounds on the ILC correction: |Delta| (m) and |Delta'| (m/s).
+ILC_MAX_ABS_M = 1.0e-3
+ILC_MAX_RATE_M_S = 0.02
 
 
 @dataclass(frozen=True)
@@ -83,6 +105,9 @@ class RunSettings:
     start_s, duration_s : segment of a non-periodic motion, s
     learned_flag : a stored correction flag (4, N, 3) to start from
     record : keep the time series (for files and plots)
+    faults : faults injected into the twin; an onset of None means
+        :data:`~tumourmimic.twin.faults.DEFAULT_DELAY_AFTER_LEAD_S` after the lead-in
+    supervise : run the safety supervisor (a trip ends the run)
     """
 
     controller: str = "cascaded"
@@ -98,6 +123,8 @@ class RunSettings:
     duration_s: float | None = None
     learned_flag: np.ndarray | None = None
     record: bool = True
+    faults: tuple[FaultSpec, ...] = ()
+    supervise: bool = True
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLER_CHOICES:
@@ -134,6 +161,38 @@ class RunResult:
     wall_s: float
     identification_s: float
     learner: ILCLearner | None = None
+    faults: tuple[FaultSpec, ...] = ()
+    trip: dict[str, Any] | None = None
+    interrupted: dict[str, Any] | None = None
+    stop_hit_speed_m_s: float | None = None
+    guard_events: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def ended_by_fault(self) -> bool:
+        """True when the supervisor detected a fault and ended the run."""
+        return self.trip is not None
+
+    def fault_summary(self) -> dict[str, Any] | None:
+        """``summary()["fault"]``: injected faults, the detection, delay, safe state.
+
+        None when no fault was injected and none detected.
+        """
+        if not self.faults and self.trip is None:
+            return None
+        onsets = [f.time_s for f in self.faults if f.time_s is not None]
+        delay = None
+        if self.trip is not None and onsets:
+            delay = round(float(self.trip["t_s"]) - min(onsets), 6)
+        speed = self.stop_hit_speed_m_s
+        return {
+            "injected": [f.as_dict() for f in self.faults],
+            "detected": self.trip,
+            "detection_delay_s": delay,
+            "safe_state": SAFE_STATE if self.trip is not None else None,
+            "end_stop_hit_speed_mm_s": None if speed is None else round(speed * 1e3, 3),
+            "interrupted": (None if self.interrupted is None else
+                            {k: v for k, v in self.interrupted.items() if k != "series"}),
+        }
 
     def summary(self) -> dict[str, Any]:
         """The JSON summary of ``tumourmimic run --json``."""
@@ -159,6 +218,8 @@ class RunResult:
                                  if k not in ("trials", "events")}
         out["ilc_events"] = self.events
         out["guard_acted"] = [ev for ev in self.events if ev.get("action") != "kappa"]
+        out["reference_guard"] = self.guard_events
+        out["fault"] = self.fault_summary()
         return out
 
 
@@ -213,6 +274,93 @@ def check_schedule_feasible(schedule: Schedule, rig: RigParams) -> None:
             source="motion")
 
 
+def reference_limits(rig: RigParams) -> dict[str, np.ndarray]:
+    """Cylinder-space limits of the final reference guard (nominal rig), per cylinder.
+
+    ``lo``, ``hi`` (m): the strokes less :data:`GUARD_STROKE_MARGIN_M` at each end;
+    ``v_max`` (m/s): the smaller of twice the fastest end-effector speed of the workspace
+    limits (the cylinders move at about 0.8 times the end effector) and half the
+    flow-limited speed ``C_max rho_0 R T_S / A_A`` (a chamber filled at supply pressure
+    at ``x'`` needs ``m' = p_S A |x'| / (R T_S)``; the valve gives at most
+    ``C_max rho_0 p_S``), so the controller keeps flow in reserve.
+    """
+    pn = rig.pneumatics
+    ws = rig.workspace
+    lo, hi, v_max = [], [], []
+    for i, cyl in enumerate(rig.cylinders):
+        lo.append(GUARD_STROKE_MARGIN_M)
+        hi.append(cyl.stroke_m - GUARD_STROKE_MARGIN_M)
+        c_max = min(rig.valves[2 * i + k].sonic_conductance_max_m3_s_pa for k in range(2))
+        area = max(cyl.area_a_m2, cyl.area_b_m2)
+        v_flow = (c_max * pn.iso6358_reference_density_kg_m3 * pn.gas_constant_j_kg_k
+                  * pn.supply_temperature_k / area)
+        v_max.append(min(2.0 * max(ws.max_velocity_m_s), 0.5 * v_flow))
+    return {"lo": np.array(lo), "hi": np.array(hi), "v_max": np.array(v_max)}
+
+
+def guard_reference(x_d: np.ndarray, rig: RigParams, *, t0_s: float = 0.0,
+                    dt_s: float = 1e-3, where: str = "reference"
+                    ) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """The last check before the controller: clip a cylinder flag (4, N, 3) to the limits.
+
+    Positions outside ``[lo, hi]`` of :func:`reference_limits` are clipped there (their
+    derivatives set to 0), speeds above ``v_max`` clipped to ``+-v_max`` (acceleration and
+    jerk there set to 0). Non-finite values are refused.
+
+    Returns
+    -------
+    (flag, events)
+        The flag sent to the controller (a copy when clipped) and one event per cylinder
+        and kind of violation: ``{"where", "cylinder", "kind", "t_s", "worst_mm" or
+        "worst_mm_s", "limit..."}``, ``t_s`` the first violating sample, s of the run.
+
+    Raises
+    ------
+    InfeasibleMotionError
+        For a non-finite reference.
+    """
+    if not np.all(np.isfinite(x_d)):
+        raise InfeasibleMotionError(f"{where}: the cylinder reference is not finite",
+                                    source="reference guard")
+    lim = reference_limits(rig)
+    events: list[dict[str, Any]] = []
+    out = x_d
+    for i in range(N_CYLINDERS):
+        x = x_d[0, :, i]
+        bad = (x < lim["lo"][i]) | (x > lim["hi"][i])
+        if bad.any():
+            k = int(np.argmax(bad))
+            worst = float(x[bad][np.argmax(np.abs(x[bad] - 0.5 * (lim["lo"][i]
+                                                                  + lim["hi"][i])))])
+            events.append({"where": where, "cylinder": i + 1, "kind": "position clipped",
+                           "t_s": round(t0_s + k * dt_s, 6), "worst_mm": round(worst * 1e3, 4),
+                           "limits_mm": [round(lim["lo"][i] * 1e3, 3),
+                                         round(lim["hi"][i] * 1e3, 3)]})
+            out = out.copy() if out is x_d else out
+            out[0, :, i] = np.clip(x, lim["lo"][i], lim["hi"][i])
+            out[1:, bad, i] = 0.0
+        v = out[1, :, i]
+        fast = np.abs(v) > lim["v_max"][i]
+        if fast.any():
+            k = int(np.argmax(fast))
+            events.append({"where": where, "cylinder": i + 1, "kind": "speed clipped",
+                           "t_s": round(t0_s + k * dt_s, 6),
+                           "worst_mm_s": round(float(np.max(np.abs(v))) * 1e3, 3),
+                           "limit_mm_s": round(float(lim["v_max"][i]) * 1e3, 3)})
+            out = out.copy() if out is x_d else out
+            out[1, :, i] = np.clip(v, -lim["v_max"][i], lim["v_max"][i])
+            out[2:, fast, i] = 0.0
+    return out, events
+
+
+def _bounded_guard(guard: GuardSettings) -> GuardSettings:
+    """The learner's guard with its correction bounds set and at most the run's bounds."""
+    abs_m = ILC_MAX_ABS_M if guard.max_abs_m is None else min(guard.max_abs_m, ILC_MAX_ABS_M)
+    rate = (ILC_MAX_RATE_M_S if guard.max_rate_m_s is None
+            else min(guard.max_rate_m_s, ILC_MAX_RATE_M_S))
+    return replace(guard, max_abs_m=abs_m, max_rate_m_s=rate)
+
+
 def _cylinder_flag(flag_mm: np.ndarray, rig: RigParams) -> np.ndarray:
     return kinematics.cylinder_flag_from_end_effector(flag_mm * 1e-3, rig.geometry)
 
@@ -224,6 +372,44 @@ def _series(piece: Piece, res: ClosedLoopResult, t0: float, r_ref: np.ndarray,
         "r_true": res.r_true, "r_meas": res.r_meas, "x_ref": x_ref, "x_d": x_d,
         "x_true": res.x_true, "x_meas": res.x_meas, "p_true": res.p_true,
         "p_meas": res.p_meas, "p_des": res.p_des, "u": res.u, "f_u_hat": res.f_u_hat,
+        "v_true": res.v_true if res.v_true is not None else np.zeros_like(res.x_true),
+    }
+
+
+def _concat_results(a: ClosedLoopResult, b: ClosedLoopResult, dt: float) -> ClosedLoopResult:
+    """``a`` followed by ``b`` (a safe-state hold run on after ``a``'s piece ended)."""
+    parts = {}
+    for name in ClosedLoopResult.__dataclass_fields__:
+        va, vb = getattr(a, name), getattr(b, name)
+        if name == "t_s":
+            parts[name] = np.concatenate((va, vb + len(va) * dt))
+        elif name == "tripped_at":
+            parts[name] = va
+        elif va is None or vb is None:
+            parts[name] = None
+        else:
+            parts[name] = np.concatenate((va, vb))
+    return ClosedLoopResult(**parts)
+
+
+def _series_tripped(piece: Piece, res: ClosedLoopResult, t0: float, r_ref: np.ndarray,
+                    x_ref: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """The recorded series of a piece a fault interrupted (padded past the piece's end)."""
+    n = len(res.t_s)
+    m = min(n, piece.flag_mm.shape[1])
+    scored = np.zeros(n, dtype=np.uint8)
+    scored[:m] = piece.scored[:m]
+    if res.tripped_at is not None:
+        scored[res.tripped_at:] = 0
+    pad = n - m
+    r_ref_full = np.concatenate((r_ref, np.repeat(r_ref[-1:], pad, axis=0)))
+    x_ref_full = np.concatenate((x_ref[:m], np.repeat(x_ref[m - 1:m], pad, axis=0)))
+    return {
+        "t": t0 + res.t_s, "scored": scored, "r_ref": r_ref_full,
+        "r_true": res.r_true, "r_meas": res.r_meas, "x_ref": x_ref_full, "x_d": res.x_ref,
+        "x_true": res.x_true, "x_meas": res.x_meas, "p_true": res.p_true,
+        "p_meas": res.p_meas, "p_des": res.p_des, "u": res.u, "f_u_hat": res.f_u_hat,
+        "v_true": res.v_true if res.v_true is not None else np.zeros_like(res.x_true),
     }
 
 
@@ -261,8 +447,10 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         progress("identified", 0)
 
     controller = make_controller(settings.controller, nominal, params, valve_map)
+    faults = tuple(f.at(schedule.lead_s + DEFAULT_DELAY_AFTER_LEAD_S) for f in settings.faults)
     loop = ClosedLoop(true_rig, controller, seed=settings.seed,
-                      sensor_noise=settings.sensor_noise)
+                      sensor_noise=settings.sensor_noise, nominal=nominal,
+                      supervise=settings.supervise, faults=faults)
     loop.restart()
     dt = schedule.dt_s
     n = schedule.trial_samples
@@ -270,7 +458,8 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     learner = None
     if settings.ilc != "off":
         base = settings.ilc_settings or ILCSettings()
-        ilc_settings = replace(base, algorithm=settings.ilc, periodic=schedule.periodic)
+        ilc_settings = replace(base, algorithm=settings.ilc, periodic=schedule.periodic,
+                               guard=_bounded_guard(base.guard))
         if not schedule.periodic:
             ilc_settings = replace(ilc_settings, fade_in_s=REPLAY_RAMP_S,
                                    fade_out_s=REPLAY_RAMP_S)
@@ -285,12 +474,39 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
 
     unscored: list[dict[str, np.ndarray]] = []
     trials: list[TrialResult] = []
+    guard_events: list[dict[str, Any]] = []
+    interrupted: dict[str, Any] | None = None
 
     def run_piece(piece: Piece, delta: np.ndarray | None) -> tuple[ClosedLoopResult,
                                                                     np.ndarray, np.ndarray]:
         x_ref = _cylinder_flag(piece.flag_mm, nominal)
         x_d = x_ref if delta is None else x_ref + delta
-        return loop.run(x_d), x_ref, x_d
+        where = piece.kind if piece.trial == 0 else f"trial {piece.trial}"
+        x_d, ev = guard_reference(x_d, nominal, t0_s=loop.time_s, dt_s=dt, where=where)
+        guard_events.extend(ev)
+        res = loop.run(x_d)
+        if loop.tripped and not loop.hold_done:
+            # the piece ended before the safe state was held long enough: hold on
+            hold = loop.run(np.zeros((4, round(DEFAULT_HOLD_S / dt) + 1, 3)))
+            res = _concat_results(res, hold, dt)
+        return res, x_ref, x_d
+
+    def interrupt(piece: Piece, res: ClosedLoopResult, t0: float, x_ref: np.ndarray) -> None:
+        nonlocal interrupted
+        m = min(len(res.t_s), piece.flag_mm.shape[1])
+        r_ref = piece.flag_mm[0, :m] * 1e-3
+        k_trip = res.tripped_at if res.tripped_at is not None else m
+        scored = piece.scored[:m] & (np.arange(m) < k_trip)
+        info: dict[str, Any] = {"piece": piece.kind, "trial": piece.trial or None,
+                                "complete": False,
+                                "recorded_s": round(len(res.t_s) * dt, 6),
+                                "scored_samples_before_detection": int(scored.sum())}
+        if scored.any():
+            info["metrics_before_detection"] = _rounded(
+                tracking_metrics(r_ref, res.r_true[:m], scored).as_dict())
+        if settings.record:
+            info["series"] = _series_tripped(piece, res, t0, r_ref, x_ref, dt)
+        interrupted = info
 
     # lead-in, with a loaded correction faded in on periodic runs
     lead = schedule.lead_in()
@@ -300,13 +516,20 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         delta = leibniz(w, correction(0))
     t0 = loop.time_s
     res, x_ref, x_d = run_piece(lead, delta)
-    if settings.record:
+    if loop.tripped:
+        interrupt(lead, res, t0, x_ref[0])
+    elif settings.record:
         unscored.append(_series(lead, res, t0, lead.flag_mm[0] * 1e-3, x_ref[0], x_d[0]))
 
     for j in range(1, schedule.trials + 1):
+        if loop.tripped:
+            break
         piece = schedule.trial(j)
         t0 = loop.time_s
         res, x_ref, x_d = run_piece(piece, correction(j - 1) if learner else None)
+        if loop.tripped:
+            interrupt(piece, res, t0, x_ref[0])
+            break
         r_ref = piece.flag_mm[0] * 1e-3
         metrics = tracking_metrics(r_ref, res.r_true, piece.scored)
         if learner is not None:
@@ -317,7 +540,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
             progress("trial", j)
 
     lead_out = schedule.lead_out()
-    if lead_out is not None:
+    if lead_out is not None and not loop.tripped:
         delta = None
         if learner is not None:
             w = smooth_window(np.arange(n) * dt, schedule.trial_s)
@@ -326,7 +549,9 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
             delta = leibniz(w[:, :, None], correction(schedule.trials))
         t0 = loop.time_s
         res, x_ref, x_d = run_piece(lead_out, delta)
-        if settings.record:
+        if loop.tripped:
+            interrupt(lead_out, res, t0, x_ref[0])
+        elif settings.record:
             unscored.append(_series(lead_out, res, t0, lead_out.flag_mm[0] * 1e-3, x_ref[0],
                                     x_d[0]))
 
@@ -338,5 +563,9 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         trials=trials, unscored=unscored,
         ilc_summary=learner.summary() if learner is not None else None, events=events,
         simulated_s=loop.time_s, wall_s=time.perf_counter() - wall0,
-        identification_s=ident_s, learner=learner,
+        identification_s=ident_s, learner=learner, faults=faults, trip=loop.trip_report(),
+        interrupted=interrupted,
+        stop_hit_speed_m_s=(float(loop.stop_contact[1].max())
+                            if loop.stop_contact[1].max() >= 0.0 else None),
+        guard_events=guard_events,
     )

@@ -1,0 +1,405 @@
+r"""Safety supervisor: plausibility checks on the readings, latched trip, safe state.
+
+The supervisor runs every control sample right after the controller step. Like the
+controller it sees only the sensor vector (:mod:`tumourmimic.rig.ports`), the reference
+it passes on, its own NOMINAL rig parameters and the valve commands; it never sees the
+plant. On the first failed check it latches a fault code, the channel, the time and the
+offending value, and from then on overwrites the valve vector with the safe state.
+
+Checks (sample ``k``, time ``t_k``, control period ``T``; limits from the nominal rig,
+see :func:`pack_supervisor_params`)
+-----------------------------------------------------------------------------------
+
+1. ``pressure-out-of-range``: a chamber reading outside
+   ``[p_0 - 20 kPa, 1.1 p_S + 20 kPa]`` (Pa abs) for :data:`RANGE_SAMPLES` samples in a
+   row (a dropped-out sensor, a burst over-pressure). ``1.1 p_S`` allows the +-10 %
+   supply tolerance.
+2. ``position-jump``: the measured cylinder position (encoder angle through the nominal
+   slider-crank ``T1^-1``, or the position sensor) has a second difference
+   ``|x_k - 2 x_{k-1} + x_{k-2}|`` above ``a_max T^2 + 4 q_x + 12 sigma_x``: an
+   acceleration the pneumatics cannot produce. ``a_max = (A_A (1.1 p_S - p_0) + 10 N) /
+   (0.5 m)`` (full supply on one side, ambient on the other, 10 N for gravity and
+   friction, half the nominal mass); ``q_x`` the encoder quantum in cylinder space,
+   ``sigma_x`` the position noise. About 0.5 mm at 1 kHz; skipped counts beyond that are
+   caught at once.
+3. ``supply-loss``: a chamber fed hard (``u >= U_HARD``) over the whole window of
+   :data:`WINDOW_SAMPLES` samples lost more than :data:`DROP_PA`, and at least one more
+   chamber fed now (``u >= U_FREEZE``) lost more than half of that over the window: air
+   leaves the fed chambers, so the supply side is below them (one failing chamber alone
+   is check 4).
+4. ``pressure-falling-while-fed``: one chamber fed hard over the whole window while its
+   reading fell by more than :data:`DROP_PA` (valve or line broken, sensor wrong).
+5. ``pressure-rising-while-vented``: one chamber vented hard (``u <= -U_HARD``) over the
+   window while its reading rose by more than :data:`DROP_PA` above ``p_0 + 20 kPa``
+   (valve stuck open to supply).
+6. ``pressure-frozen``: a reading bit-identical to the previous one for
+   :data:`FREEZE_SAMPLES` samples in a row counted only while its valve is driven
+   (``|u| >= U_FREEZE``); with sensor noise (0.2 kPa against a 50 Pa quantum) a live
+   sensor changes almost every sample, and a driven valve changes the pressure by far
+   more than one quantum per sample.
+7. ``position-out-of-stroke``: a measured position more than 1 mm outside ``[0, L]``.
+8. ``tracking-error``: ``|x_d - x_meas| > TRACK_LIMIT_M`` for :data:`TRACK_SAMPLES`
+   samples in a row on one cylinder (the loop has lost the piston).
+
+Checks 3-6 compare the reading with the one ``WINDOW_SAMPLES`` earlier, from a ring buffer
+in the state; a run counter per chamber says for how many samples the command has been
+beyond ``+-U_HARD``. The checks compare against the time window, never a single noisy
+sample.
+
+Safe state
+----------
+All six valves CLOSED (``u = 0``, inside the 5 % dead zone) and the reference frozen (the
+loop stops calling the controller). Closing traps the air in both chambers of every
+cylinder: each piston sits between two air springs, motion in either direction
+compresses the chamber ahead of it, so the piston is decelerated before a stop; nothing
+is taken from the supply (which may be the failed part), and nothing the controller
+computes from a broken reading reaches the valves. Venting (both chambers to ambient)
+would remove those air springs: the gravity load or a stuck-open valve would then push
+the piston into a stop unopposed, which is exactly what the safe state must avoid. A
+closed chamber does leak (0.2 % of the valve conductance), so the hold lasts seconds,
+long enough for the rig to be switched off.
+
+Layouts: parameters ``SP_*``, state ``S_*`` (per chamber ``SPC_*`` at ``S_CH0 + NCH j``,
+per cylinder ``SCY_*`` at ``S_CY0 + NCY i``, ring buffers at ``S_RING``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from tumourmimic.rig.params import VALVE_NAMES, RigParams
+
+#: Hard drive of a valve, input units: beyond the 5 % dead zone by a wide margin.
+U_HARD = 0.6
+#: Drive above which a frozen reading counts.
+U_FREEZE = 0.15
+#: Window of the rate checks, samples (20 ms at 1 kHz).
+WINDOW_SAMPLES = 20
+#: Pressure change across the window that is implausible against the command, Pa.
+DROP_PA = 10e3
+#: Samples a range violation must persist.
+RANGE_SAMPLES = 2
+#: Samples of identical readings (valve driven) that mean a frozen sensor.
+FREEZE_SAMPLES = 20
+#: Range margin below ambient and above supply, Pa.
+RANGE_MARGIN_PA = 20e3
+#: Tracking-error limit, m, and how long it must last, samples.
+TRACK_LIMIT_M = 2.5e-3
+TRACK_SAMPLES = 50
+#: Position beyond the stroke that is implausible, m.
+STROKE_MARGIN_M = 1e-3
+
+#: Fault codes (index = code; 0 = none).
+FAULT_CODES = ("none", "pressure-out-of-range", "position-jump", "supply-loss",
+               "pressure-falling-while-fed", "pressure-rising-while-vented",
+               "pressure-frozen", "position-out-of-stroke", "tracking-error")
+(CODE_NONE, CODE_RANGE, CODE_JUMP, CODE_SUPPLY, CODE_FED_FALLING, CODE_VENT_RISING,
+ CODE_FROZEN, CODE_STROKE, CODE_TRACKING) = range(9)
+SAFE_STATE = "valves closed"
+
+_RING = 32
+_N_CH = 6
+_N_CY = 3
+_SENSOR_P0 = 3
+
+# ------------------------------------------------------------------ parameters
+(
+    SP_DT,           # s, control period
+    SP_P_LO,         # Pa, lowest plausible reading
+    SP_P_HI,         # Pa, highest plausible reading
+    SP_P_VENT_MIN,   # Pa, the vented-rising check needs a reading above this
+    SP_U_HARD,       # 1
+    SP_U_FREEZE,     # 1
+    SP_WINDOW,       # samples
+    SP_DROP,         # Pa
+    SP_RESERVED,     # unused
+    SP_RANGE_N,      # samples
+    SP_FREEZE_N,     # samples
+    SP_TRACK_LIMIT,  # m
+    SP_TRACK_N,      # samples
+    SP_STROKE_MARGIN,  # m
+) = range(14)
+SP_CRANK0 = 14       # two slider-cranks (a, r, gamma0, s_home, x_home)
+SP_CYL0 = SP_CRANK0 + 10
+(SPY_STROKE, SPY_JUMP) = range(2)   # per cylinder: stroke m, second-difference limit m
+NSP_CYL = 2
+NSPARAM = SP_CYL0 + NSP_CYL * _N_CY
+
+# ------------------------------------------------------------------ state
+(
+    S_TRIPPED,       # 1.0 once tripped (latched)
+    S_CODE,          # CODE_*
+    S_CHANNEL,       # chamber 0..5 or cylinder 0..2 of the failed check (-1: none)
+    S_T_TRIP,        # s, time of the trip
+    S_VALUE,         # the offending value (Pa or m)
+    S_LIMIT,         # the limit it crossed (Pa or m)
+    S_K,             # samples seen since the reset
+    S_HEAD,          # ring index of sample k
+) = range(8)
+S_CH0 = 8
+(SPC_LAST, SPC_FREEZE, SPC_FEED, SPC_VENT, SPC_RANGE) = range(5)
+NCH = 5
+S_CY0 = S_CH0 + NCH * _N_CH
+(SCY_X1, SCY_X2, SCY_TRACK) = range(3)
+NCY = 3
+S_RING = S_CY0 + NCY * _N_CY          # (_RING, 7): six pressures and their sum
+NSSTATE = S_RING + _RING * (_N_CH + 1)
+
+
+def pack_supervisor_params(nominal: RigParams, dt_s: float) -> np.ndarray:
+    """The supervisor's parameter vector from the NOMINAL rig and the control period (s)."""
+    pn = nominal.pneumatics
+    p = np.zeros(NSPARAM)
+    p_s, p_0 = pn.supply_pressure_pa, pn.ambient_pressure_pa
+    p[SP_DT] = dt_s
+    p[SP_P_LO] = p_0 - RANGE_MARGIN_PA
+    p[SP_P_HI] = 1.1 * p_s + RANGE_MARGIN_PA
+    p[SP_P_VENT_MIN] = p_0 + RANGE_MARGIN_PA
+    p[SP_U_HARD] = U_HARD
+    p[SP_U_FREEZE] = U_FREEZE
+    p[SP_WINDOW] = WINDOW_SAMPLES
+    p[SP_DROP] = DROP_PA
+    p[SP_RANGE_N] = RANGE_SAMPLES
+    p[SP_FREEZE_N] = FREEZE_SAMPLES
+    p[SP_TRACK_LIMIT] = TRACK_LIMIT_M
+    p[SP_TRACK_N] = TRACK_SAMPLES
+    p[SP_STROKE_MARGIN] = STROKE_MARGIN_M
+    geo = nominal.geometry
+    quantum = 2.0 * math.pi / nominal.sensors.encoder_counts_per_rev
+    for i in range(2):
+        a, r = geo.base_distance_m[i], geo.lever_arm_m[i]
+        g0 = geo.crank_angle_home_rad[i]
+        o = SP_CRANK0 + 5 * i
+        p[o:o + 5] = (a, r, g0, math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(g0)),
+                      geo.home_cylinder_position_m[i])
+    for i, cyl in enumerate(nominal.cylinders):
+        f_max = cyl.area_a_m2 * (1.1 * p_s - p_0) + 10.0
+        a_max = f_max / (0.5 * cyl.reduced_mass_kg)
+        if i < 2:
+            a, r = geo.base_distance_m[i], geo.lever_arm_m[i]
+            q_x = quantum * a * r / abs(a - r)   # |ds/dtheta| <= a r / |a - r|
+            noise = 0.0
+        else:
+            q_x = nominal.sensors.position_resolution_m
+            noise = nominal.sensors.position_noise_m
+        o = SP_CYL0 + NSP_CYL * i
+        p[o + SPY_STROKE] = cyl.stroke_m
+        p[o + SPY_JUMP] = a_max * dt_s * dt_s + 4.0 * q_x + 12.0 * noise
+    return p
+
+
+def new_supervisor_state() -> np.ndarray:
+    """A state vector (call :func:`supervisor_reset` before the first step)."""
+    return np.zeros(NSSTATE)
+
+
+@nb.njit(cache=True)
+def _position(params: np.ndarray, sensors: np.ndarray, i: int) -> float:
+    # T1^-1 of the nominal slider-crank for cylinders 1, 2; the position sensor for 3.
+    if i == 2:
+        return sensors[2]
+    o = SP_CRANK0 + 5 * i
+    a = params[o]
+    r = params[o + 1]
+    s = math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(sensors[i] + params[o + 2]))
+    return s - params[o + 3] + params[o + 4]
+
+
+@nb.njit(cache=True)
+def supervisor_reset(state: np.ndarray, params: np.ndarray, sensors: np.ndarray) -> None:
+    """Clear the latch and fill the histories with the readings ``sensors`` (at rest)."""
+    state[:] = 0.0
+    state[S_CHANNEL] = -1.0
+    total = 0.0
+    for j in range(_N_CH):
+        p = sensors[_SENSOR_P0 + j]
+        state[S_CH0 + NCH * j + SPC_LAST] = p
+        total += p
+        for m in range(_RING):
+            state[S_RING + m * (_N_CH + 1) + j] = p
+    for m in range(_RING):
+        state[S_RING + m * (_N_CH + 1) + _N_CH] = total
+    for i in range(_N_CY):
+        x = _position(params, sensors, i)
+        state[S_CY0 + NCY * i + SCY_X1] = x
+        state[S_CY0 + NCY * i + SCY_X2] = x
+
+
+@nb.njit(cache=True)
+def _trip(state: np.ndarray, code: int, channel: int, t: float, value: float,
+          limit: float) -> None:
+    state[S_TRIPPED] = 1.0
+    state[S_CODE] = code
+    state[S_CHANNEL] = channel
+    state[S_T_TRIP] = t
+    state[S_VALUE] = value
+    state[S_LIMIT] = limit
+
+
+@nb.njit(cache=True)
+def supervisor_step(state: np.ndarray, params: np.ndarray, t: float, sensors: np.ndarray,
+                    x_d: np.ndarray, u: np.ndarray) -> bool:
+    """One supervision sample; the safe state written into ``u`` once tripped.
+
+    Parameters
+    ----------
+    state : supervisor state (``S_*``), advanced in place
+    params : :func:`pack_supervisor_params`
+    t : float, s, time of the sample
+    sensors : (9,) readings of this sample (port layout)
+    x_d : (3,) m, desired cylinder positions sent to the controller at this sample
+    u : (6,) valve commands of the controller; set to 0 (closed) when tripped
+
+    Returns
+    -------
+    bool
+        True when the supervisor is (now or earlier) tripped.
+    """
+    if state[S_TRIPPED] != 0.0:
+        u[:] = 0.0
+        return True
+    k = int(state[S_K])
+    window = int(params[SP_WINDOW])
+    head = (int(state[S_HEAD]) + 1) % _RING
+    old = (head - window) % _RING
+    row = S_RING + head * (_N_CH + 1)
+    row_old = S_RING + old * (_N_CH + 1)
+    u_hard = params[SP_U_HARD]
+    total = 0.0
+    for j in range(_N_CH):
+        total += sensors[_SENSOR_P0 + j]
+    for j in range(_N_CH):
+        c = S_CH0 + NCH * j
+        p = sensors[_SENSOR_P0 + j]
+        state[row + j] = p
+        state[c + SPC_FEED] = state[c + SPC_FEED] + 1.0 if u[j] >= u_hard else 0.0
+        state[c + SPC_VENT] = state[c + SPC_VENT] + 1.0 if u[j] <= -u_hard else 0.0
+    state[row + _N_CH] = total
+    state[S_HEAD] = head
+    state[S_K] = k + 1
+    warm = k >= window
+
+    # 1. range, persistent for SP_RANGE_N samples
+    for j in range(_N_CH):
+        c = S_CH0 + NCH * j
+        p = sensors[_SENSOR_P0 + j]
+        if p < params[SP_P_LO] or p > params[SP_P_HI] or not math.isfinite(p):
+            state[c + SPC_RANGE] += 1.0
+            if state[c + SPC_RANGE] >= params[SP_RANGE_N]:
+                _trip(state, CODE_RANGE, j, t, p,
+                      params[SP_P_LO] if p < params[SP_P_LO] else params[SP_P_HI])
+        else:
+            state[c + SPC_RANGE] = 0.0
+    # 2. jumps and 7. stroke of the measured positions
+    for i in range(_N_CY):
+        y = S_CY0 + NCY * i
+        x = _position(params, sensors, i)
+        o = SP_CYL0 + NSP_CYL * i
+        d2 = x - 2.0 * state[y + SCY_X1] + state[y + SCY_X2]
+        if state[S_TRIPPED] == 0.0 and k >= 2 and abs(d2) > params[o + SPY_JUMP]:
+            _trip(state, CODE_JUMP, i, t, d2, params[o + SPY_JUMP])
+        margin = params[SP_STROKE_MARGIN]
+        if state[S_TRIPPED] == 0.0 and (x < -margin or x > params[o + SPY_STROKE] + margin):
+            _trip(state, CODE_STROKE, i, t, x, params[o + SPY_STROKE])
+        state[y + SCY_X2] = state[y + SCY_X1]
+        state[y + SCY_X1] = x
+        # 8. tracking error
+        if abs(x_d[i] - x) > params[SP_TRACK_LIMIT]:
+            state[y + SCY_TRACK] += 1.0
+            if state[S_TRIPPED] == 0.0 and state[y + SCY_TRACK] >= params[SP_TRACK_N]:
+                _trip(state, CODE_TRACKING, i, t, x_d[i] - x, params[SP_TRACK_LIMIT])
+        else:
+            state[y + SCY_TRACK] = 0.0
+    # 3. supply loss: one chamber fed hard and falling, and a second fed one falling too
+    if state[S_TRIPPED] == 0.0 and warm:
+        n_fall = 0
+        hard_fall = False
+        worst = 0.0
+        for j in range(_N_CH):
+            change = sensors[_SENSOR_P0 + j] - state[row_old + j]
+            if u[j] >= params[SP_U_FREEZE] and change < -0.5 * params[SP_DROP]:
+                n_fall += 1
+                worst = min(worst, change)
+                if state[S_CH0 + NCH * j + SPC_FEED] > window and change < -params[SP_DROP]:
+                    hard_fall = True
+        if hard_fall and n_fall >= 2:
+            _trip(state, CODE_SUPPLY, -1, t, worst, -params[SP_DROP])
+    # 4.-6. per chamber against its command
+    for j in range(_N_CH):
+        if state[S_TRIPPED] != 0.0:
+            break
+        c = S_CH0 + NCH * j
+        p = sensors[_SENSOR_P0 + j]
+        change = p - state[row_old + j]
+        if warm and state[c + SPC_FEED] > window and change < -params[SP_DROP]:
+            _trip(state, CODE_FED_FALLING, j, t, change, -params[SP_DROP])
+        elif (warm and state[c + SPC_VENT] > window and change > params[SP_DROP]
+              and p > params[SP_P_VENT_MIN]):
+            _trip(state, CODE_VENT_RISING, j, t, change, params[SP_DROP])
+        else:
+            if p == state[c + SPC_LAST]:
+                if abs(u[j]) >= params[SP_U_FREEZE]:
+                    state[c + SPC_FREEZE] += 1.0
+                    if state[c + SPC_FREEZE] >= params[SP_FREEZE_N]:
+                        _trip(state, CODE_FROZEN, j, t, p, params[SP_FREEZE_N])
+            else:
+                state[c + SPC_FREEZE] = 0.0
+        state[c + SPC_LAST] = p
+    if state[S_TRIPPED] != 0.0:
+        u[:] = 0.0
+        return True
+    return False
+
+
+def describe_trip(state: np.ndarray) -> dict[str, object] | None:
+    """The latched trip as ``{"name", "code", "t_s", "channel", "detail"}`` (None if none).
+
+    ``detail`` is one sentence with the reading and the limit in the user's units.
+    """
+    if state[S_TRIPPED] == 0.0:
+        return None
+    code = int(state[S_CODE])
+    ch = int(state[S_CHANNEL])
+    t = float(state[S_T_TRIP])
+    v, lim = float(state[S_VALUE]), float(state[S_LIMIT])
+    name = FAULT_CODES[code]
+    if code == CODE_RANGE:
+        where = "below" if v < lim else "above"
+        detail = (f"pressure sensor {VALVE_NAMES[ch]} reads {v / 1e3:.1f} kPa abs, {where} "
+                  f"the plausible limit {lim / 1e3:.1f} kPa")
+        channel = VALVE_NAMES[ch]
+    elif code == CODE_JUMP:
+        detail = (f"cylinder {ch + 1} position jumped by {abs(v) * 1e3:.3f} mm in one "
+                  f"sample (second difference), more than the physical limit "
+                  f"{lim * 1e3:.3f} mm: lost encoder counts or a position-sensor fault")
+        channel = f"cylinder {ch + 1}"
+    elif code == CODE_SUPPLY:
+        detail = (f"several chambers lost pressure while fed (up to {-v / 1e3:.1f} kPa in "
+                  f"{WINDOW_SAMPLES} samples): supply pressure lost")
+        channel = "supply"
+    elif code == CODE_FED_FALLING:
+        detail = (f"chamber {VALVE_NAMES[ch]} fed at u >= {U_HARD:g} for {WINDOW_SAMPLES} "
+                  f"samples but its pressure fell by {-v / 1e3:.1f} kPa")
+        channel = VALVE_NAMES[ch]
+    elif code == CODE_VENT_RISING:
+        detail = (f"chamber {VALVE_NAMES[ch]} vented at u <= -{U_HARD:g} for "
+                  f"{WINDOW_SAMPLES} samples but its pressure rose by {v / 1e3:.1f} kPa: "
+                  "valve stuck open to supply")
+        channel = VALVE_NAMES[ch]
+    elif code == CODE_FROZEN:
+        detail = (f"pressure sensor {VALVE_NAMES[ch]} stuck at {v / 1e3:.2f} kPa for "
+                  f"{int(lim)} samples while its valve was driven")
+        channel = VALVE_NAMES[ch]
+    elif code == CODE_STROKE:
+        detail = (f"cylinder {ch + 1} measured at {v * 1e3:.2f} mm, outside its stroke "
+                  f"[0, {lim * 1e3:g}] mm")
+        channel = f"cylinder {ch + 1}"
+    else:
+        detail = (f"cylinder {ch + 1} tracking error {v * 1e3:+.2f} mm beyond "
+                  f"{lim * 1e3:g} mm for {TRACK_SAMPLES} samples")
+        channel = f"cylinder {ch + 1}"
+    return {"name": name, "code": code, "t_s": round(t, 6), "channel": channel,
+            "detail": detail}
