@@ -44,7 +44,11 @@ EXIT_FAULT = 3
               f"{DEFAULT_TRIALS}).")
 @click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
 @click.option("--controller-config", "controller_path", metavar="FILE",
-              help="Controller TOML (default: the shipped, tuned controller.toml).")
+              help="Controller TOML (default: the shipped profile, see --profile).")
+@click.option("--profile", type=click.Choice(["accuracy", "valve-friendly"]),
+              default="accuracy", show_default=True,
+              help="Shipped controller tuning: lowest error, or both controllers under a "
+              "common valve-activity limit.")
 @click.option("--bandwidth", metavar="HZ", help="Outer (position) loop bandwidth, Hz.")
 @click.option("--observer-bandwidth", metavar="HZ", help="Disturbance observer bandwidth, Hz.")
 @click.option("--pressure-time-constant", metavar="MS",
@@ -71,7 +75,8 @@ EXIT_FAULT = 3
               "fault ends the run with exit status 3.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def run(source: str, duration: str | None, controller: str, ilc: str, trials: str | None,
-        rig_path: str | None, controller_path: str | None, bandwidth: str | None,
+        rig_path: str | None, controller_path: str | None, profile: str,
+        bandwidth: str | None,
         observer_bandwidth: str | None, pressure_time_constant: str | None,
         valves_path: str | None, save_learned: str | None, learned_path: str | None,
         seed: str | None, no_noise: bool, no_mismatch: bool, out_dir: str | None,
@@ -101,7 +106,7 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
                                        source="--save-learned" if save_learned else "--learned")
 
     nominal = load_rig(rig_path)
-    params = load_controller_params(controller_path)
+    params = load_controller_params(controller_path, profile=profile)
     changes = {}
     for text, option, key in ((bandwidth, "--bandwidth", "outer_bandwidth_hz"),
                               (observer_bandwidth, "--observer-bandwidth",
@@ -218,6 +223,10 @@ def _print(summary: dict[str, Any], written: list[Path]) -> None:
     for ev in summary["ilc_events"]:
         echo(f"  ILC, after trial {ev['trial']}, axis {ev['axis'] + 1}: {ev['action']}: "
              f"{ev['detail']}")
+    act = summary.get("valve_activity_last_trial")
+    if act:
+        echo(f"valves (last trial, worst valve): mean |du| {act['mean_abs_du']:.3f} per sample, "
+             f"{act['reversals_per_s']:g} full reversals/s")
     echo(f"simulated {summary['simulated_s']:g} s in {summary['wall_s']:.1f} s wall "
          f"(valve identification {summary['identification_s']:.1f} s)")
     for path in written:

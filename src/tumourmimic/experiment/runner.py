@@ -53,6 +53,7 @@ from tumourmimic.learning.session import ILCLearner, ILCSettings
 from tumourmimic.motion import FeasibilityLimits, Motion, MotionSamples, check_feasibility
 from tumourmimic.motion._calculus import leibniz
 from tumourmimic.report.metrics import TrackingMetrics, tracking_metrics
+from tumourmimic.report.valve_activity import valve_activity
 from tumourmimic.rig import kinematics
 from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
@@ -143,6 +144,7 @@ class TrialResult:
     trial: int
     metrics: TrackingMetrics
     series: dict[str, np.ndarray] | None
+    valve_activity: dict[str, float] | None = None
 
 
 @dataclass
@@ -201,6 +203,10 @@ class RunResult:
             "controller": s.controller,
             "ilc": s.ilc,
             "trials": [{"trial": t.trial, **_rounded(t.metrics.as_dict())} for t in self.trials],
+            # how hard the valves work in the last trial (worst valve; see report.valve_activity)
+            "valve_activity_last_trial": (_rounded(self.trials[-1].valve_activity)
+                                          if self.trials and self.trials[-1].valve_activity
+                                          else None),
             "simulated_s": round(self.simulated_s, 3),
             "wall_s": round(self.wall_s, 3),
             "settle_time_s": round(self.schedule.lead_s, 6),
@@ -535,7 +541,8 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         if learner is not None:
             learner.update(j - 1, x_ref[0], res.x_meas)
         series = _series(piece, res, t0, r_ref, x_ref[0], x_d[0]) if settings.record else None
-        trials.append(TrialResult(j, metrics, series))
+        activity = valve_activity(res.u, dt, dead_zone=nominal.valves[0].dead_zone).summary()
+        trials.append(TrialResult(j, metrics, series, activity))
         if progress:
             progress("trial", j)
 
