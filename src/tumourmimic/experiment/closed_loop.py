@@ -168,7 +168,6 @@ def _run(kind, ctrl_state, ctrl_params, table, twin_state, base_params, twin_par
     u_valve = np.zeros(N_VALVE_INPUTS)
     diag = np.zeros(ck.N_DIAG)
     v_before = np.empty(N_CYLINDERS)
-    h = dt / n_sub
     tripped = sv_on and sv_state[sv.S_TRIPPED] != 0.0
     tk.read_sensors(twin_state, twin_params, noise[0], sensors)
     fl.apply_sensor_faults(faults, t0, twin_params, sensors)
@@ -190,18 +189,8 @@ def _run(kind, ctrl_state, ctrl_params, table, twin_state, base_params, twin_par
         diag_out[k] = diag
         fl.apply_param_faults(faults, t, base_params, twin_params)
         fl.apply_valve_faults(faults, t, u, u_valve)
-        for _ in range(n_sub):
-            for i in range(N_CYLINDERS):
-                v_before[i] = twin_state[i, tk.V]
-            tk.advance_work(twin_state, u_valve, twin_params, h, 1, work)
-            for i in range(N_CYLINDERS):
-                x = twin_state[i, tk.X]
-                stroke = twin_params[tk.CYL0 + tk.NCYL_PAR * i + tk.C_STROKE]
-                touching = x <= 0.0 or x >= stroke
-                if touching and contact[0, i] == 0.0:
-                    speed = max(abs(v_before[i]), abs(twin_state[i, tk.V]))
-                    contact[1, i] = max(contact[1, i], speed)
-                contact[0, i] = 1.0 if touching else 0.0
+        tk.advance_contacts(twin_state, u_valve, twin_params, dt, n_sub, work, v_before,
+                            contact)
         tk.read_sensors(twin_state, twin_params, noise[k + 1], sensors)
         fl.apply_sensor_faults(faults, t + dt, twin_params, sensors)
         if tripped:

@@ -286,6 +286,13 @@ _jit = numba.njit(cache=True, fastmath=FASTMATH)
 # adds no reference counting).
 _jit_inline = numba.njit(cache=True, fastmath=FASTMATH, inline="always")
 _jit_exact = numba.njit(cache=True)
+# The integrator's kernels allocate nothing; without the numba runtime (_nrt=False) a call
+# between them passes its arrays without the atomic reference-count increments and
+# decrements numba adds otherwise (about 500 per simulated millisecond, the largest cost
+# of the loop; measured 6.6 -> 3.8 us per ms, results bit-identical). A kernel that
+# allocated would fail to compile with this flag, so it also guards the "no allocation"
+# rule of the hot loop.
+_jit_noalloc = numba.njit(cache=True, fastmath=FASTMATH, _nrt=False)
 
 
 @_jit_inline
@@ -328,7 +335,7 @@ def crank_angle(x: float, a: float, r: float, cos_g0: float, sin_g0: float, s_ho
     return cos_phi, sin_phi, s / (a * r * st)
 
 
-@_jit
+@_jit_noalloc
 def gravity_loads(x1: float, x2: float, x3: float, p: np.ndarray) -> tuple[float, float, float]:
     r"""Cylinder load forces of the payload's weight, ``F_load = -J^T (m_p g d)``.
 
@@ -440,7 +447,7 @@ def valve_mass_flow(spool: float, p_chamber: float, p: np.ndarray, k: int) -> fl
                        p[k + K_INV_1MB], p[k + K_R_LAM], p[k + K_LAM_C1], p[k + K_LAM_C2])
 
 
-@_jit
+@_jit_noalloc
 def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
     """Time derivative of the whole rig's state (see the module docstring), in place.
 
@@ -524,7 +531,7 @@ def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> No
         out[i, SPOOL_B] = dspool[1]
 
 
-@_jit
+@_jit_noalloc
 def _rk4_step(state: np.ndarray, flat: np.ndarray, u6: np.ndarray, p: np.ndarray, h: float,
               k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, k4: np.ndarray,
               tmp: np.ndarray, work_flat: np.ndarray) -> None:
@@ -549,7 +556,7 @@ def _rk4_step(state: np.ndarray, flat: np.ndarray, u6: np.ndarray, p: np.ndarray
                          + work_flat[3, j])
 
 
-@_jit
+@_jit_noalloc
 def _bristle_rate(state: np.ndarray, p: np.ndarray) -> float:
     # Upper bound of the LuGre bristle rate sigma0 |v| / g(v) (g >= F_C) over the cylinders.
     rate = 0.0
@@ -561,7 +568,7 @@ def _bristle_rate(state: np.ndarray, p: np.ndarray) -> float:
     return rate
 
 
-@_jit
+@_jit_noalloc
 def advance_work(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: float,
                  n_substeps: int, work: np.ndarray) -> None:
     """:func:`advance` with a caller-owned work array, shape (5, 3, NSTATE): no allocation."""
@@ -582,6 +589,31 @@ def advance_work(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: fl
             hh = h / parts
             for _ in range(parts):
                 _rk4_step(state, flat, u6, p, hh, k1, k2, k3, k4, tmp, work_flat)
+
+
+@_jit_noalloc
+def advance_contacts(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: float,
+                     n_substeps: int, work: np.ndarray, v_before: np.ndarray,
+                     contact: np.ndarray) -> None:
+    """:func:`advance_work` that also records end-stop contacts at every step.
+
+    ``contact`` (2, 3): row 0 is 1.0 while piston i touches a stop (``x <= 0`` or
+    ``x >= stroke``), row 1 the highest speed (m/s) at the start of a contact so far;
+    ``v_before`` (3,) is scratch. Same integration as :func:`advance_work`.
+    """
+    h = dt_sample / n_substeps
+    for _ in range(n_substeps):
+        for i in range(N_CYLINDERS):
+            v_before[i] = state[i, V]
+        advance_work(state, u6, p, h, 1, work)
+        for i in range(N_CYLINDERS):
+            x = state[i, X]
+            stroke = p[CYL0 + NCYL_PAR * i + C_STROKE]
+            touching = x <= 0.0 or x >= stroke
+            if touching and contact[0, i] == 0.0:
+                speed = max(abs(v_before[i]), abs(state[i, V]))
+                contact[1, i] = max(contact[1, i], speed)
+            contact[0, i] = 1.0 if touching else 0.0
 
 
 @_jit
