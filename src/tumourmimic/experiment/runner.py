@@ -483,9 +483,18 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     guard_events: list[dict[str, Any]] = []
     interrupted: dict[str, Any] | None = None
 
+    x_ref_cache: dict[str, np.ndarray] = {}
+
     def run_piece(piece: Piece, delta: np.ndarray | None) -> tuple[ClosedLoopResult,
                                                                     np.ndarray, np.ndarray]:
-        x_ref = _cylinder_flag(piece.flag_mm, nominal)
+        if piece.kind == "trial" and schedule.periodic:
+            # every periodic trial has the same reference: map it to cylinder space once
+            if "trial" not in x_ref_cache:
+                x_ref_cache["trial"] = _cylinder_flag(piece.flag_mm, nominal)
+                x_ref_cache["trial"].setflags(write=False)
+            x_ref = x_ref_cache["trial"]
+        else:
+            x_ref = _cylinder_flag(piece.flag_mm, nominal)
         x_d = x_ref if delta is None else x_ref + delta
         where = piece.kind if piece.trial == 0 else f"trial {piece.trial}"
         x_d, ev = guard_reference(x_d, nominal, t0_s=loop.time_s, dt_s=dt, where=where)
@@ -527,10 +536,13 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     elif settings.record:
         unscored.append(_series(lead, res, t0, lead.flag_mm[0] * 1e-3, x_ref[0], x_d[0]))
 
+    first_trial = schedule.trial(1)
+    first_trial.flag_mm.setflags(write=False)  # shared by every periodic trial
     for j in range(1, schedule.trials + 1):
         if loop.tripped:
             break
-        piece = schedule.trial(j)
+        piece = schedule.trial(j) if not (schedule.periodic and j > 1) else replace(
+            first_trial, trial=j)
         t0 = loop.time_s
         res, x_ref, x_d = run_piece(piece, correction(j - 1) if learner else None)
         if loop.tripped:

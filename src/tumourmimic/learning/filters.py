@@ -21,6 +21,7 @@ in m, m/s, m/s^2, m/s^3 (STYLE: the flat-output flag of python-control).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -117,7 +118,7 @@ class QFilter:
                 f"Q-filter padding must be 'odd' or 'even', got {self.padtype!r}",
                 source="ilc.q_padtype")
 
-    @property
+    @functools.cached_property
     def sos(self) -> NDArray[np.float64]:
         """Second-order sections of the single pass, shape (n_sections, 6)."""
         return butterworth_sos(self.cutoff_hz, self.dt, self.order)
@@ -125,8 +126,16 @@ class QFilter:
     def gain(self, freqs_hz: ArrayLike) -> NDArray[np.float64]:
         """Real, non-negative gain ``|H|^2`` of the zero-phase filter at ``freqs_hz`` (Hz)."""
         f = np.abs(np.asarray(freqs_hz, dtype=float))
+        # Every trial asks for the same frequency grid: keep the last answer (read-only).
+        key = (f.shape, f.tobytes())
+        cached = self.__dict__.get("_gain_cache")
+        if cached is not None and cached[0] == key:
+            return cached[1]
         _, h = signal.sosfreqz(self.sos, worN=f, fs=1.0 / self.dt)
-        return np.abs(h) ** 2
+        g = np.abs(h) ** 2
+        g.setflags(write=False)
+        self.__dict__["_gain_cache"] = (key, g)
+        return g
 
     def padlen(self, n: int) -> int:
         """Reflection length in samples for non-periodic filtering of ``n`` samples.
@@ -396,6 +405,14 @@ def fade_flag(flag: ArrayLike, dt: float, fade_in_s: float,
     return flag_product(_trailing(w, flag.ndim), flag)
 
 
+@functools.lru_cache(maxsize=8)
+def _blend_window(n: int, dt: float, length: float, n_derivatives: int) -> NDArray[np.float64]:
+    # The same window serves every period boundary of a run: computed once, read-only.
+    w = smoothstep_flag(np.arange(n) * dt, 0.0, length, n_derivatives)
+    w.setflags(write=False)
+    return w
+
+
 def blend_flags(old: ArrayLike, new: ArrayLike, dt: float, blend_s: float) -> NDArray[np.float64]:
     r"""Join the correction of the last period to the new one without a step.
 
@@ -425,9 +442,7 @@ def blend_flags(old: ArrayLike, new: ArrayLike, dt: float, blend_s: float) -> ND
     n = old.shape[1]
     if blend_s <= 0.0:
         return new.copy()
-    t = np.arange(n) * dt
-    length = min(blend_s, n * dt)
-    w = smoothstep_flag(t, 0.0, length, old.shape[0] - 1)
+    w = _blend_window(n, float(dt), min(blend_s, n * dt), old.shape[0] - 1)
     return old + flag_product(_trailing(w, old.ndim), new - old)
 
 
