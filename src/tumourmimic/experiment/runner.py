@@ -553,7 +553,8 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         if learner is not None:
             learner.update(j - 1, x_ref[0], res.x_meas)
         series = _series(piece, res, t0, r_ref, x_ref[0], x_d[0]) if settings.record else None
-        activity = valve_activity(res.u, dt, dead_zone=nominal.valves[0].dead_zone).summary()
+        activity = (valve_activity(res.u, dt, dead_zone=nominal.valves[0].dead_zone).summary()
+                    if j == schedule.trials or settings.record else None)
         trials.append(TrialResult(j, metrics, series, activity))
         if progress:
             progress("trial", j)
