@@ -154,7 +154,14 @@ _SENSOR_P0 = 3
 # ====================================================================== small kernels
 
 
-@nb.njit(cache=True)
+# The controller's kernels allocate nothing: compiled without the numba runtime
+# (_nrt=False), calls between them pass arrays without atomic reference counting (measured
+# 0.66 -> 0.39 us per 1 kHz step); a kernel that allocated would not compile.
+_noalloc = nb.njit(cache=True, _nrt=False)
+_noalloc_inline = nb.njit(cache=True, inline="always", _nrt=False)
+
+
+@_noalloc
 def crank_position(params: np.ndarray, base: int, theta: float) -> float:
     """Cylinder position (m) of a slider-crank at rod angle ``theta`` (rad): ``T1^-1``.
 
@@ -166,7 +173,7 @@ def crank_position(params: np.ndarray, base: int, theta: float) -> float:
     return s - params[base + K_S_HOME] + params[base + K_X_HOME]
 
 
-@nb.njit(cache=True, inline="always")
+@_noalloc_inline
 def _pressure_cell(table: np.ndarray, p: float) -> tuple[int, float]:
     # Row j and weight w with p = (1-w) p_j + w p_{j+1} on the uniform pressure grid.
     nu = int(table[0])
@@ -184,7 +191,7 @@ def _pressure_cell(table: np.ndarray, p: float) -> tuple[int, float]:
     return j, s - j
 
 
-@nb.njit(cache=True)
+@_noalloc
 def valve_flow(table: np.ndarray, valve: int, u: float, p: float) -> float:
     """Mass flow ``f_k(u, p)``, kg/s, bilinear on the packed table (inputs clamped)."""
     nu = int(table[0])
@@ -216,7 +223,7 @@ def valve_flow(table: np.ndarray, valve: int, u: float, p: float) -> float:
     return f_lo + a * (f_hi - f_lo)
 
 
-@nb.njit(cache=True)
+@_noalloc
 def valve_inverse(table: np.ndarray, valve: int, mdot: float, p: float) -> float:
     """Valve input ``u = f_k^-1(m'_d, p)`` on the packed table; saturates at the grid ends."""
     nu = int(table[0])
@@ -250,7 +257,7 @@ def valve_inverse(table: np.ndarray, valve: int, mdot: float, p: float) -> float
     return table[ug + lo] + a * (table[ug + hi] - table[ug + lo])
 
 
-@nb.njit(cache=True)
+@_noalloc
 def valve_flow_many(table: np.ndarray, valve: int, u: np.ndarray, p: np.ndarray,
                     out: np.ndarray) -> None:
     """:func:`valve_flow` elementwise over 1-D arrays."""
@@ -258,7 +265,7 @@ def valve_flow_many(table: np.ndarray, valve: int, u: np.ndarray, p: np.ndarray,
         out[n] = valve_flow(table, valve, u[n], p[n])
 
 
-@nb.njit(cache=True)
+@_noalloc
 def valve_inverse_many(table: np.ndarray, valve: int, mdot: np.ndarray, p: np.ndarray,
                        out: np.ndarray) -> None:
     """:func:`valve_inverse` elementwise over 1-D arrays."""
@@ -266,7 +273,7 @@ def valve_inverse_many(table: np.ndarray, valve: int, mdot: np.ndarray, p: np.nd
         out[n] = valve_inverse(table, valve, mdot[n], p[n])
 
 
-@nb.njit(cache=True)
+@_noalloc
 def allocate(force_n: float, force_rate_n_s: float, area_a: float, area_b: float,
              p_ambient: float, level_sum: float, p_lo: float, p_hi: float
              ) -> tuple[float, float, float, float, int]:
@@ -304,7 +311,7 @@ def allocate(force_n: float, force_rate_n_s: float, area_a: float, area_b: float
     return p_a, (area_a * p_a - f) / area_b, dp_a, dp_b, 0
 
 
-@nb.njit(cache=True)
+@_noalloc
 def observer_update(est: np.ndarray, j: int, y: float, force_prev: float, dt: float,
                     inv_mass: float, l_x: float, l_v: float, l_f: float) -> None:
     """One predict-correct step of the current estimator of ``(x, v, F_U)`` at ``est[j:]``."""
@@ -320,7 +327,7 @@ def observer_update(est: np.ndarray, j: int, y: float, force_prev: float, dt: fl
     est[j + 2] = f_u + l_f * innov
 
 
-@nb.njit(cache=True)
+@_noalloc
 def position_law(x_hat: float, v_hat: float, f_u_hat: float, ref: np.ndarray, i: int,
                  integral: float, mass: float, k0: float, k1: float, k_i: float
                  ) -> tuple[float, float]:
@@ -331,7 +338,7 @@ def position_law(x_hat: float, v_hat: float, f_u_hat: float, ref: np.ndarray, i:
     return force, mass * ref[3, i]
 
 
-@nb.njit(cache=True)
+@_noalloc
 def friction_feedforward(v_ref: float, a_ref: float, params: np.ndarray, o: int,
                          v_scale: float) -> tuple[float, float]:
     """Nominal static friction along the reference velocity (N) and its rate (N/s).
@@ -354,7 +361,7 @@ def friction_feedforward(v_ref: float, a_ref: float, params: np.ndarray, o: int,
     return force, dforce * a_ref
 
 
-@nb.njit(cache=True)
+@_noalloc
 def integrate_error(integral: float, error: float, dt: float, saturation: int,
                     limit: float) -> float:
     """Anti-windup integration of ``error = x_hat - x_d`` (m); result clamped to ``limit``."""
@@ -368,7 +375,7 @@ def integrate_error(integral: float, error: float, dt: float, saturation: int,
     return out
 
 
-@nb.njit(cache=True)
+@_noalloc
 def flow_demand(p_d: float, dp_d: float, p: float, volume: float, volume_rate: float,
                 k_p: float, n_poly: float, rt: float) -> float:
     """Mass flow (kg/s) of the inverse pressure dynamics for the commanded pressure rate."""
@@ -376,7 +383,7 @@ def flow_demand(p_d: float, dp_d: float, p: float, volume: float, volume_rate: f
     return (volume * dp_cmd / n_poly + p * volume_rate) / rt
 
 
-@nb.njit(cache=True)
+@_noalloc
 def spool_command(s_d: float, s_hat: float, gain: float) -> float:
     """Valve input from the desired spool position with the spool feedback, in [-1, 1]."""
     u = s_hat + gain * (s_d - s_hat)
@@ -387,7 +394,7 @@ def spool_command(s_d: float, s_hat: float, gain: float) -> float:
     return u
 
 
-@nb.njit(cache=True)
+@_noalloc
 def valve_inverse_smooth(table: np.ndarray, valve: int, mdot: float, p: float,
                          eps: float) -> float:
     """Valve inverse continuous through zero flow: linear inside the band ``|m'| < m_eps``.
@@ -408,7 +415,7 @@ def valve_inverse_smooth(table: np.ndarray, valve: int, mdot: float, p: float,
     return abs(mdot) / m_eps * edge
 
 
-@nb.njit(cache=True)
+@_noalloc
 def pressure_predict(p_hat: float, s_mean: float, table: np.ndarray, valve: int,
                      volume: float, volume_rate: float, dt: float, n_poly: float,
                      rt: float) -> float:
@@ -420,7 +427,7 @@ def pressure_predict(p_hat: float, s_mean: float, table: np.ndarray, valve: int,
     return p_hat + dt * n_poly / volume * (rt * mdot - p_hat * volume_rate)
 
 
-@nb.njit(cache=True)
+@_noalloc
 def chamber_command(table: np.ndarray, valve: int, p_d: float, dp_d: float, p: float,
                     volume: float, volume_rate: float, k_p: float, gain: float, s_hat: float,
                     spool_a: float, n_poly: float, rt: float,
@@ -439,19 +446,19 @@ def chamber_command(table: np.ndarray, valve: int, p_d: float, dp_d: float, p: f
 # ====================================================================== cascaded step
 
 
-@nb.njit(cache=True)
+@_noalloc
 def _measured_position(params: np.ndarray, geo0: int, sensors: np.ndarray, i: int) -> float:
     if i == 2:
         return sensors[_SENSOR_X3]
     return crank_position(params, geo0 + NCRANK_PAR * i, sensors[i])
 
 
-@nb.njit(cache=True)
+@_noalloc
 def _measured_force(params: np.ndarray, o: int, p_a: float, p_b: float) -> float:
     return params[o + C_AREA_A] * p_a - params[o + C_AREA_B] * p_b - params[o + C_AMB_FORCE]
 
 
-@nb.njit(cache=True)
+@_noalloc
 def cascaded_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
                    sensors: np.ndarray) -> None:
     """Start the cascaded controller at rest at the measured state (``table`` unused)."""
@@ -482,7 +489,7 @@ def cascaded_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
         state[s + PB_PRED] = p_b
 
 
-@nb.njit(cache=True)
+@_noalloc
 def _chamber(params: np.ndarray, table: np.ndarray, state: np.ndarray, k: int, s_hat: int,
              pred: int, p_d: float, dp_d: float, p_meas: float, volume: float,
              volume_rate: float) -> float:
@@ -502,7 +509,7 @@ def _chamber(params: np.ndarray, table: np.ndarray, state: np.ndarray, k: int, s
     return u
 
 
-@nb.njit(cache=True)
+@_noalloc
 def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
                   sensors: np.ndarray, ref: np.ndarray, u_out: np.ndarray,
                   diag: np.ndarray) -> None:
@@ -596,7 +603,7 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
 # ====================================================================== PID step
 
 
-@nb.njit(cache=True)
+@_noalloc
 def pid_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
               sensors: np.ndarray) -> None:
     """Zero integral and velocity, previous position = the measured one (``table`` unused)."""
@@ -608,7 +615,7 @@ def pid_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
         state[s + PID_U_PREV] = 0.0
 
 
-@nb.njit(cache=True)
+@_noalloc
 def pid_step(state: np.ndarray, params: np.ndarray, table: np.ndarray, sensors: np.ndarray,
              ref: np.ndarray, u_out: np.ndarray, diag: np.ndarray) -> None:
     """One control sample of the PID baseline, in place (see :mod:`tumourmimic.control.pid`)."""
