@@ -543,7 +543,10 @@ def _noop_step(state, params, table, sensors, ref, u_out, diag):  # pragma: no c
     u_out[0] = sensors[0]
 
 
-@nb.njit(cache=True)
+# Not cached: it takes the kernel as a first-class function argument, and numba's cache
+# cannot key such a signature reliably (a stale entry fails with "underlying object has
+# vanished"); compiling it costs well under a second.
+@nb.njit(cache=False)
 def _step_loop(step, state, state0, params, table, sensors, ref, u_out, diag, n_steps):
     # ``n_steps`` controller steps over the recorded readings and references, restarting
     # from ``state0`` whenever the record wraps around. Returns a checksum.
