@@ -36,9 +36,10 @@ cylinders 1, 2, 3) at the controller's rate, e.g. from
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
@@ -59,7 +60,7 @@ from tumourmimic.control.pid import PIDController
 from tumourmimic.control.valve_map import ValveMap
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.rig import kinematics
-from tumourmimic.rig.params import N_CYLINDERS, RigParams
+from tumourmimic.rig.params import N_CYLINDERS, Geometry, RigParams
 from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS
 from tumourmimic.twin import _kernels as tk
 from tumourmimic.twin import faults as fl
@@ -119,9 +120,7 @@ class ClosedLoopResult:
     x_ref: np.ndarray
     x_true: np.ndarray
     x_meas: np.ndarray
-    r_ref: np.ndarray
     r_true: np.ndarray
-    r_meas: np.ndarray
     p_true: np.ndarray
     p_meas: np.ndarray
     p_des: np.ndarray
@@ -130,6 +129,24 @@ class ClosedLoopResult:
     diag: np.ndarray
     v_true: np.ndarray | None = None
     tripped_at: int | None = None
+    geometry: Geometry | None = field(default=None, repr=False)
+
+    # r_ref and r_meas are mapped from x_ref and x_meas only when asked for: the runner
+    # judges on r_true and its own reference, so most runs never need them.
+    @functools.cached_property
+    def r_ref(self) -> np.ndarray:
+        """(N, 3), m: end effector of the reference cylinder positions (forward kinematics)."""
+        return kinematics.end_effector_from_cylinders(self.x_ref, self._geometry())
+
+    @functools.cached_property
+    def r_meas(self) -> np.ndarray:
+        """(N, 3), m: end effector of the measured cylinder positions."""
+        return kinematics.end_effector_from_cylinders(self.x_meas, self._geometry())
+
+    def _geometry(self) -> Geometry:
+        if self.geometry is None:
+            raise ValueError("this result carries no geometry to map positions with")
+        return self.geometry
 
     def error_mm(self, settle_s: float = 0.0) -> np.ndarray:
         """3D end-effector error ``|r_true - r_ref|`` in mm for ``t >= settle_s``, shape (M,)."""
@@ -419,9 +436,7 @@ class ClosedLoop:
             x_ref=ref[0].copy(),
             x_true=x_true,
             x_meas=x_meas,
-            r_ref=kinematics.end_effector_from_cylinders(ref[0], geometry),
             r_true=kinematics.end_effector_from_cylinders(x_true, geometry),
-            r_meas=kinematics.end_effector_from_cylinders(x_meas, geometry),
             p_true=p_true,
             p_meas=sensors[:, 3:].copy(),
             p_des=diag[:, D_P_D:D_P_D + 6].copy(),
@@ -430,6 +445,7 @@ class ClosedLoop:
             diag=diag,
             v_true=v_true,
             tripped_at=tripped_at,
+            geometry=geometry,
         )
 
 

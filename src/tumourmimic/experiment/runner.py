@@ -389,7 +389,7 @@ def _concat_results(a: ClosedLoopResult, b: ClosedLoopResult, dt: float) -> Clos
         va, vb = getattr(a, name), getattr(b, name)
         if name == "t_s":
             parts[name] = np.concatenate((va, vb + len(va) * dt))
-        elif name == "tripped_at":
+        elif name in ("tripped_at", "geometry"):
             parts[name] = va
         elif va is None or vb is None:
             parts[name] = None
