@@ -107,17 +107,17 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
 
     nominal = load_rig(rig_path)
     params = load_controller_params(controller_path, profile=profile)
+    # option text, option name, field of CascadedParams (SI), factor from the option's unit
     changes = {}
-    for text, option, key in ((bandwidth, "--bandwidth", "outer_bandwidth_hz"),
-                              (observer_bandwidth, "--observer-bandwidth",
-                               "observer_bandwidth_hz"),
-                              (pressure_time_constant, "--pressure-time-constant",
-                               "pressure_time_constant_ms")):
+    for text, option, key, factor in (
+            (bandwidth, "--bandwidth", "outer_bandwidth_hz", 1.0),
+            (observer_bandwidth, "--observer-bandwidth", "observer_bandwidth_hz", 1.0),
+            (pressure_time_constant, "--pressure-time-constant", "pressure_time_constant_s",
+             1e-3)):
         if text is not None:
-            value = parse_number(text, option, positive=True)
-            changes[key] = value * 1e-3 if key.endswith("_ms") else value
+            changes[key] = parse_number(text, option, positive=True) * factor
     if changes:
-        params = _with_cascaded(params, changes)
+        params = params.with_cascaded(**changes)
     choice = build_motion(source, motion_opts, seed_n)
     valve_map = load_valve_map(valves_path) if valves_path else None
 
@@ -180,15 +180,6 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
         _print(summary, written)
     if result.ended_by_fault:
         sys.exit(EXIT_FAULT)
-
-
-def _with_cascaded(params: Any, changes: dict[str, float]) -> Any:
-    try:
-        return params.with_cascaded(**{k.removesuffix("_ms") + ("_s" if k.endswith("_ms")
-                                                                 else ""): v
-                                       for k, v in changes.items()})
-    except TypeError as err:
-        raise ControllerParameterError(str(err), source="cascaded") from None
 
 
 def _learned_ids(motion: Any, nominal: Any, settings: Any) -> tuple[str, str, int, bool]:
