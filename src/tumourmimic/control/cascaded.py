@@ -100,10 +100,11 @@ from tumourmimic.control.observer import observer_gain
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
 from tumourmimic.control.position_loop import position_gains
 from tumourmimic.control.pressure_loop import pressure_loop_gains
+from tumourmimic.control.stepping import KernelStepping
 from tumourmimic.control.valve_map import ValveMap
 from tumourmimic.errors import ControllerParameterError
-from tumourmimic.rig.params import N_CYLINDERS, Geometry, RigParams
-from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS, SENSOR_PRESSURE0, SENSOR_X3
+from tumourmimic.rig.params import Geometry, RigParams
+from tumourmimic.rig.ports import N_VALVE_INPUTS, SENSOR_PRESSURE0, SENSOR_X3
 
 __all__ = [
     "D_FORCE_D",
@@ -223,7 +224,7 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
     return p
 
 
-class CascadedController:
+class CascadedController(KernelStepping):
     """The cascaded controller of the rig, for Python callers and compiled loops.
 
     Parameters
@@ -263,23 +264,3 @@ class CascadedController:
         self.diag = np.zeros(N_DIAG)
         self.dt_s = self.params.rates.dt_s
         self._u = np.zeros(N_VALVE_INPUTS)
-
-    def reset(self, sensors: np.ndarray) -> None:
-        """Start at rest at the measured state (see :func:`cascaded_reset`)."""
-        self.reset_kernel(self.state, self.param_vector, self.table, _sensors(sensors))
-
-    def step(self, sensors: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """One control sample: sensors (9,) and reference flag (4, 3) -> valve inputs (6,)."""
-        ref = np.ascontiguousarray(ref, dtype=np.float64)
-        if ref.shape != (4, N_CYLINDERS):
-            raise ValueError(f"ref must have shape (4, 3), got {ref.shape}")
-        self.kernel(self.state, self.param_vector, self.table, _sensors(sensors), ref, self._u,
-                    self.diag)
-        return self._u.copy()
-
-
-def _sensors(sensors: np.ndarray) -> np.ndarray:
-    s = np.ascontiguousarray(sensors, dtype=np.float64)
-    if s.shape != (N_SENSORS,):
-        raise ValueError(f"sensors must have shape ({N_SENSORS},), got {s.shape}")
-    return s

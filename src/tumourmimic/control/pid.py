@@ -54,8 +54,9 @@ from tumourmimic.control._kernels import (
 )
 from tumourmimic.control.cascaded import pack_cranks
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
+from tumourmimic.control.stepping import KernelStepping
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
-from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS
+from tumourmimic.rig.ports import N_VALVE_INPUTS
 
 __all__ = ["PIDController", "pack_pid_params", "pid_reset", "pid_step"]
 
@@ -82,7 +83,7 @@ def pack_pid_params(nominal: RigParams, settings: ControllerParams) -> np.ndarra
     return p
 
 
-class PIDController:
+class PIDController(KernelStepping):
     """The PID baseline, with the interface of the cascaded controller.
 
     Parameters
@@ -111,23 +112,3 @@ class PIDController:
         self.diag = np.zeros(N_DIAG)
         self.dt_s = self.params.rates.dt_s
         self._u = np.zeros(N_VALVE_INPUTS)
-
-    def reset(self, sensors: np.ndarray) -> None:
-        """Zero integral at the measured position."""
-        self.reset_kernel(self.state, self.param_vector, self.table, _sensors(sensors))
-
-    def step(self, sensors: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """One control sample: sensors (9,) and reference flag (4, 3) -> valve inputs (6,)."""
-        ref = np.ascontiguousarray(ref, dtype=np.float64)
-        if ref.shape != (4, N_CYLINDERS):
-            raise ValueError(f"ref must have shape (4, 3), got {ref.shape}")
-        self.kernel(self.state, self.param_vector, self.table, _sensors(sensors), ref, self._u,
-                    self.diag)
-        return self._u.copy()
-
-
-def _sensors(sensors: np.ndarray) -> np.ndarray:
-    s = np.ascontiguousarray(sensors, dtype=np.float64)
-    if s.shape != (N_SENSORS,):
-        raise ValueError(f"sensors must have shape ({N_SENSORS},), got {s.shape}")
-    return s
