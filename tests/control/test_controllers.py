@@ -74,7 +74,8 @@ def test_bad_shapes_are_refused(cascaded):
         cascaded.step(np.zeros(9), np.zeros((3, 3)))
 
 
-@nb.njit(cache=True)
+# not cached: it takes the kernel as a first-class function argument (see bench._step_loop)
+@nb.njit(cache=False)
 def _loop(kernel, n, state, params, table, sensors, ref, u, diag):
     for k in range(n):
         sensors[3] = 2.0e5 + 50.0 * (k % 5)
