@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from tumourmimic.errors import ControllerParameterError
+from tumourmimic.io.text_files import read_user_text
 
 N_CYLINDERS = 3
 
@@ -394,11 +395,4 @@ def load_controller_params(path: str | Path | None = None, *,
                 f"unknown profile {profile!r}; use {' or '.join(PROFILES)}", source="profile")
         text = resources.files("tumourmimic").joinpath("data", PROFILES[profile]).read_text()
         return parse_controller_toml(text, f"<shipped controller: {profile}>")
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ControllerParameterError("file not found", source=str(path)) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ControllerParameterError(f"cannot read the file: {err}", source=str(path)) from None
-    return parse_controller_toml(text, str(path))
+    return parse_controller_toml(read_user_text(path, ControllerParameterError), str(path))

@@ -41,6 +41,7 @@ from tumourmimic.control._kernels import (
 )
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.io.atomic import write_text_atomic
+from tumourmimic.io.text_files import read_user_text
 from tumourmimic.rig.params import N_VALVES, VALVE_NAMES
 
 FORMAT = "tumourmimic valve map 1"
@@ -267,11 +268,4 @@ def load_valve_map(path: str | Path) -> ValveMap:
     ControllerParameterError
         The file is missing, unreadable or not a valid map.
     """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ControllerParameterError("file not found", source=str(path)) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ControllerParameterError(f"cannot read the file: {err}", source=str(path)) from None
-    return parse_valve_map(text, str(path))
+    return parse_valve_map(read_user_text(path, ControllerParameterError), str(path))

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from tumourmimic.errors import RigParameterError
+from tumourmimic.io.text_files import read_user_text
 
 N_CYLINDERS = 3
 N_VALVES = 6
@@ -424,11 +425,4 @@ def read_rig_file(path: str | Path | None = None) -> RigParams:
     if path is None:
         text = resources.files("tumourmimic").joinpath("data", "default_rig.toml").read_text()
         return parse_rig_toml(text, "<default rig>")
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise RigParameterError("file not found", source=str(path)) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise RigParameterError(f"cannot read the file: {err}", source=str(path)) from None
-    return parse_rig_toml(text, str(path))
+    return parse_rig_toml(read_user_text(path, RigParameterError), str(path))
