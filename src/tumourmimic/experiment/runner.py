@@ -218,6 +218,10 @@ class RunResult:
             "sensor_noise": s.sensor_noise,
             "parameter_mismatch": _mismatch_dict(s.mismatch),
             "identification_s": round(self.identification_s, 3),
+            # a replayed segment is centred on home: what was added to the source, mm
+            "motion_shift_mm": dict(zip(("LR", "AP", "CC"),
+                                        (round(float(v), 4) for v in self.schedule.shift_mm),
+                                        strict=True)),
         }
         if self.ilc_summary is not None:
             out["ilc_detail"] = {k: v for k, v in self.ilc_summary.items()
