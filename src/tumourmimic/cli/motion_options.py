@@ -113,6 +113,20 @@ def motion_options(command: Callable[..., Any]) -> Callable[..., Any]:
     return command
 
 
+def run_motion_options(command: Callable[..., Any]) -> Callable[..., Any]:
+    """``--motion SOURCE``, the motion options and ``--duration``: for ``run`` and ``study``."""
+    command = click.option(
+        "--duration", metavar="S",
+        help="Trace or irregular model: length of the replayed segment, s (default 60).",
+    )(command)
+    command = motion_options(command)
+    return click.option(
+        "--motion", "source", metavar="SOURCE", default="seppenwoolde", show_default=True,
+        help="Model name (seppenwoolde, sin, cos4, cos6, sawtooth, sharkfin, hysteresis3d) "
+        "or trace file.",
+    )(command)
+
+
 @dataclass(frozen=True)
 class MotionChoice:
     """What the motion options chose: the motion, whether it is a model, and notes."""

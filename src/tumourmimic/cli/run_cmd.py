@@ -17,10 +17,10 @@ import click
 
 from tumourmimic.cli.motion_options import (
     build_motion,
-    motion_options,
     output_path,
     parse_count,
     parse_number,
+    run_motion_options,
 )
 from tumourmimic.errors import ControllerParameterError
 
@@ -30,12 +30,7 @@ EXIT_FAULT = 3
 
 
 @click.command("run")
-@click.option("--motion", "source", metavar="SOURCE", default="seppenwoolde", show_default=True,
-              help="Model name (seppenwoolde, sin, cos4, cos6, sawtooth, sharkfin, "
-              "hysteresis3d) or trace file.")
-@motion_options
-@click.option("--duration", metavar="S",
-              help="Trace or irregular model: length of the replayed segment, s (default 60).")
+@run_motion_options
 @click.option("--controller", type=click.Choice(["cascaded", "pid"]), default="cascaded",
               show_default=True, help="Cascaded flatness-based controller or PID baseline.")
 @click.option("--ilc", type=click.Choice(["heuristic", "norm-optimal", "off"]),

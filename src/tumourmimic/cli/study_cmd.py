@@ -10,7 +10,12 @@ from typing import Any
 
 import click
 
-from tumourmimic.cli.motion_options import build_motion, motion_options, parse_count, parse_number
+from tumourmimic.cli.motion_options import (
+    build_motion,
+    parse_count,
+    parse_number,
+    run_motion_options,
+)
 from tumourmimic.errors import ControllerParameterError, TumourMimicError
 
 DEFAULT_SAMPLES = 100
@@ -49,12 +54,7 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
 
 
 @click.command("study")
-@click.option("--motion", "source", metavar="SOURCE", default="seppenwoolde", show_default=True,
-              help="Model name (seppenwoolde, sin, cos4, cos6, sawtooth, sharkfin, "
-              "hysteresis3d) or trace file.")
-@motion_options
-@click.option("--duration", metavar="S",
-              help="Trace or irregular model: length of the replayed segment, s (default 60).")
+@run_motion_options
 @click.option("--controller", default="cascaded", show_default=True,
               help="cascaded (flatness-based) or pid (baseline).")
 @click.option("--ilc", default="heuristic", show_default=True,
