@@ -62,8 +62,9 @@ N_DIAG = 21
     P_FAST_DOB,      # 1: the disturbance estimate enters the force at the control rate
     P_PF_GAIN,       # 1, correction gain L_p of the pressure observer (1: measured pressure)
     P_DZ_FRACTION,   # 1, linear band of the valve inverse, fraction eps of the full flow
-) = range(13)
-GEO0 = 13
+    P_ENC_QUANTUM,   # rad, nominal encoder quantum 2 pi / counts per rev (cylinders 1, 2)
+) = range(14)
+GEO0 = 14
 CYL0 = GEO0 + 2 * NCRANK_PAR
 (
     C_MASS,          # kg, nominal reduced mass
@@ -86,8 +87,15 @@ CYL0 = GEO0 + 2 * NCRANK_PAR
     C_FRIC_STRIBECK, # N, kappa (F_S - F_C): Stribeck part
     C_FRIC_VISC,     # N s/m, kappa sigma_2: viscous part
     C_INV_VS2,       # s^2/m^2, 1 / v_s^2 (nominal Stribeck velocity)
-) = range(20)
-NCYL_PAR = 20
+    C_QUANTISED,     # 1: cell Kalman filter on the encoder reading (cylinders 1, 2), 0: linear
+    C_KF_QV,         # (m/s)^2, its process noise per sample on v (force noise T^2 s_F^2/m^2)
+    C_KF_QF,         # N^2, its process noise per sample on F_U (random walk s_U^2 T)
+    C_KF_R0,         # m^2, variance floor of the edge-crossing measurement
+    C_KF_CELL_VAR,   # m^2, q^2/12 of the cell at the home pose (bound of P_xx)
+    C_KF_P0F,        # N^2, initial variance of F_U
+    C_KF_BOUND,      # 1, beta^2: P_xx is kept below (beta q)^2, q the current cell's width
+) = range(27)
+NCYL_PAR = 27
 VALVE0 = CYL0 + NCYL_PAR * N_CYL
 (
     V_SPOOL_A,       # 1, exp(-T / tau_spool), nominal spool model
@@ -118,8 +126,15 @@ SC0 = 1
     F_HAT_TICK,      # N, F_HAT at the last outer sample
     PA_PRED,         # Pa, pressure observer: prediction of p_A for the next sample
     PB_PRED,         # Pa, the same for p_B
-) = range(18)
-NCYL_STATE = 18
+    THETA_PREV,      # rad, previous encoder reading (cell Kalman filter)
+    P_XX,            # its covariance of (x, v, F_U): m^2
+    P_XV,            # m^2/s
+    P_XF,            # m N
+    P_VV,            # m^2/s^2
+    P_VF,            # m N/s
+    P_FF,            # N^2
+) = range(25)
+NCYL_STATE = 25
 NSTATE = SC0 + NCYL_STATE * N_CYL
 
 # ====================================================================== PID layout
@@ -327,6 +342,97 @@ def observer_update(est: np.ndarray, j: int, y: float, force_prev: float, dt: fl
     est[j + 2] = f_u + l_f * innov
 
 
+@_noalloc_inline
+def _kalman_correct(est: np.ndarray, j: int, c: int, innov: float, r: float) -> None:
+    # Measurement update with H = (1, 0, 0), variance r: xi += K innov, P -= K H P.
+    pxx = est[c]
+    pxv = est[c + 1]
+    pxf = est[c + 2]
+    s = pxx + r
+    kx = pxx / s
+    kv = pxv / s
+    kf = pxf / s
+    est[j] += kx * innov
+    est[j + 1] += kv * innov
+    est[j + 2] += kf * innov
+    est[c] = pxx - kx * pxx
+    est[c + 1] = pxv - kx * pxv
+    est[c + 2] = pxf - kx * pxf
+    est[c + 3] -= kv * pxv
+    est[c + 4] -= kv * pxf
+    est[c + 5] -= kf * pxf
+
+
+@_noalloc
+def cell_kalman_update(est: np.ndarray, j: int, c: int, theta: float, theta_prev: float,
+                       params: np.ndarray, crank: int, quantum: float, force_prev: float,
+                       dt: float, inv_mass: float, o: int) -> None:
+    """One step of the cell Kalman filter of ``(x, v, F_U)`` at ``est[j:j+3]``.
+
+    Covariance ``(P_xx, P_xv, P_xf, P_vv, P_vf, P_ff)`` at ``est[c:c+6]``; ``theta`` and
+    ``theta_prev`` this and the previous encoder reading (rad, whole counts of
+    ``quantum``), ``crank`` the slider-crank block, ``o`` the cylinder's parameter block
+    (``C_KF_*``). Equations: :mod:`tumourmimic.control.observer`.
+    """
+    # prediction of the state and its covariance: Phi P Phi^T + diag(0, q_v, q_F)
+    x = est[j]
+    v = est[j + 1]
+    f_u = est[j + 2]
+    acc = (force_prev - f_u) * inv_mass
+    x_bar = x + dt * v + 0.5 * dt * dt * acc
+    v_bar = v + dt * acc
+    est[j] = x_bar
+    est[j + 1] = v_bar
+    b = 0.5 * dt * dt * inv_mass
+    g = dt * inv_mass
+    pxx = est[c]
+    pxv = est[c + 1]
+    pxf = est[c + 2]
+    pvv = est[c + 3]
+    pvf = est[c + 4]
+    pff = est[c + 5]
+    a01 = pxv + dt * pvv - b * pvf
+    a02 = pxf + dt * pvf - b * pff
+    a12 = pvf - g * pff
+    est[c] = (pxx + dt * pxv - b * pxf) + dt * a01 - b * a02
+    est[c + 1] = a01 - g * a02
+    est[c + 2] = a02
+    est[c + 3] = (pvv - g * pvf) - g * a12 + params[o + C_KF_QV]
+    est[c + 4] = a12
+    est[c + 5] = pff + params[o + C_KF_QF]
+    half = 0.5 * quantum
+    e_minus = crank_position(params, crank, theta - half)
+    e_plus = crank_position(params, crank, theta + half)
+    lo = min(e_minus, e_plus)
+    hi = max(e_minus, e_plus)
+    if theta != theta_prev:
+        # Count change: the true position crossed the edge of the new cell on the side of
+        # the old reading within the last sample, on average half a sample ago.
+        x_edge = e_minus if theta > theta_prev else e_plus
+        into = 1.0 if crank_position(params, crank, theta) > x_edge else -1.0
+        step = max(0.0, into * v_bar) * dt
+        z = min(hi, max(lo, x_edge + into * 0.5 * step))
+        _kalman_correct(est, j, c, z - x_bar, params[o + C_KF_R0] + step * step / 12.0)
+    else:
+        # No count change: the reading is the same measurement as before, so it corrects
+        # nothing; only a P_xx grown beyond (beta q)^2 (a long standstill) is brought back
+        # to it by a cell-centre update, which keeps the covariance finite.
+        var = params[o + C_KF_BOUND] * (hi - lo) * (hi - lo)
+        pxx = est[c]
+        if pxx > var * 1.000001:
+            _kalman_correct(est, j, c, 0.5 * (lo + hi) - est[j], pxx * var / (pxx - var))
+    # Set membership: the position never leaves the cell; a projection moves v and F_U
+    # along with it by their regression on x, P_vx / P_xx and P_fx / P_xx.
+    xh = est[j]
+    d = min(hi, max(lo, xh)) - xh
+    if d != 0.0:
+        pxx = est[c]
+        est[j] = xh + d
+        if pxx > 0.0:
+            est[j + 1] += est[c + 1] / pxx * d
+            est[j + 2] += est[c + 2] / pxx * d
+
+
 @_noalloc
 def position_law(x_hat: float, v_hat: float, f_u_hat: float, ref: np.ndarray, i: int,
                  integral: float, mass: float, k0: float, k1: float, k_i: float
@@ -487,6 +593,13 @@ def cascaded_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
         state[s + F_HAT_TICK] = force
         state[s + PA_PRED] = p_a
         state[s + PB_PRED] = p_b
+        state[s + THETA_PREV] = sensors[i] if i < 2 else 0.0
+        state[s + P_XX] = params[o + C_KF_CELL_VAR]
+        state[s + P_XV] = 0.0
+        state[s + P_XF] = 0.0
+        state[s + P_VV] = 0.0
+        state[s + P_VF] = 0.0
+        state[s + P_FF] = params[o + C_KF_P0F]
 
 
 @_noalloc
@@ -534,9 +647,15 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
         p_b = sensors[_SENSOR_P0 + 2 * i + 1]
         # The observer sees the force minus the known friction feed-forward, so that F_HAT
         # is the residual disturbance (the whole F_U when the feed-forward is off).
-        observer_update(state, s + X_HAT, y, state[s + FORCE_PREV] - state[s + F_FF], dt,
-                        params[o + C_INV_MASS], params[o + C_LX], params[o + C_LV],
-                        params[o + C_LF])
+        force_obs = state[s + FORCE_PREV] - state[s + F_FF]
+        if i < 2 and params[o + C_QUANTISED] != 0.0:
+            cell_kalman_update(state, s + X_HAT, s + P_XX, sensors[i], state[s + THETA_PREV],
+                               params, GEO0 + NCRANK_PAR * i, params[P_ENC_QUANTUM],
+                               force_obs, dt, params[o + C_INV_MASS], o)
+            state[s + THETA_PREV] = sensors[i]
+        else:
+            observer_update(state, s + X_HAT, y, force_obs, dt, params[o + C_INV_MASS],
+                            params[o + C_LX], params[o + C_LV], params[o + C_LF])
         force = _measured_force(params, o, p_a, p_b)
         state[s + FORCE_PREV] += c_f * (force - state[s + FORCE_PREV])
         x_hat = state[s + X_HAT]

@@ -96,7 +96,7 @@ from tumourmimic.control._kernels import (
     cascaded_reset,
     cascaded_step,
 )
-from tumourmimic.control.observer import observer_gain
+from tumourmimic.control.observer import cell_filter_noise, cell_quantum_m, observer_gain
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
 from tumourmimic.control.position_loop import position_gains
 from tumourmimic.control.pressure_loop import pressure_loop_gains
@@ -192,6 +192,8 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
     p[k.P_DZ_FRACTION] = c.deadzone_linear_fraction
     p[P_FORCE_FILTER] = 1.0 if c.force_filter_s <= 0 else 1.0 - math.exp(-dt / c.force_filter_s)
     pack_cranks(nominal.geometry, p, GEO0)
+    counts = nominal.sensors.encoder_counts_per_rev
+    p[k.P_ENC_QUANTUM] = 2.0 * math.pi / counts if counts > 0 else 0.0
     k0, k1, k_i = position_gains(c.outer_bandwidth_hz, c.outer_damping, c.integral_ratio)
     for i, cyl in enumerate(nominal.cylinders):
         o = CYL0 + NCYL_PAR * i
@@ -210,6 +212,13 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
         p[o + C_INT_LIMIT] = c.integral_limit_n / (m * k_i) if k_i > 0 else 0.0
         p[o + C_LEVEL_SUM] = (cyl.area_a_m2 + cyl.area_b_m2) * level
         p[o + C_LX], p[o + C_LV], p[o + C_LF] = observer_gain(m, dt, c.observer_bandwidth_hz)
+        if i < 2 and c.encoder_observer == "cell" and p[k.P_ENC_QUANTUM] > 0.0:
+            p[o + k.C_QUANTISED] = 1.0
+            (p[o + k.C_KF_QV], p[o + k.C_KF_QF], p[o + k.C_KF_R0], p[o + k.C_KF_CELL_VAR],
+             p[o + k.C_KF_P0F], p[o + k.C_KF_BOUND]) = cell_filter_noise(
+                m, dt, cyl.area_a_m2, cyl.area_b_m2, nominal.sensors.pressure_noise_pa,
+                c.cell_force_noise_n_sqrt_s, c.cell_edge_noise_m,
+                cell_quantum_m(nominal.geometry, i, p[k.P_ENC_QUANTUM]), c.cell_bound_cells)
         kappa = c.friction_feedforward
         p[o + k.C_FRIC_FF] = kappa * cyl.coulomb_force_n
         p[o + k.C_FRIC_STRIBECK] = kappa * c.friction_stribeck * (cyl.static_force_n

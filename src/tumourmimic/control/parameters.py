@@ -97,6 +97,16 @@ class CascadedParams:
     deadzone_linear_fraction : float
         ``eps``: the valve inverse is linear through zero flow for ``|m'| < eps m'_max(p)``
         (no jump across the dead zone); 0 is the plain inverse.
+    encoder_observer : "linear" or "cell"
+        Estimator of the encoder cylinders 1 and 2: the linear observer (as cylinder 3) or
+        the quantisation-aware cell observer (:mod:`tumourmimic.control.observer`).
+    cell_force_noise_n_sqrt_s : float, N/sqrt(s)
+        Cell Kalman filter: intensity ``s_U`` of the random walk it assumes for ``F_U``
+        (process noise ``s_U^2 T`` per sample); larger follows stick-slip faster.
+    cell_edge_noise_m : float, m
+        Cell Kalman filter: standard deviation floor of the edge-crossing measurement.
+    cell_bound_cells : float
+        Cell Kalman filter: ``beta``, its position variance is kept below ``(beta q)^2``.
     """
 
     outer_bandwidth_hz: float
@@ -115,6 +125,10 @@ class CascadedParams:
     friction_velocity_m_s: float
     pressure_observer_hz: float = 0.0
     deadzone_linear_fraction: float = 0.0
+    encoder_observer: str = "linear"
+    cell_force_noise_n_sqrt_s: float = 30.0
+    cell_edge_noise_m: float = 1.0e-6
+    cell_bound_cells: float = 1000.0
 
 
 @dataclass(frozen=True)
@@ -212,6 +226,29 @@ def _flag(doc: dict[str, Any], table: str, key: str, source: str) -> bool:
     return value
 
 
+def _optional(doc: dict[str, Any], table: str, key: str, source: str, default: float,
+              **kw: Any) -> float:
+    # An optional number (a file without it gets ``default``).
+    if key not in doc.get(table, {}):
+        return default
+    return _number(doc, table, key, source, **kw)
+
+
+def _choice(doc: dict[str, Any], table: str, key: str, source: str, choices: tuple[str, ...],
+            default: str) -> str:
+    # An optional key whose value is one of ``choices``.
+    value = doc.get(table, {}).get(key, default)
+    if value not in choices:
+        raise ControllerParameterError(
+            f"must be one of {', '.join(repr(c) for c in choices)}, got {value!r}",
+            source=_where(source, table, key))
+    return str(value)
+
+
+#: Estimators of the encoder cylinders (``cascaded.encoder_observer``).
+ENCODER_OBSERVERS = ("linear", "cell")
+
+
 def _per_cylinder(doc: dict[str, Any], table: str, key: str, source: str, *, low: float,
                   high: float = math.inf, low_open: bool = False) -> tuple[float, float, float]:
     tab = doc.get(table, {})
@@ -237,7 +274,9 @@ _KNOWN = {
                  "pressure_level_bar", "pressure_margin_kpa", "force_filter_ms",
                  "disturbance_at_control_rate",
                  "friction_feedforward", "friction_stribeck", "friction_velocity_mm_s",
-                 "pressure_observer_hz", "deadzone_linear_fraction"},
+                 "pressure_observer_hz", "deadzone_linear_fraction",
+                 "encoder_observer", "cell_force_noise_n_sqrt_s", "cell_edge_noise_um",
+                 "cell_bound_cells"},
     "pid": {"kp_per_mm", "ki_per_mm_s", "kd_s_per_mm", "kv_s_per_mm", "deadband_compensation",
             "derivative_filter_ms", "integral_limit", "deadband_width"},
 }
@@ -288,6 +327,14 @@ def _parse(doc: dict[str, Any], source: str) -> ControllerParams:
                                  low_open=False),
         deadzone_linear_fraction=num("cascaded", "deadzone_linear_fraction", low=0.0,
                                      high=0.5, low_open=False),
+        encoder_observer=_choice(doc, "cascaded", "encoder_observer", source,
+                                 ENCODER_OBSERVERS, "linear"),
+        cell_force_noise_n_sqrt_s=_optional(doc, "cascaded", "cell_force_noise_n_sqrt_s",
+                                            source, 30.0, low=0.0),
+        cell_edge_noise_m=_optional(doc, "cascaded", "cell_edge_noise_um", source, 1.0,
+                                    low=0.0) * 1e-6,
+        cell_bound_cells=_optional(doc, "cascaded", "cell_bound_cells", source, 1000.0,
+                                   low=0.5, low_open=False),
     )
 
     def cyl(key: str, scale: float, **kw: Any) -> tuple[float, float, float]:
@@ -351,8 +398,14 @@ def validate(params: ControllerParams) -> None:
             f"pressure observer {c.pressure_observer_hz:g} Hz must stay below a quarter of "
             f"the control rate ({r.control_rate_hz:g} Hz)",
             source=_where(src, "cascaded", "pressure_observer_hz"))
+    if c.encoder_observer not in ENCODER_OBSERVERS:
+        raise ControllerParameterError(
+            f"must be one of {', '.join(ENCODER_OBSERVERS)}, got {c.encoder_observer!r}",
+            source=_where(src, "cascaded", "encoder_observer"))
     for f in fields(c):
         v = getattr(c, f.name)
+        if isinstance(v, str):
+            continue
         if not isinstance(v, bool) and not math.isfinite(v):
             raise ControllerParameterError(f"must be finite, got {v}",
                                            source=_where(src, "cascaded", f.name))
