@@ -9,12 +9,13 @@ code: it is the "plant" the learner is run against.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from tumourmimic.learning import LiftedModel
+from tumourmimic.learning import GainSchedule, ILCSettings, LiftedModel, NormOptimalWeights
 
 
 @dataclass
@@ -103,3 +104,17 @@ def trace(n: int, dt: float, lead_in_s: float = 0.3) -> NDArray[np.float64]:
     s = np.clip(t - lead_in_s, 0.0, None)
     return 5e-3 * (1.0 - np.cos(np.pi * s / 1.2) ** 4) * (1.0 + 0.2 * np.sin(2 * np.pi * 0.3 * s))
 
+
+
+def textbook(**kwargs: Any) -> ILCSettings:
+    """Settings of the textbook law the convergence theory is about: constant gain.
+
+    The shipped defaults learn with a falling (Kalman) gain and per-axis Q cutoffs measured
+    on the twin; the tests of the convergence conditions and limits of
+    ``Delta+ = Q(Delta + gamma q^kappa e)`` and of the norm-optimal update fix the gain
+    (``GainSchedule("constant")``), one 5 Hz cutoff and ``w_d = 0.1`` unless given.
+    """
+    kwargs.setdefault("q_cutoff_hz", 5.0)
+    kwargs.setdefault("schedule", GainSchedule("constant"))
+    kwargs.setdefault("weights", NormOptimalWeights(change=0.1))
+    return ILCSettings(**kwargs)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from ilc_testkit import Servo, breathing, friction_disturbance
+from ilc_testkit import Servo, breathing, friction_disturbance, textbook
 
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.learning import (
@@ -12,7 +12,6 @@ from tumourmimic.learning import (
     Guard,
     GuardSettings,
     ILCLearner,
-    ILCSettings,
     bound_scale,
     heuristic_rate_spectrum,
 )
@@ -74,7 +73,7 @@ def test_guard_catches_a_too_high_gain_in_continuous_operation() -> None:
     x_ref = breathing(n, dt)
     d = friction_disturbance(x_ref, dt, periodic=True)
     gamma, kappa = 2.5, 36
-    st = ILCSettings(gamma=gamma, kappa=kappa, periodic=True)
+    st = textbook(gamma=gamma, kappa=kappa, periodic=True)
     q = AxisLearner(n, dt, st).q
     # the lifted model says: diverges at this gain, converges at half of it
     assert heuristic_rate_spectrum(plant.model, n, q, gamma, kappa).max() > 1.4
@@ -109,7 +108,7 @@ def test_guard_with_latency_two_restarts_both_interleaved_sequences() -> None:
     dt, n = plant.dt, 2000
     x_ref = breathing(n, dt)
     d = friction_disturbance(x_ref, dt, periodic=True)
-    st = ILCSettings(gamma=2.5, kappa=36, periodic=True, latency=2)
+    st = textbook(gamma=2.5, kappa=36, periodic=True, latency=2)
     learner = ILCLearner(n, dt, st, n_axes=1)
     plant.reset()
     for _ in range(3):

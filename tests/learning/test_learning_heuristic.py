@@ -6,13 +6,12 @@ import itertools
 
 import numpy as np
 import pytest
-from ilc_testkit import Servo, breathing, friction_disturbance, trace
+from ilc_testkit import Servo, breathing, friction_disturbance, textbook, trace
 
 from tumourmimic.learning import (
     AxisLearner,
     GuardSettings,
     ILCLearner,
-    ILCSettings,
     estimate_delay,
     heuristic_rate_spectrum,
     lead_matrix,
@@ -75,7 +74,7 @@ def test_periodic_heuristic_converges_monotonically_to_the_predicted_limit() -> 
     x_ref = breathing(n, dt)
     d = friction_disturbance(x_ref, dt, periodic=True)
     gamma = 0.5
-    st = ILCSettings(periodic=True, gamma=gamma, blend_s=0.0, guard=NO_BOUNDS)
+    st = textbook(periodic=True, gamma=gamma, blend_s=0.0, guard=NO_BOUNDS)
     learner = ILCLearner(n, dt, st, n_axes=1)
     errors, _ = _periodic_trials(plant, learner, x_ref, d, 30)
     kappa = learner.kappa[0]
@@ -123,7 +122,7 @@ def test_nonperiodic_heuristic_converges_as_the_lifted_model_predicts() -> None:
     x_ref = trace(n, dt)
     d = friction_disturbance(x_ref, dt, periodic=False)
     gamma = 0.5
-    st = ILCSettings(periodic=False, gamma=gamma, fade_in_s=0.2, guard=NO_BOUNDS)
+    st = textbook(periodic=False, gamma=gamma, fade_in_s=0.2, guard=NO_BOUNDS)
     learner = ILCLearner(n, dt, st, n_axes=1)
     errors = []
     for j in range(25):

@@ -7,13 +7,12 @@ import time
 
 import numpy as np
 import pytest
-from ilc_testkit import Servo, breathing, friction_disturbance, trace
+from ilc_testkit import Servo, breathing, friction_disturbance, textbook, trace
 
 from tumourmimic.learning import (
     AxisLearner,
     GuardSettings,
     ILCLearner,
-    ILCSettings,
     LiftedModel,
     NormOptimalILC,
     NormOptimalWeights,
@@ -67,7 +66,7 @@ def test_norm_optimal_is_tractable_for_a_60_s_trace_at_1_khz() -> None:
     n = 60_000
     x_ref = trace(n, plant.dt)
     y = plant.run(x_ref) + friction_disturbance(x_ref, plant.dt, periodic=False)
-    st = ILCSettings(algorithm="norm-optimal", periodic=False)
+    st = textbook(algorithm="norm-optimal", periodic=False)
     learner = ILCLearner(n, plant.dt, st, n_axes=1, models=plant.model)
     start = time.perf_counter()
     flag = learner.update(0, x_ref, y)
@@ -86,7 +85,7 @@ def test_periodic_norm_optimal_converges_monotonically_to_the_predicted_limit() 
     x_ref = breathing(n, dt)
     d = friction_disturbance(x_ref, dt, periodic=True)
     w = NormOptimalWeights(error=1.0, change=0.1, correction=1e-3)
-    st = ILCSettings(algorithm="norm-optimal", periodic=True, weights=w, blend_s=0.0,
+    st = textbook(algorithm="norm-optimal", periodic=True, weights=w, blend_s=0.0,
                      guard=NO_BOUNDS)
     model = plant.model
     learner = ILCLearner(n, dt, st, n_axes=1, models=model)
@@ -126,7 +125,7 @@ def test_nonperiodic_norm_optimal_converges_as_the_lifted_model_predicts() -> No
     x_ref = trace(n, dt)
     d = friction_disturbance(x_ref, dt, periodic=False)
     w = NormOptimalWeights(error=1.0, change=0.1)
-    st = ILCSettings(algorithm="norm-optimal", periodic=False, weights=w, fade_in_s=0.2,
+    st = textbook(algorithm="norm-optimal", periodic=False, weights=w, fade_in_s=0.2,
                      guard=NO_BOUNDS)
     model = plant.model
     learner = ILCLearner(n, dt, st, n_axes=1, models=model)
@@ -184,7 +183,7 @@ def test_norm_optimal_with_an_identified_model_converges() -> None:
     x_ref = breathing(n, dt)
     d = friction_disturbance(x_ref, dt, periodic=True)
     rng = np.random.default_rng(7)
-    st = ILCSettings(algorithm="norm-optimal", periodic=True)
+    st = textbook(algorithm="norm-optimal", periodic=True)
     learner = ILCLearner(n, dt, st, n_axes=1)
     plant.reset()
     for _ in range(3):

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from ilc_testkit import Servo, breathing, friction_disturbance
+from ilc_testkit import Servo, breathing, friction_disturbance, textbook
 
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.learning import AxisLearner, ILCLearner, ILCSettings, heuristic_rate_spectrum
@@ -46,7 +46,7 @@ def _three_axes() -> tuple[np.ndarray, np.ndarray]:
 
 def test_continuous_operation_joins_periods_without_a_step() -> None:
     x_ref, d = _three_axes()
-    learner = ILCLearner(N, DT, ILCSettings(periodic=True, blend_s=0.5))
+    learner = ILCLearner(N, DT, textbook(periodic=True, blend_s=0.5))
     plants = [Servo(), Servo(fn_hz=10.0), Servo(fn_hz=6.0, delay=8)]
     _, flags = _continuous(learner, plants, x_ref, d, 6)
     stream = np.concatenate(flags, axis=1)  # (4, 6 N, 3): what the controller sees
@@ -57,7 +57,7 @@ def test_continuous_operation_joins_periods_without_a_step() -> None:
             at_boundaries = jumps[N - 1::N]
             assert np.all(at_boundaries <= 1.05 * inside + 1e-15), (axis, m)
     # the same learning without the blend steps at the boundaries
-    hard = ILCLearner(N, DT, ILCSettings(periodic=True, blend_s=0.0))
+    hard = ILCLearner(N, DT, textbook(periodic=True, blend_s=0.0))
     _, hard_flags = _continuous(hard, [Servo(), Servo(fn_hz=10.0), Servo(fn_hz=6.0, delay=8)],
                                 x_ref, d, 3)
     step = np.abs(hard_flags[1][0, 0] - hard_flags[0][0, -1])
@@ -69,7 +69,7 @@ def test_continuous_operation_converges_to_the_predicted_limit(latency: int) -> 
     plant = Servo()
     x_ref = breathing(N, DT)[:, None]
     d = friction_disturbance(x_ref[:, 0], DT, periodic=True)[:, None]
-    st = ILCSettings(periodic=True, latency=latency)
+    st = textbook(periodic=True, latency=latency)
     learner = ILCLearner(N, DT, st, n_axes=1)
     errors, _ = _continuous(learner, [plant], x_ref, d, 25 if latency == 1 else 40)
     kappa = learner.kappa[0]
@@ -93,7 +93,7 @@ def test_continuous_operation_converges_to_the_predicted_limit(latency: int) -> 
 
 def test_latency_two_returns_the_flag_two_trials_ahead() -> None:
     x_ref, _ = _three_axes()
-    learner = ILCLearner(N, DT, ILCSettings(periodic=True, latency=2, kappa=30))
+    learner = ILCLearner(N, DT, textbook(periodic=True, latency=2, kappa=30))
     y = x_ref - 1e-4
     out = learner.update(0, x_ref, y)
     assert np.array_equal(out, learner.flag_for_trial(2))
@@ -105,7 +105,7 @@ def test_three_axes_learn_independently() -> None:
     x_ref, d = _three_axes()
     d[:, 0] = 0.0
     plants = [Servo(), Servo(), Servo()]
-    st = ILCSettings(periodic=True, kappa=34, blend_s=0.0)
+    st = textbook(periodic=True, kappa=34, blend_s=0.0)
     learner = ILCLearner(N, DT, st)
     errors, _ = _continuous(learner, plants, x_ref, d, 12)
     rms = learner.rms_history()
@@ -125,7 +125,7 @@ def test_three_axes_learn_independently() -> None:
 def test_loaded_correction_starts_converged() -> None:
     x_ref, d = _three_axes()
     plants = [Servo(), Servo(), Servo()]
-    st = ILCSettings(periodic=True)
+    st = textbook(periodic=True)
     learner = ILCLearner(N, DT, st)
     errors, _ = _continuous(learner, plants, x_ref, d, 20)
     best = learner.best_flag()
@@ -178,7 +178,7 @@ def test_learning_never_imports_the_twin_or_the_controller() -> None:
 def test_norm_optimal_copes_with_an_axis_that_does_not_move() -> None:
     x_ref, d = _three_axes()
     x_ref[:, 0] = 1e-3  # this axis holds still; only its disturbance is there
-    learner = ILCLearner(N, DT, ILCSettings(algorithm="norm-optimal", periodic=True))
+    learner = ILCLearner(N, DT, textbook(algorithm="norm-optimal", periodic=True))
     errors, _ = _continuous(learner, [Servo(), Servo(), Servo()], x_ref, d, 8)
     models = [ev for ev in learner.events if ev.action == "model"]
     assert any(ev.axis == 0 and "did not move" in ev.detail for ev in models)

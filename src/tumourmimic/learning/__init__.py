@@ -11,6 +11,8 @@ the reference flag: ``x_d = x_ref + Delta``.
   estimate for kappa
 - :mod:`~tumourmimic.learning.lifted`       lifted model ``G`` of an axis, FIR identification
 - :mod:`~tumourmimic.learning.norm_optimal` norm-optimal update over ``G``
+- :mod:`~tumourmimic.learning.schedule`     learning gain over the trials (Kalman gain of an
+  averaging estimate of the repeating error)
 - :mod:`~tumourmimic.learning.guard`        rollback on growing error, correction bounds
 - :mod:`~tumourmimic.learning.session`      per-axis and 3-axis learners (trial bookkeeping,
   continuous periodic operation); start here
@@ -47,7 +49,14 @@ from tumourmimic.learning.norm_optimal import (
     NormOptimalWeights,
     norm_optimal_rate_spectrum,
 )
-from tumourmimic.learning.session import ALGORITHMS, AxisLearner, ILCLearner, ILCSettings
+from tumourmimic.learning.schedule import GainSchedule, kalman_gains
+from tumourmimic.learning.session import (
+    ALGORITHMS,
+    RIG_Q_CUTOFFS_HZ,
+    AxisLearner,
+    ILCLearner,
+    ILCSettings,
+)
 from tumourmimic.learning.storage import (
     CorrectionMetadata,
     StoredCorrection,
@@ -60,10 +69,12 @@ from tumourmimic.learning.storage import (
 __all__ = [
     "ALGORITHMS",
     "N_FLAG",
+    "RIG_Q_CUTOFFS_HZ",
     "AxisLearner",
     "CorrectionMetadata",
     "DelayEstimate",
     "FirFit",
+    "GainSchedule",
     "Guard",
     "GuardSettings",
     "HeuristicILC",
@@ -86,6 +97,7 @@ __all__ = [
     "heuristic_rate_spectrum",
     "heuristic_update",
     "identify_fir",
+    "kalman_gains",
     "lead_matrix",
     "load_correction",
     "norm_optimal_rate_spectrum",

@@ -223,7 +223,7 @@ class HeuristicILC:
         error : array-like, shape (N,), m
             ``e = x_ref - x_meas`` of the trial.
         gain_scale : float
-            Factor ``s`` in (0, 1] set by the guard.
+            Factor in (0, 1]: the guard's gain scale times the gain schedule's ``c_j``.
         """
         del delta
         return gain_scale * self.gamma * phase_lead(error, self.kappa, periodic=self.periodic)

@@ -66,14 +66,20 @@ class NormOptimalWeights:
         ``w_e > 0`` on the predicted error of the next trial.
     change : float
         ``w_d > 0`` on the change of the correction; larger means slower, more cautious
-        learning (per-bin rate ``w_d / (w_e |G_k|^2 + w_d)`` for an exact model).
+        learning (per-bin rate ``w_d / (w_e |G_k|^2 + w_d)`` for an exact model). In the
+        Kalman reading of the law (:mod:`~tumourmimic.learning.schedule`) ``w_d / w_e`` is
+        the ratio of the non-repeating error variance to the prior variance of the
+        repeating error: the default 1 (first in-band step 1/2, as the heuristic's
+        ``gamma``) says that before any trial both are taken as equally large. The
+        measured repeating share of the error is below that, so a smaller ``w_d`` (a
+        near-inverse first step) only adds non-repeating error.
     correction : float
         ``w_s >= 0`` on the correction itself: a small value keeps the correction bounded
         where the model is poor, at the price of a residual error.
     """
 
     error: float = 1.0
-    change: float = 0.1
+    change: float = 1.0
     correction: float = 0.0
 
     def __post_init__(self) -> None:
@@ -160,7 +166,7 @@ class NormOptimalILC:
         error : array-like, shape (N,), m
             ``e = x_ref - x_meas`` of the trial.
         gain_scale : float
-            Factor ``s`` in (0, 1] set by the guard.
+            Factor in (0, 1]: the guard's gain scale times the gain schedule's ``c_j``.
         """
         delta = np.asarray(delta, dtype=float)
         error = np.asarray(error, dtype=float)

@@ -79,8 +79,24 @@ from tumourmimic.learning.guard import Guard, GuardSettings, LearningEvent, boun
 from tumourmimic.learning.heuristic import HeuristicILC, estimate_delay
 from tumourmimic.learning.lifted import LiftedModel, identify_fir
 from tumourmimic.learning.norm_optimal import NormOptimalILC, NormOptimalWeights
+from tumourmimic.learning.schedule import GainSchedule
 
 ALGORITHMS = ("heuristic", "norm-optimal")
+
+RIG_Q_CUTOFFS_HZ = (2.5, 1.5, 8.0)
+"""Default Q cutoffs (Hz) per cylinder axis (AP, LR, CC): where the error repeats.
+
+Measured on the twin (cascaded controller, accuracy profile, ILC off, default motion,
+mismatch seeds 0-3, 18 periods each): per DFT bin ``k`` of the measured cylinder error the
+repeating power ``R_k = |mean_j E_jk|^2 - V_k / J`` and the non-repeating power ``V_k``
+(the variance over the periods ``j``). A bin is worth learning when ``R_k`` exceeds the
+non-repeating power the correction picks up; with the Kalman gain schedule that is
+``V_k / (j + 1)`` after ``j`` updates, about ``V_k / 8`` by the 8th trial. ``R / V`` falls
+below 1/8 at about 2.5 Hz on cylinder 1 (AP), 1.5 Hz on cylinder 2 (LR, which barely
+repeats at all) and 8 Hz on cylinder 3 (CC, the reversal lag of the long stroke), so the
+-6 dB points of the zero-phase Q sit there. On the faster motion (2.5 s, 2/5/16 mm) the
+band reaches higher (AP 5 Hz, CC 12 Hz): these cutoffs are on the safe side for it.
+"""
 
 
 @dataclass(frozen=True)
@@ -93,16 +109,19 @@ class ILCSettings:
     periodic : bool
         Trials are periods of a periodic motion in continuous operation (True) or
         replays of a non-periodic trace from rest (False).
-    q_cutoff_hz : float, Hz
-        -3 dB frequency of one pass of the Butterworth Q filter (-6 dB zero-phase). Keep
-        it inside the band where the error repeats.
+    q_cutoff_hz : float or tuple of float, Hz
+        -3 dB frequency of one pass of the Butterworth Q filter (-6 dB zero-phase), one
+        value for every axis or one per cylinder axis. Keep it inside the band where the
+        error repeats (default :data:`RIG_Q_CUTOFFS_HZ`, measured on the twin).
     q_order : int
         Order of one pass of Q.
     q_padtype : {"even", "odd"}
         Reflection padding of Q for non-periodic trials ("even" keeps the filter's
         matrix norm near 1, see :class:`~tumourmimic.learning.filters.QFilter`).
     gamma : float
-        Learning gain of the heuristic law.
+        Learning gain of the heuristic law; with the Kalman schedule the gain of the first
+        update ``g_0`` (prior ``pi_0 = g_0 / (1 - g_0) = 1``: repeating and non-repeating
+        error taken as equally large before any trial), falling as ``1 / (j + 1/gamma)``.
     kappa : int or None, samples
         Phase lead of the heuristic law; None: estimated on the first update from the
         cross-correlation of the applied ``x_d`` with ``x_meas``
@@ -137,11 +156,15 @@ class ILCSettings:
         Knot spacing of the quintic smoothing spline of non-periodic corrections
         (default :func:`~tumourmimic.learning.filters.default_knot_spacing`).
     guard : GuardSettings
+    schedule : GainSchedule
+        How the gain falls over the trials (:mod:`~tumourmimic.learning.schedule`): the
+        Kalman gain of an averaging estimate of the repeating error by default, so that
+        the non-repeating error the correction picks up falls as ``1/j``.
     """
 
     algorithm: Literal["heuristic", "norm-optimal"] = "heuristic"
     periodic: bool = True
-    q_cutoff_hz: float = 5.0
+    q_cutoff_hz: float | tuple[float, ...] = RIG_Q_CUTOFFS_HZ
     q_order: int = 4
     q_padtype: Literal["even", "odd"] = "even"
     gamma: float = 0.5
@@ -155,6 +178,7 @@ class ILCSettings:
     fade_out_s: float = 0.0
     knot_spacing_s: float | None = None
     guard: GuardSettings = field(default_factory=GuardSettings)
+    schedule: GainSchedule = field(default_factory=GainSchedule)
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
@@ -180,6 +204,34 @@ class ILCSettings:
         if self.knot_spacing_s is not None and not self.knot_spacing_s > 0.0:
             raise ControllerParameterError("knot_spacing_s must be positive",
                                            source="ilc.knot_spacing_s")
+        cutoffs = (self.q_cutoff_hz if isinstance(self.q_cutoff_hz, tuple)
+                   else (self.q_cutoff_hz,))
+        if not cutoffs or not all(isinstance(c, int | float) and c > 0.0 for c in cutoffs):
+            raise ControllerParameterError(
+                f"Q-filter cutoff must be a positive number or a tuple of them per axis, got "
+                f"{self.q_cutoff_hz!r}", source="ilc.q_cutoff_hz")
+
+    def cutoff_hz(self, axis: int) -> float:
+        """Q cutoff (Hz) of cylinder axis ``axis`` (the one value, or the axis' entry)."""
+        if isinstance(self.q_cutoff_hz, tuple):
+            if not 0 <= axis < len(self.q_cutoff_hz):
+                raise ControllerParameterError(
+                    f"no Q-filter cutoff for axis {axis}: {len(self.q_cutoff_hz)} given",
+                    source="ilc.q_cutoff_hz")
+            return float(self.q_cutoff_hz[axis])
+        return float(self.q_cutoff_hz)
+
+    @property
+    def first_gain(self) -> float:
+        """In-band gain ``g_0`` of the first update (the prior of the gain schedule).
+
+        Heuristic: ``gamma``. Norm-optimal: ``w_e / (w_e + w_d + w_s)``, the step of the law
+        in a bin where ``|G| = 1``.
+        """
+        if self.algorithm == "heuristic":
+            return self.gamma
+        w = self.weights
+        return w.error / (w.error + w.change + w.correction)
 
 
 class AxisLearner:
@@ -207,10 +259,11 @@ class AxisLearner:
         self.dt = float(dt)
         self.settings = settings
         self.axis = axis
-        self.q = QFilter(self.dt, settings.q_cutoff_hz, settings.q_order, settings.periodic,
+        self.q_cutoff_hz = settings.cutoff_hz(axis)
+        self.q = QFilter(self.dt, self.q_cutoff_hz, settings.q_order, settings.periodic,
                          settings.q_padtype)
         self.knot_spacing_s = (settings.knot_spacing_s if settings.knot_spacing_s is not None
-                               else default_knot_spacing(settings.q_cutoff_hz))
+                               else default_knot_spacing(self.q_cutoff_hz))
         if model is not None and not math.isclose(model.dt, self.dt, rel_tol=1e-9):
             raise ControllerParameterError(
                 f"lifted model sample time {model.dt:g} s differs from the trial's {self.dt:g} s",
@@ -227,6 +280,8 @@ class AxisLearner:
         self._refine_kappa: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._refine_model: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._hold_updates = 0
+        # learning updates made so far: j of the gain schedule (None: started converged)
+        self.updates: int | None = 0
 
     # -- shaping -------------------------------------------------------------------------
 
@@ -285,13 +340,29 @@ class AxisLearner:
         """Current gain scale of the guard (1: nominal, 0: frozen)."""
         return self.guard.gain_scale
 
-    def load(self, correction: ArrayLike, start_trial: int = 0) -> None:
+    @property
+    def schedule_factor(self) -> float:
+        """Factor ``c_j`` of the gain schedule on the next update (1 at the first)."""
+        return self.settings.schedule.factor(self.settings.first_gain, self.updates)
+
+    @property
+    def learning_gain(self) -> float:
+        """In-band gain of the next update: ``s c_j g_0`` (guard scale, schedule, law)."""
+        return self.gain_scale * self.schedule_factor * self.settings.first_gain
+
+    def load(self, correction: ArrayLike, start_trial: int = 0, *,
+             learned_trials: int | None = None) -> None:
         """Start from a stored correction: a flag (4, N) or a correction (N,) in m.
 
         The correction takes effect from trial ``start_trial`` on. Before it no correction
         is in effect, so in periodic operation the first period blends it in from zero
         (no step if the rig was already moving without it); a non-periodic correction
         starts at zero anyway (fade-in).
+
+        ``learned_trials`` is the number of updates the stored correction was learned in:
+        the gain schedule goes on from there. None (default): it is taken as converged and
+        the learning goes on at the schedule's steady gain, so a good stored correction is
+        not stirred up again by the large first gains.
         """
         c = np.asarray(correction, dtype=float)
         if c.shape == (self.n_samples,):
@@ -307,6 +378,7 @@ class AxisLearner:
         if self._last_trial is not None:
             raise ValueError("load a correction before the first update")
         self._targets = [(start_trial, c.copy())]
+        self.updates = learned_trials
         self._events.append(LearningEvent(start_trial, self.axis, "loaded",
                                           "started from a stored correction", self.gain_scale,
                                           math.nan))
@@ -459,7 +531,10 @@ class AxisLearner:
             applied = self.flag_for_trial(trial)
             law = self._ensure_law(trial, x_ref + applied[0], x_meas)
             delta = applied[0]
-            new = self.shape(delta + law.increment(delta, error, decision.gain_scale))
+            gain = decision.gain_scale * self.schedule_factor
+            new = self.shape(delta + law.increment(delta, error, gain))
+            if self.updates is not None:
+                self.updates += 1
             scale = bound_scale(new, s.guard.max_abs_m, s.guard.max_rate_m_s)
             if scale < 1.0:
                 new = new * scale
@@ -570,19 +645,20 @@ class ILCLearner:
             out.append(best if best is not None else ax.latest_target())
         return np.stack(out, axis=-1)
 
-    def load_correction(self, correction: ArrayLike, start_trial: int = 0) -> None:
+    def load_correction(self, correction: ArrayLike, start_trial: int = 0, *,
+                        learned_trials: int | None = None) -> None:
         """Start converged: a flag (4, N, n_axes) or a correction (N, n_axes) in m.
 
         Call before the first update; the correction is in effect from ``start_trial`` on
         (blended in from zero over that period in periodic operation, see
-        :meth:`AxisLearner.load`).
+        :meth:`AxisLearner.load`, also for ``learned_trials``).
         """
         c = np.asarray(correction, dtype=float)
         if c.ndim not in (2, 3) or c.shape[-1] != self.n_axes:
             raise ValueError(f"correction must end in an axis dimension of {self.n_axes}, "
                              f"got shape {c.shape}")
         for i, ax in enumerate(self.axes):
-            ax.load(c[..., i], start_trial)
+            ax.load(c[..., i], start_trial, learned_trials=learned_trials)
 
     @property
     def kappa(self) -> tuple[int | None, ...]:
@@ -609,7 +685,9 @@ class ILCLearner:
             "algorithm": [ax.settings.algorithm for ax in self.axes],
             "periodic": st.periodic,
             "latency": st.latency,
-            "q_cutoff_hz": [ax.settings.q_cutoff_hz for ax in self.axes],
+            "q_cutoff_hz": [ax.q_cutoff_hz for ax in self.axes],
+            "schedule": st.schedule.kind,
+            "learning_gain": [ax.learning_gain for ax in self.axes],
             "kappa_samples": list(self.kappa),
             "gain_scale": [ax.gain_scale for ax in self.axes],
             "trials": [{"trial": int(t), "rms_mm": [1e3 * float(v) for v in rms[k]]}
