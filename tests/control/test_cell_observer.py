@@ -171,7 +171,7 @@ def test_kernel_matches_the_numpy_reference(nominal):
 
 def test_setting_selects_the_cell_filter_for_the_encoder_cylinders_only(nominal):
     linear = load_controller_params()
-    cell = linear.with_cascaded(encoder_observer="cell")
+    cell = linear.with_cascaded(encoder_observer="cell", friction_observer="off")
     p_lin = pack_cascaded_params(nominal, linear)
     p_cell = pack_cascaded_params(nominal, cell)
     flags = [p_cell[ck.CYL0 + ck.NCYL_PAR * i + ck.C_QUANTISED] for i in range(3)]

@@ -63,8 +63,9 @@ N_DIAG = 21
     P_PF_GAIN,       # 1, correction gain L_p of the pressure observer (1: measured pressure)
     P_DZ_FRACTION,   # 1, linear band of the valve inverse, fraction eps of the full flow
     P_ENC_QUANTUM,   # rad, nominal encoder quantum 2 pi / counts per rev (cylinders 1, 2)
-) = range(14)
-GEO0 = 14
+    P_FRIC_PREDICT,  # s, horizon tau of the friction prediction of the LuGre observer
+) = range(15)
+GEO0 = 15
 CYL0 = GEO0 + 2 * NCRANK_PAR
 (
     C_MASS,          # kg, nominal reduced mass
@@ -94,8 +95,14 @@ CYL0 = GEO0 + 2 * NCRANK_PAR
     C_KF_CELL_VAR,   # m^2, q^2/12 of the cell at the home pose (bound of P_xx)
     C_KF_P0F,        # N^2, initial variance of F_U
     C_KF_BOUND,      # 1, beta^2: P_xx is kept below (beta q)^2, q the current cell's width
-) = range(27)
-NCYL_PAR = 27
+    C_LG_ON,         # 1: the observer carries the nominal LuGre model, 0: lumped F_U only
+    C_LG_SIGMA0,     # N/m, kappa x nominal bristle stiffness sigma_0
+    C_LG_SIGMA1,     # N s/m, kappa x nominal bristle damping sigma_1
+    C_LG_SIGMA2,     # N s/m, kappa x nominal viscous coefficient sigma_2
+    C_LG_FC,         # N, kappa x nominal Coulomb force F_C
+    C_LG_FSC,        # N, nominal F_S - F_C (Stribeck part; uses C_INV_VS2)
+) = range(33)
+NCYL_PAR = 33
 VALVE0 = CYL0 + NCYL_PAR * N_CYL
 (
     V_SPOOL_A,       # 1, exp(-T / tau_spool), nominal spool model
@@ -133,8 +140,10 @@ SC0 = 1
     P_VV,            # m^2/s^2
     P_VF,            # m N/s
     P_FF,            # N^2
-) = range(25)
-NCYL_STATE = 25
+    Z_HAT,           # m, LuGre observer: bristle deflection estimate
+    F_FRIC,          # N, LuGre observer: friction estimate used by the position law
+) = range(27)
+NCYL_STATE = 27
 NSTATE = SC0 + NCYL_STATE * N_CYL
 
 # ====================================================================== PID layout
@@ -340,6 +349,134 @@ def observer_update(est: np.ndarray, j: int, y: float, force_prev: float, dt: fl
     est[j] = x_bar + l_x * innov
     est[j + 1] = v_bar + l_v * innov
     est[j + 2] = f_u + l_f * innov
+
+
+@_noalloc
+def lugre_rate(v: float, params: np.ndarray, o: int) -> float:
+    """Bristle rate ``a = sigma_0 |v| / g(v)`` (1/s) of the nominal LuGre model at ``o``.
+
+    ``g(v) = F_C + (F_S - F_C) exp(-v^2 / v_s^2)``.
+    """
+    g = params[o + C_LG_FC] + params[o + C_LG_FSC] * math.exp(-v * v * params[o + C_INV_VS2])
+    return params[o + C_LG_SIGMA0] * abs(v) / g
+
+
+@_noalloc
+def lugre_force(v: float, z: float, params: np.ndarray, o: int) -> float:
+    """Nominal LuGre friction (N) at velocity ``v`` (m/s) and bristle deflection ``z`` (m).
+
+    ``F = sigma_0 z + sigma_1 (v - a z) + sigma_2 v``, ``a`` of :func:`lugre_rate`.
+    """
+    zdot = v - lugre_rate(v, params, o) * z
+    return (params[o + C_LG_SIGMA0] * z + params[o + C_LG_SIGMA1] * zdot
+            + params[o + C_LG_SIGMA2] * v)
+
+
+@_noalloc
+def lugre_bristle_step(z: float, v: float, h: float, params: np.ndarray, o: int) -> float:
+    """Exact bristle update over ``h`` (s) at a held velocity ``v``, m.
+
+    ``z(h) = z e^{-a h} + v h (1 - e^{-a h}) / (a h)`` (``a`` of :func:`lugre_rate`; the
+    limit ``z + v h`` for ``a h -> 0``).
+    """
+    ah = lugre_rate(v, params, o) * h
+    if ah < 1e-9:
+        return z + v * h
+    e = math.exp(-ah)
+    return z * e + v * h * (-math.expm1(-ah)) / ah
+
+
+@_noalloc
+def _lugre_predict_sample(x: float, v: float, z: float, f_u: float, force: float, dt: float,
+                          inv_mass: float, a: float, s0: float, s1: float, s2: float
+                          ) -> tuple[float, float, float]:
+    # Exact solution over dt of (x, v, z) with the bristle rate a frozen (observer module).
+    # (v, z)' = M (v, z) + (u, 0), u = (F - F_U) / m, M = [[-c, -k], [1, -a]]
+    c = (s1 + s2) * inv_mass
+    kk = (s0 - s1 * a) * inv_mass
+    u = (force - f_u) * inv_mass
+    det = c * a + kk                      # = (s0 + s2 a) / m > 0
+    mu = -0.5 * (c + a)
+    disc = mu * mu - det
+    if disc > 0.0:
+        q = math.sqrt(disc)
+        ch = math.cosh(q * dt)
+        sh = math.sinh(q * dt) / q
+    elif disc < 0.0:
+        w = math.sqrt(-disc)
+        ch = math.cos(w * dt)
+        sh = math.sin(w * dt) / w
+    else:
+        ch = 1.0
+        sh = dt
+    em = math.exp(mu * dt)
+    d0 = em * (ch - mu * sh)              # E = e^{M dt} = d0 I + d1 M
+    d1 = em * sh
+    e00 = d0 - d1 * c
+    e01 = -d1 * kk
+    e10 = d1
+    e11 = d0 - d1 * a
+    # M^-1 = [[-a, k], [-1, -c]] / det; G = M^-1 (E - I); H = M^-1 (G - dt I)
+    g00 = (-a * (e00 - 1.0) + kk * e10) / det
+    g01 = (-a * e01 + kk * (e11 - 1.0)) / det
+    g10 = (-(e00 - 1.0) - c * e10) / det
+    h00 = (-a * (g00 - dt) + kk * g10) / det
+    v_bar = e00 * v + e01 * z + g00 * u
+    z_bar = e10 * v + e11 * z + g10 * u
+    x_bar = x + g00 * v + g01 * z + h00 * u
+    return v_bar, z_bar, x_bar
+
+
+@_noalloc
+def lugre_observer_update(est: np.ndarray, j: int, jz: int, y: float, force_prev: float,
+                          dt: float, inv_mass: float, l_x: float, l_v: float, l_f: float,
+                          params: np.ndarray, o: int) -> float:
+    """Predict-correct step of the observer with the nominal LuGre model; friction, N.
+
+    ``(x, v, F_U)`` at ``est[j:j+3]``, the bristle deflection ``z`` at ``est[jz]``.
+    Prediction: the exact solution over ``dt`` of the linear system of ``(x, v, z)`` with
+    the bristle rate ``a`` frozen (two passes: at ``v``, then at the sample's mean
+    velocity) and the force
+    ``force_prev - F_U`` held (:mod:`tumourmimic.control.observer`); correction of
+    ``x, v, F_U`` with the gains, ``z`` follows the corrected velocity through the model.
+    Returns the friction estimate ``F_fric(v_hat, z_hat)`` after the correction.
+    """
+    x = est[j]
+    v = est[j + 1]
+    f_u = est[j + 2]
+    z = est[jz]
+    s0 = params[o + C_LG_SIGMA0]
+    s1 = params[o + C_LG_SIGMA1]
+    s2 = params[o + C_LG_SIGMA2]
+    v_bar, z_bar, x_bar = _lugre_predict_sample(x, v, z, f_u, force_prev, dt, inv_mass,
+                                                lugre_rate(v, params, o), s0, s1, s2)
+    # second pass: the bristle rate at the mean velocity of the sample
+    a_mid = lugre_rate(0.5 * (v + v_bar), params, o)
+    v_bar, z_bar, x_bar = _lugre_predict_sample(x, v, z, f_u, force_prev, dt, inv_mass,
+                                                a_mid, s0, s1, s2)
+    innov = y - x_bar
+    x_new = x_bar + l_x * innov
+    v_new = v_bar + l_v * innov
+    est[j] = x_new
+    est[j + 1] = v_new
+    est[j + 2] = f_u + l_f * innov
+    est[jz] = z_bar
+    return lugre_force(v_new, z_bar, params, o)
+
+
+@_noalloc
+def lugre_predict(v_hat: float, z_hat: float, acc: float, tau: float, params: np.ndarray,
+                  o: int) -> float:
+    """Nominal LuGre friction predicted ``tau`` (s) ahead, N.
+
+    The velocity moves on with the reference acceleration ``acc`` (m/s^2),
+    ``v_p = v_hat + tau acc``; the bristle deflection follows it over ``tau`` at the mean
+    velocity, ``z_p`` = :func:`lugre_bristle_step` ``(z_hat, (v_hat + v_p)/2, tau)``;
+    the result is ``F_fric(v_p, z_p)``.
+    """
+    v_p = v_hat + tau * acc
+    z_p = lugre_bristle_step(z_hat, 0.5 * (v_hat + v_p), tau, params, o)
+    return lugre_force(v_p, z_p, params, o)
 
 
 @_noalloc_inline
@@ -600,6 +737,8 @@ def cascaded_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
         state[s + P_VV] = 0.0
         state[s + P_VF] = 0.0
         state[s + P_FF] = params[o + C_KF_P0F]
+        state[s + Z_HAT] = 0.0
+        state[s + F_FRIC] = 0.0
 
 
 @_noalloc
@@ -653,6 +792,15 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
                                params, GEO0 + NCRANK_PAR * i, params[P_ENC_QUANTUM],
                                force_obs, dt, params[o + C_INV_MASS], o)
             state[s + THETA_PREV] = sensors[i]
+        elif params[o + C_LG_ON] != 0.0:
+            f_fric = lugre_observer_update(state, s + X_HAT, s + Z_HAT, y, force_obs, dt,
+                                           params[o + C_INV_MASS], params[o + C_LX],
+                                           params[o + C_LV], params[o + C_LF], params, o)
+            tau = params[P_FRIC_PREDICT]
+            if tau > 0.0:
+                f_fric = lugre_predict(state[s + V_HAT], state[s + Z_HAT], ref[2, i], tau,
+                                       params, o)
+            state[s + F_FRIC] = f_fric
         else:
             observer_update(state, s + X_HAT, y, force_obs, dt, params[o + C_INV_MASS],
                             params[o + C_LX], params[o + C_LV], params[o + C_LF])
@@ -660,12 +808,15 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
         state[s + FORCE_PREV] += c_f * (force - state[s + FORCE_PREV])
         x_hat = state[s + X_HAT]
         v_hat = state[s + V_HAT]
+        # Disturbance compensated by the position law: F_U_hat (+ the LuGre friction
+        # estimate when the observer carries the model; F_FRIC stays 0 otherwise).
+        f_dist = state[s + F_HAT] + state[s + F_FRIC]
         if outer:
             integral = integrate_error(state[s + INTEGRAL], x_hat - ref[0, i],
                                        params[P_DT_OUTER], int(state[s + SAT]),
                                        params[o + C_INT_LIMIT])
             state[s + INTEGRAL] = integral
-            f_d, df_d = position_law(x_hat, v_hat, state[s + F_HAT], ref, i, integral,
+            f_d, df_d = position_law(x_hat, v_hat, f_dist, ref, i, integral,
                                      params[o + C_MASS], params[o + C_K0], params[o + C_K1],
                                      params[o + C_KI])
             f_ff, df_ff = friction_feedforward(ref[1, i], ref[2, i], params, o,
@@ -678,7 +829,7 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
                 params[o + C_LEVEL_SUM], p_lo, p_hi)
             state[s + FORCE_D] = f_d
             state[s + FORCE_RATE_D] = df_d
-            state[s + F_HAT_TICK] = state[s + F_HAT]
+            state[s + F_HAT_TICK] = f_dist
             state[s + PA_D] = pa0
             state[s + PB_D] = pb0
             state[s + DPA_D] = dpa
@@ -690,7 +841,7 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
             # Between outer samples the force follows its rate and the observer's latest
             # disturbance estimate (available at the control rate).
             f_now = (state[s + FORCE_D] + t_hold * state[s + FORCE_RATE_D]
-                     + state[s + F_HAT] - state[s + F_HAT_TICK])
+                     + f_dist - state[s + F_HAT_TICK])
             pa_d, pb_d, dpa_d, dpb_d, _ = allocate(
                 f_now, state[s + FORCE_RATE_D], params[o + C_AREA_A], params[o + C_AREA_B],
                 params[P_P_AMB], params[o + C_LEVEL_SUM], p_lo, p_hi)
@@ -708,7 +859,7 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
                                     s + PB_PRED, pb_d, dpb_d, p_b,
                                     params[o + C_VB0] + area_b * (stroke - x_v),
                                     -area_b * v_hat)
-        diag[D_F_U + i] = state[s + F_HAT] + state[s + F_FF]
+        diag[D_F_U + i] = f_dist + state[s + F_FF]
         diag[D_P_D + 2 * i] = pa_d
         diag[D_P_D + 2 * i + 1] = pb_d
         diag[D_FORCE_D + i] = state[s + FORCE_D]

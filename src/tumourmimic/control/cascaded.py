@@ -20,6 +20,11 @@ Per cylinder ``i`` and control sample ``k`` (rate ``1/T``, default 1 kHz):
 5. per chamber the inverse pressure dynamics, the inverse valve map and the spool
    feedback (:mod:`tumourmimic.control.pressure_loop`), giving ``u`` in [-1, 1].
 
+Optionally (``friction_observer = "lugre"``) the observer carries the nominal LuGre
+friction model and the position law compensates its friction estimate along with
+``F_U`` (:mod:`tumourmimic.control.observer`); between outer samples the desired force
+follows the change of that sum.
+
 An optional friction feed-forward (nominal Coulomb, viscous and Stribeck force along the
 reference velocity) is off by default: on the twin it did not pay (the observer already
 carries the friction).
@@ -96,7 +101,12 @@ from tumourmimic.control._kernels import (
     cascaded_reset,
     cascaded_step,
 )
-from tumourmimic.control.observer import cell_filter_noise, cell_quantum_m, observer_gain
+from tumourmimic.control.observer import (
+    cell_filter_noise,
+    cell_quantum_m,
+    lugre_observer_gain,
+    observer_gain,
+)
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
 from tumourmimic.control.position_loop import position_gains
 from tumourmimic.control.pressure_loop import pressure_loop_gains
@@ -194,6 +204,7 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
     pack_cranks(nominal.geometry, p, GEO0)
     counts = nominal.sensors.encoder_counts_per_rev
     p[k.P_ENC_QUANTUM] = 2.0 * math.pi / counts if counts > 0 else 0.0
+    p[k.P_FRIC_PREDICT] = c.friction_prediction_s
     k0, k1, k_i = position_gains(c.outer_bandwidth_hz, c.outer_damping, c.integral_ratio)
     for i, cyl in enumerate(nominal.cylinders):
         o = CYL0 + NCYL_PAR * i
@@ -211,7 +222,27 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
         p[o + C_KI] = k_i
         p[o + C_INT_LIMIT] = c.integral_limit_n / (m * k_i) if k_i > 0 else 0.0
         p[o + C_LEVEL_SUM] = (cyl.area_a_m2 + cyl.area_b_m2) * level
-        p[o + C_LX], p[o + C_LV], p[o + C_LF] = observer_gain(m, dt, c.observer_bandwidth_hz)
+        lugre = (c.friction_observer == "lugre" and cyl.lugre_sigma0_n_m > 0.0
+                 and c.friction_model_scale > 0.0 and i in c.friction_cylinders)
+        # kappa scales every force of the model (sigma_0, sigma_1, sigma_2, F_C, F_S): the
+        # bristle rate a = sigma_0 |v| / g, hence z, is unchanged, the friction scales.
+        kappa = c.friction_model_scale
+        if lugre and c.friction_observer_gains == "presliding":
+            gains = lugre_observer_gain(m, dt, c.observer_bandwidth_hz,
+                                        kappa * cyl.lugre_sigma0_n_m,
+                                        kappa * cyl.lugre_sigma1_n_s_m,
+                                        kappa * cyl.lugre_sigma2_n_s_m)
+        else:
+            gains = observer_gain(m, dt, c.observer_bandwidth_hz)
+        p[o + C_LX], p[o + C_LV], p[o + C_LF] = gains
+        if lugre:
+            # the NOMINAL LuGre parameters of the rig file (the twin's true ones differ)
+            p[o + k.C_LG_ON] = 1.0
+            p[o + k.C_LG_SIGMA0] = kappa * cyl.lugre_sigma0_n_m
+            p[o + k.C_LG_SIGMA1] = kappa * cyl.lugre_sigma1_n_s_m
+            p[o + k.C_LG_SIGMA2] = kappa * cyl.lugre_sigma2_n_s_m
+            p[o + k.C_LG_FC] = kappa * cyl.coulomb_force_n
+            p[o + k.C_LG_FSC] = kappa * (cyl.static_force_n - cyl.coulomb_force_n)
         if i < 2 and c.encoder_observer == "cell" and p[k.P_ENC_QUANTUM] > 0.0:
             p[o + k.C_QUANTISED] = 1.0
             (p[o + k.C_KF_QV], p[o + k.C_KF_QF], p[o + k.C_KF_R0], p[o + k.C_KF_CELL_VAR],

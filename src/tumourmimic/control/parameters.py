@@ -107,6 +107,25 @@ class CascadedParams:
         Cell Kalman filter: standard deviation floor of the edge-crossing measurement.
     cell_bound_cells : float
         Cell Kalman filter: ``beta``, its position variance is kept below ``(beta q)^2``.
+    friction_observer : "off" or "lugre"
+        "lugre": the observer (linear, all cylinders) carries the nominal LuGre friction
+        model driven by its velocity estimate, ``F_U`` only the residual; the position
+        law compensates the friction estimate as well
+        (:mod:`tumourmimic.control.observer`). "off": ``F_U`` lumps everything.
+    friction_observer_gains : "presliding" or "mass"
+        Model the LuGre observer's gains are placed on: the pre-sliding linearisation
+        (mass on the bristle spring ``sigma_0``, damping ``sigma_1 + sigma_2``) or the
+        free mass (the gains of the lumped observer).
+    friction_model_scale : float
+        ``kappa``: the observer's model carries ``kappa`` times every nominal LuGre force
+        (``sigma_0, sigma_1, sigma_2, F_C, F_S``; the bristle state is unchanged), ``F_U``
+        the rest (1: the nominal model).
+    friction_cylinders : tuple of int
+        Cylinders (0-based) whose observer carries the model.
+    friction_prediction_s : float, s
+        Horizon ``tau`` over which the friction estimate is predicted for the position law
+        (the force reaches the piston through the spool and the pressures later); 0: the
+        estimate of the sample.
     """
 
     outer_bandwidth_hz: float
@@ -129,6 +148,11 @@ class CascadedParams:
     cell_force_noise_n_sqrt_s: float = 30.0
     cell_edge_noise_m: float = 1.0e-6
     cell_bound_cells: float = 1000.0
+    friction_observer: str = "off"
+    friction_observer_gains: str = "presliding"
+    friction_model_scale: float = 1.0
+    friction_cylinders: tuple[int, ...] = (0, 1, 2)
+    friction_prediction_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -245,8 +269,26 @@ def _choice(doc: dict[str, Any], table: str, key: str, source: str, choices: tup
     return str(value)
 
 
+def _cylinders(doc: dict[str, Any], table: str, key: str, source: str
+               ) -> tuple[int, ...]:
+    # An optional list of cylinder numbers 1..3 (the file's numbering), returned 0-based.
+    value = doc.get(table, {}).get(key, [1, 2, 3])
+    where = _where(source, table, key)
+    if (not isinstance(value, list) or len(set(value)) != len(value)
+            or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= N_CYLINDERS
+                       for v in value)):
+        raise ControllerParameterError(
+            f"must be a list of distinct cylinder numbers 1-{N_CYLINDERS}, got {value!r}",
+            source=where)
+    return tuple(sorted(v - 1 for v in value))
+
+
 #: Estimators of the encoder cylinders (``cascaded.encoder_observer``).
 ENCODER_OBSERVERS = ("linear", "cell")
+#: Friction models of the observer (``cascaded.friction_observer``).
+FRICTION_OBSERVERS = ("off", "lugre")
+#: Models the LuGre observer's gains are placed on (``cascaded.friction_observer_gains``).
+FRICTION_OBSERVER_GAINS = ("presliding", "mass")
 
 
 def _per_cylinder(doc: dict[str, Any], table: str, key: str, source: str, *, low: float,
@@ -276,7 +318,8 @@ _KNOWN = {
                  "friction_feedforward", "friction_stribeck", "friction_velocity_mm_s",
                  "pressure_observer_hz", "deadzone_linear_fraction",
                  "encoder_observer", "cell_force_noise_n_sqrt_s", "cell_edge_noise_um",
-                 "cell_bound_cells"},
+                 "cell_bound_cells", "friction_observer", "friction_observer_gains",
+                 "friction_model_scale", "friction_cylinders", "friction_prediction_ms"},
     "pid": {"kp_per_mm", "ki_per_mm_s", "kd_s_per_mm", "kv_s_per_mm", "deadband_compensation",
             "derivative_filter_ms", "integral_limit", "deadband_width"},
 }
@@ -335,6 +378,15 @@ def _parse(doc: dict[str, Any], source: str) -> ControllerParams:
                                     low=0.0) * 1e-6,
         cell_bound_cells=_optional(doc, "cascaded", "cell_bound_cells", source, 1000.0,
                                    low=0.5, low_open=False),
+        friction_observer=_choice(doc, "cascaded", "friction_observer", source,
+                                  FRICTION_OBSERVERS, "off"),
+        friction_observer_gains=_choice(doc, "cascaded", "friction_observer_gains", source,
+                                        FRICTION_OBSERVER_GAINS, "presliding"),
+        friction_model_scale=_optional(doc, "cascaded", "friction_model_scale", source,
+                                       1.0, low=0.0, high=1.5, low_open=False),
+        friction_cylinders=_cylinders(doc, "cascaded", "friction_cylinders", source),
+        friction_prediction_s=_optional(doc, "cascaded", "friction_prediction_ms", source,
+                                        0.0, low=0.0, high=20.0, low_open=False) * ms,
     )
 
     def cyl(key: str, scale: float, **kw: Any) -> tuple[float, float, float]:
@@ -402,9 +454,23 @@ def validate(params: ControllerParams) -> None:
         raise ControllerParameterError(
             f"must be one of {', '.join(ENCODER_OBSERVERS)}, got {c.encoder_observer!r}",
             source=_where(src, "cascaded", "encoder_observer"))
+    if c.friction_observer not in FRICTION_OBSERVERS:
+        raise ControllerParameterError(
+            f"must be one of {', '.join(FRICTION_OBSERVERS)}, got {c.friction_observer!r}",
+            source=_where(src, "cascaded", "friction_observer"))
+    if c.friction_observer_gains not in FRICTION_OBSERVER_GAINS:
+        raise ControllerParameterError(
+            f"must be one of {', '.join(FRICTION_OBSERVER_GAINS)}, got "
+            f"{c.friction_observer_gains!r}",
+            source=_where(src, "cascaded", "friction_observer_gains"))
+    if c.friction_observer == "lugre" and c.encoder_observer == "cell":
+        raise ControllerParameterError(
+            "the LuGre friction observer extends the linear observer; it cannot be combined "
+            "with encoder_observer = \"cell\"",
+            source=_where(src, "cascaded", "friction_observer"))
     for f in fields(c):
         v = getattr(c, f.name)
-        if isinstance(v, str):
+        if isinstance(v, str | tuple):
             continue
         if not isinstance(v, bool) and not math.isfinite(v):
             raise ControllerParameterError(f"must be finite, got {v}",
