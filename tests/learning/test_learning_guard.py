@@ -15,24 +15,87 @@ from tumourmimic.learning import (
     bound_scale,
     heuristic_rate_spectrum,
 )
+from tumourmimic.learning.guard import scatter_estimate, trend_test
 
 
 def _flag(value: float, n: int = 4) -> np.ndarray:
     return np.full((4, n), value)
 
 
-def test_guard_rolls_back_after_two_growing_trials_and_halves_the_gain() -> None:
+def test_guard_rolls_back_on_a_geometric_growth_and_halves_the_gain() -> None:
     guard = Guard(GuardSettings(), axis=1)
-    rms = [1.0, 0.5, 0.3, 0.6, 0.9]
+    # converges to 0.3, then grows by 50 % per trial
+    rms = [1.0, 0.5, 0.3, 0.31, 0.45, 0.68, 1.0]
     decisions = [guard.observe(j, r, _flag(j)) for j, r in enumerate(rms)]
-    assert not any(d.rollback for d in decisions[:4])
+    assert not any(d.rollback for d in decisions[:-1])
     last = decisions[-1]
     assert last.rollback
     assert last.gain_scale == 0.5
     assert last.correction is not None and np.all(last.correction == 2.0)  # trial 2 was best
     (event,) = guard.events
-    assert (event.trial, event.axis, event.action) == (4, 1, "rollback")
+    assert (event.trial, event.axis, event.action) == (6, 1, "rollback")
     assert "trial 2" in event.detail and "0.5" in event.detail
+
+
+def test_guard_needs_consecutive_growth_not_one_outlier() -> None:
+    guard = Guard(GuardSettings())
+    # one bad trial, four times the level, then back: no trend, no rollback
+    for j, r in enumerate([1.0, 0.5, 0.3, 0.3, 0.3, 1.2, 0.3, 0.3]):
+        assert not guard.observe(j, r, _flag(j)).rollback
+
+
+def _runs_with_action(sigma: float, n_runs: int, n_trials: int, seed: int) -> float:
+    rng = np.random.default_rng(seed)
+    acted = 0
+    for _ in range(n_runs):
+        guard = Guard(GuardSettings())
+        # a learning that converges within a few trials, then a flat level with scatter
+        level = 20e-6 * (1.0 + 0.8 * np.exp(-np.arange(n_trials) / 1.5))
+        rms = level * np.exp(sigma * rng.standard_normal(n_trials))
+        acted += any(guard.observe(j, r, _flag(0.0)).rollback for j, r in enumerate(rms))
+    return acted / n_runs
+
+
+@pytest.mark.parametrize(("sigma", "bound"), [(0.05, 0.005), (0.10, 0.03), (0.15, 0.10)])
+def test_guard_false_alarm_rate_on_stationary_scatter(sigma: float, bound: float) -> None:
+    # the measured trial-to-trial scatter of ln(rms) per axis is 0.03-0.13 (ILC off);
+    # (the old single-value rule, "two rises by 2 % and 1.5 x the best trial", acted in
+    # 15 % of such runs at 0.10 and 71 % at 0.15)
+    assert _runs_with_action(sigma, 600, 30, seed=7) <= bound
+
+
+def test_guard_still_catches_a_slow_divergence_in_the_scatter() -> None:
+    rng = np.random.default_rng(3)
+    delays = []
+    for _ in range(200):
+        x = 0.05 * rng.standard_normal(40)
+        x[10:] += np.log(1.1) * np.arange(30)      # +10 % per trial from trial 10
+        guard = Guard(GuardSettings())
+        hit = [j for j, v in enumerate(20e-6 * np.exp(x))
+               if guard.observe(j, v, _flag(0.0)).rollback]
+        delays.append(hit[0] - 10 if hit else 99)
+    delays_a = np.array(delays)
+    assert np.all(delays_a >= 0)                   # never before the growth started
+    assert np.percentile(delays_a, 90) <= 8
+
+
+def test_scatter_estimate_ignores_a_linear_trend() -> None:
+    rng = np.random.default_rng(5)
+    x = 0.08 * rng.standard_normal(200)
+    trend = x + 0.3 * np.arange(200)              # +35 % per trial
+    a = scatter_estimate(x, 0.05, 2.0, 0.01)
+    b = scatter_estimate(trend, 0.05, 2.0, 0.01)
+    assert a == pytest.approx(0.08, rel=0.15)
+    assert b == pytest.approx(a, rel=1e-9)
+    # before any second difference: the prior
+    assert scatter_estimate([0.0, 1.0], 0.05, 2.0, 0.01) == pytest.approx(0.05)
+
+
+def test_trend_test_of_a_straight_line() -> None:
+    t = trend_test(np.log(1.2) * np.arange(4) + 1.0, 0.1)
+    assert t.slope == pytest.approx(np.log(1.2))
+    assert t.level == pytest.approx(1.0 + 3 * np.log(1.2))
+    assert t.t == pytest.approx(np.log(1.2) * np.sqrt(5.0) / 0.1)
 
 
 def test_guard_ignores_jitter_near_the_limit() -> None:
@@ -65,6 +128,10 @@ def test_guard_settings_are_validated() -> None:
         GuardSettings(gain_factor=1.5)
     with pytest.raises(ControllerParameterError, match="max_abs_m"):
         GuardSettings(max_abs_m=-1.0)
+    with pytest.raises(ControllerParameterError, match="window_trials"):
+        GuardSettings(window_trials=2)
+    with pytest.raises(ControllerParameterError, match="alarm_z"):
+        GuardSettings(alarm_z=0.0)
 
 
 def test_guard_catches_a_too_high_gain_in_continuous_operation() -> None:
