@@ -162,7 +162,7 @@ class ClosedLoopResult:
 _KIND = {"cascaded": 0, "pid": 1}
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def _control(kind, state, params, table, sensors, ref, u, diag):
     if kind == 0:
         ck.cascaded_step(state, params, table, sensors, ref, u, diag)
@@ -170,21 +170,25 @@ def _control(kind, state, params, table, sensors, ref, u, diag):
         ck.pid_step(state, params, table, sensors, ref, u, diag)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def _run(kind, ctrl_state, ctrl_params, table, twin_state, base_params, twin_params, faults,
          sv_on, sv_state, sv_params, t0, dt, n_sub, noise, ref, hold_left, contact,
-         x_true, v_true, p_true, sensors_out, u_out, diag_out):
+         x_true, v_true, p_true, sensors_out, u_out, diag_out, work, scratch):
     # ref: (N, 4, 3) contiguous; noise: (N + 1, 7); every output has N rows. Returns the
     # number of samples done: N, or fewer when the supervisor tripped and the safe state
     # has been held for ``hold_left`` samples. ``contact`` (2, 3): row 0 piston in
     # contact with a stop (1.0), row 1 the highest speed at the start of a contact, m/s
-    # (-1: none), both updated at every twin step.
-    work = np.empty((5, N_CYLINDERS, tk.NSTATE))
-    sensors = np.empty(N_SENSORS)
-    u = np.zeros(N_VALVE_INPUTS)
-    u_valve = np.zeros(N_VALVE_INPUTS)
-    diag = np.zeros(ck.N_DIAG)
-    v_before = np.empty(N_CYLINDERS)
+    # (-1: none), both updated at every twin step. ``work`` (5, 3, NSTATE) and ``scratch``
+    # (5, >= 21) are caller-owned: the loop allocates nothing and runs without the numba
+    # runtime (no reference counting of the array views it hands to the kernels).
+    sensors = scratch[0, :N_SENSORS]
+    u = scratch[1, :N_VALVE_INPUTS]
+    u[:] = 0.0
+    u_valve = scratch[2, :N_VALVE_INPUTS]
+    u_valve[:] = 0.0
+    diag = scratch[3, :ck.N_DIAG]
+    diag[:] = 0.0
+    v_before = scratch[4, :N_CYLINDERS]
     tripped = sv_on and sv_state[sv.S_TRIPPED] != 0.0
     tk.read_sensors(twin_state, twin_params, noise[0], sensors)
     fl.apply_sensor_faults(faults, t0, twin_params, sensors)
@@ -195,15 +199,18 @@ def _run(kind, ctrl_state, ctrl_params, table, twin_state, base_params, twin_par
             v_true[k, i] = twin_state[i, tk.V]
             p_true[k, 2 * i] = twin_state[i, tk.P_A]
             p_true[k, 2 * i + 1] = twin_state[i, tk.P_B]
-        sensors_out[k] = sensors
+        for j in range(N_SENSORS):
+            sensors_out[k, j] = sensors[j]
         if tripped:
             u[:] = 0.0
         else:
             _control(kind, ctrl_state, ctrl_params, table, sensors, ref[k], u, diag)
             if sv_on:
                 tripped = sv.supervisor_step(sv_state, sv_params, t, sensors, ref[k, 0], u)
-        u_out[k] = u
-        diag_out[k] = diag
+        for j in range(N_VALVE_INPUTS):
+            u_out[k, j] = u[j]
+        for j in range(ck.N_DIAG):
+            diag_out[k, j] = diag[j]
         fl.apply_param_faults(faults, t, base_params, twin_params)
         fl.apply_valve_faults(faults, t, u, u_valve)
         tk.advance_contacts(twin_state, u_valve, twin_params, dt, n_sub, work, v_before,
@@ -320,6 +327,8 @@ class ClosedLoop:
         self._pending_noise: np.ndarray | None = None
         self._buffer = np.empty((0, _N_NOISE))
         self.twin_state = np.zeros((N_CYLINDERS, tk.NSTATE))
+        self._work = np.empty((5, N_CYLINDERS, tk.NSTATE))
+        self._scratch = np.empty((5, max(N_SENSORS, N_VALVE_INPUTS, ck.N_DIAG)))
         self.time_s = 0.0
         self.restart()
 
@@ -405,7 +414,7 @@ class ClosedLoop:
                     self._twin_base, self._twin_params, self._fault_table, self.supervise,
                     self.supervisor_state, self._sv_params, self.time_s, self.dt_s,
                     self._n_sub, noise, ref_k, self._hold_left, self.stop_contact,
-                    x_true, v_true, p_true, sensors, u, diag)
+                    x_true, v_true, p_true, sensors, u, diag, self._work, self._scratch)
         tripped_at = None
         if self.tripped:
             k_trip = 0 if was_tripped else round(

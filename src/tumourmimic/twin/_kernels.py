@@ -293,6 +293,13 @@ _jit_exact = numba.njit(cache=True)
 # allocated would fail to compile with this flag, so it also guards the "no allocation"
 # rule of the hot loop.
 _jit_noalloc = numba.njit(cache=True, fastmath=FASTMATH, _nrt=False)
+# The integrator's inner functions (rhs, the gravity load, the RK4 stage, the step loop)
+# are inlined at numba level into advance_work / advance_contacts: one function per
+# sample for LLVM, no call with a dozen array structs per right-hand side (measured
+# 5.7 -> 4.7 us per simulated ms of the closed loop, results bit-identical). numba
+# compiles inlined code with the CALLER's flags, so they are only inlined into kernels
+# with the same FASTMATH flags; kernels without fast-math call advance_work.
+_jit_noalloc_inline = numba.njit(cache=True, fastmath=FASTMATH, _nrt=False, inline="always")
 
 
 @_jit_inline
@@ -335,7 +342,7 @@ def crank_angle(x: float, a: float, r: float, cos_g0: float, sin_g0: float, s_ho
     return cos_phi, sin_phi, s / (a * r * st)
 
 
-@_jit_noalloc
+@_jit_inline
 def gravity_loads(x1: float, x2: float, x3: float, p: np.ndarray) -> tuple[float, float, float]:
     r"""Cylinder load forces of the payload's weight, ``F_load = -J^T (m_p g d)``.
 
@@ -447,7 +454,7 @@ def valve_mass_flow(spool: float, p_chamber: float, p: np.ndarray, k: int) -> fl
                        p[k + K_INV_1MB], p[k + K_R_LAM], p[k + K_LAM_C1], p[k + K_LAM_C2])
 
 
-@_jit_noalloc
+@_jit_noalloc_inline
 def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
     """Time derivative of the whole rig's state (see the module docstring), in place.
 
@@ -531,7 +538,7 @@ def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> No
         out[i, SPOOL_B] = dspool[1]
 
 
-@_jit_noalloc
+@_jit_noalloc_inline
 def _rk4_step(state: np.ndarray, flat: np.ndarray, u6: np.ndarray, p: np.ndarray, h: float,
               k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, k4: np.ndarray,
               tmp: np.ndarray, work_flat: np.ndarray) -> None:
@@ -556,7 +563,7 @@ def _rk4_step(state: np.ndarray, flat: np.ndarray, u6: np.ndarray, p: np.ndarray
                          + work_flat[3, j])
 
 
-@_jit_noalloc
+@_jit_noalloc_inline
 def _bristle_rate(state: np.ndarray, p: np.ndarray) -> float:
     # Upper bound of the LuGre bristle rate sigma0 |v| / g(v) (g >= F_C) over the cylinders.
     rate = 0.0
@@ -568,10 +575,10 @@ def _bristle_rate(state: np.ndarray, p: np.ndarray) -> float:
     return rate
 
 
-@_jit_noalloc
-def advance_work(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: float,
-                 n_substeps: int, work: np.ndarray) -> None:
-    """:func:`advance` with a caller-owned work array, shape (5, 3, NSTATE): no allocation."""
+@_jit_noalloc_inline
+def _advance(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: float,
+             n_substeps: int, work: np.ndarray) -> None:
+    # The body of advance_work, inlined where the twin's own kernels step the rig.
     h = dt_sample / n_substeps
     flat = state.reshape(N_CYLINDERS * NSTATE)
     work_flat = work.reshape(5, N_CYLINDERS * NSTATE)
@@ -592,6 +599,13 @@ def advance_work(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: fl
 
 
 @_jit_noalloc
+def advance_work(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: float,
+                 n_substeps: int, work: np.ndarray) -> None:
+    """:func:`advance` with a caller-owned work array, shape (5, 3, NSTATE): no allocation."""
+    _advance(state, u6, p, dt_sample, n_substeps, work)
+
+
+@_jit_noalloc
 def advance_contacts(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: float,
                      n_substeps: int, work: np.ndarray, v_before: np.ndarray,
                      contact: np.ndarray) -> None:
@@ -605,7 +619,7 @@ def advance_contacts(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample
     for _ in range(n_substeps):
         for i in range(N_CYLINDERS):
             v_before[i] = state[i, V]
-        advance_work(state, u6, p, h, 1, work)
+        _advance(state, u6, p, h, 1, work)
         for i in range(N_CYLINDERS):
             x = state[i, X]
             stroke = p[CYL0 + NCYL_PAR * i + C_STROKE]
@@ -705,3 +719,4 @@ def simulate(state: np.ndarray, u_seq: np.ndarray, p: np.ndarray, dt_sample: flo
         advance_work(state, u_seq[k], p, dt_sample, n_substeps, work)
         states_out[k + 1] = state
         read_sensors(state, p, noise[k + 1], sensors_out[k + 1])
+

@@ -179,7 +179,7 @@ def pack_faults(faults: list[FaultSpec] | tuple[FaultSpec, ...]) -> np.ndarray:
     return table
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def apply_param_faults(faults: np.ndarray, t: float, base: np.ndarray,
                        params: np.ndarray) -> None:
     """Twin parameters at time ``t`` (s): ``params`` from ``base`` with the faults applied.
@@ -197,7 +197,7 @@ def apply_param_faults(faults: np.ndarray, t: float, base: np.ndarray,
     params[tk.G_INV_P_SUPPLY] = 1.0 / p_s
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def apply_valve_faults(faults: np.ndarray, t: float, u_cmd: np.ndarray,
                        u_valve: np.ndarray) -> None:
     """What the valves receive at time ``t``: the command, a stuck valve's input replaced."""
@@ -208,7 +208,7 @@ def apply_valve_faults(faults: np.ndarray, t: float, u_cmd: np.ndarray,
             u_valve[int(faults[j, F_TARGET])] = faults[j, F_VALUE]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def apply_sensor_faults(faults: np.ndarray, t: float, params: np.ndarray,
                         sensors: np.ndarray) -> None:
     """Readings at time ``t`` (s) with the sensor faults applied, in place (port layout).
