@@ -62,3 +62,40 @@ def test_critical_ratio_and_conductance_are_plausible(identified, true_rig, nomi
         assert abs(identified.b[k] - v.critical_pressure_ratio) < 0.05
         expected = v.sonic_conductance_max_m3_s_pa * (1 + v.leakage_fraction) * ratio[k]
         assert abs(identified.c_fill[k, -1] / expected - 1) < 0.05
+
+
+class _SteppedPlant:
+    """The twin's identification plant without its batched ``hold_inputs``."""
+
+    def __init__(self, plant):
+        self._plant = plant
+
+    def reset(self):
+        return self._plant.reset()
+
+    def hold_pistons(self, hold):
+        self._plant.hold_pistons(hold)
+
+    def advance(self, u6, dt_s):
+        return self._plant.advance(u6, dt_s)
+
+
+def test_batched_and_stepped_plants_give_the_same_sweeps(true_rig, nominal):
+    # A plant with hold_inputs (one compiled loop per hold) and one stepped sample by
+    # sample through advance record exactly the same sweeps.
+    from tumourmimic.control.identification import IdentificationSettings, run_sweeps
+    from tumourmimic.experiment.closed_loop import identification_plant
+
+    settings = IdentificationSettings(inputs=(0.02, 0.06, 0.3, 1.0))
+    batched = identification_plant(true_rig, seed=4)
+    assert hasattr(batched, "hold_inputs")
+    stepped = _SteppedPlant(identification_plant(true_rig, seed=4))
+    a, vol_a = run_sweeps(batched, nominal, settings)
+    b, vol_b = run_sweeps(stepped, nominal, settings)
+    np.testing.assert_array_equal(vol_a, vol_b)
+    assert [s.u for s in a] == [s.u for s in b]
+    assert len(a) > len(settings.inputs) * 2 + 1  # some slow inputs got a second sweep
+    for sa, sb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(sa.t_s, sb.t_s)
+        np.testing.assert_array_equal(sa.p_pa, sb.p_pa)
+    assert batched.twin.time_s == stepped._plant.twin.time_s

@@ -115,3 +115,57 @@ def test_cli_without_demo_is_a_usage_error():
     result = CliRunner().invoke(main, ["twin"])
     assert result.exit_code == 2
     assert "--demo" in result.output
+
+
+def test_hold_inputs_equals_advance_calls(rig):
+    # Same states, readings, noise stream and time as sample-by-sample advance calls,
+    # also across a noise block boundary (1024 readings) and mixed with advance after it.
+    u = np.array([0.4, -0.3, 0.2, -0.1, 0.05, 0.0])
+    a = Twin(rig, seed=3)
+    b = Twin(rig, seed=3)
+    a.advance(u, 1e-3)
+    b.advance(u, 1e-3)
+    steps = np.array([a.advance(u, 1e-3) for _ in range(1500)])
+    held = b.hold_inputs(u, 1e-3, 1500)
+    np.testing.assert_array_equal(held, steps)
+    np.testing.assert_array_equal(b.true_state, a.true_state)
+    np.testing.assert_array_equal(b.read_sensors(), a.read_sensors())
+    assert b.time_s == a.time_s
+    np.testing.assert_array_equal(b.advance(-u, 1e-3), a.advance(-u, 1e-3))
+
+
+def test_hold_inputs_stops_when_the_watched_readings_have_moved(rig):
+    # Blocked pistons, chamber 1A filled from rest: stops at the first sample past
+    # ``after`` where the 1A reading is 0.5 bar above its start, as the loop would.
+    twin = Twin(rig, sensor_noise=False)
+    twin.clamp_piston(0)
+    start = twin.read_sensors()
+    u = np.zeros(6)
+    u[0] = 1.0
+    ref = Twin(rig, sensor_noise=False)
+    ref.clamp_piston(0)
+    rows = []
+    for k in range(2000):
+        rows.append(ref.advance(u, 1e-3))
+        if k > 5 and abs(rows[-1][3] - start[3]) >= 0.5e5:
+            break
+    held = twin.hold_inputs(u, 1e-3, 2000, watch=[3], span=0.5e5, after=5)
+    assert 6 < held.shape[0] < 2000
+    np.testing.assert_array_equal(held, np.array(rows))
+    assert twin.time_s == ref.time_s
+    # nothing watched, or an unreachable span: every sample is done
+    assert twin.hold_inputs(u, 1e-3, 30).shape == (30, N_SENSORS)
+    assert twin.hold_inputs(u, 1e-3, 30, watch=[3], span=1e9).shape == (30, N_SENSORS)
+    assert twin.hold_inputs(u, 1e-3, 0).shape == (0, N_SENSORS)
+
+
+def test_hold_inputs_rejects_bad_arguments(rig):
+    twin = Twin(rig)
+    with pytest.raises(TwinError):
+        twin.hold_inputs(np.zeros(5), 1e-3, 3)
+    with pytest.raises(TwinError):
+        twin.hold_inputs(np.zeros(6), 0.0, 3)
+    with pytest.raises(TwinError):
+        twin.hold_inputs(np.zeros(6), 1e-3, -1)
+    with pytest.raises(TwinError):
+        twin.hold_inputs(np.zeros(6), 1e-3, 3, watch=[9])

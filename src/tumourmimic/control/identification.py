@@ -83,6 +83,26 @@ class Plant(Protocol):
         ...
 
 
+class RecordingPlant(Plant, Protocol):
+    """A plant that can also record a held input in one call (optional, for speed).
+
+    The digital twin does it in one compiled loop; a real rig whose real-time target can
+    run a held-input record at the control rate (a usual commissioning routine) would
+    too. Identification uses it when present (:func:`hold_inputs`), else
+    :meth:`Plant.advance` sample by sample, with the same result.
+    """
+
+    def hold_inputs(self, u6: np.ndarray, dt_s: float, n_samples: int, *,
+                    watch: tuple[int, ...] = (), span: float = math.inf,
+                    after: int = 0) -> np.ndarray:
+        """``n_samples`` :meth:`advance` calls with ``u6`` held; readings (M, 9).
+
+        Stops after the first sample ``k > after`` at which every reading of ``watch``
+        has moved at least ``span`` from the readings at the call.
+        """
+        ...
+
+
 @dataclass(frozen=True)
 class IdentificationSettings:
     """Settings of the blocked-piston experiment.
@@ -244,6 +264,43 @@ def _slopes(t: np.ndarray, p: np.ndarray, window: int) -> tuple[np.ndarray, np.n
     return slope, pp.mean(axis=1)
 
 
+def _moved(p: np.ndarray, p_start: np.ndarray, span: float) -> bool:
+    # every reading at least ``span`` from where it started (a NaN never has)
+    return bool(np.all(np.abs(p - p_start) >= span))
+
+
+def hold_inputs(plant: Plant, u6: np.ndarray, dt_s: float, n_samples: int,
+                sensors: np.ndarray, *, watch: tuple[int, ...] = (), span: float = math.inf,
+                after: int = 0) -> np.ndarray:
+    """Hold ``u6`` for up to ``n_samples`` samples of ``dt_s``; the readings, shape (M, 9).
+
+    Stops after the first sample ``k > after`` (0-based) at which every reading of
+    ``watch`` (sensor indices) is at least ``span`` from its value in ``sensors`` (the
+    readings before the first sample): ``|s_k[j] - s[j]| >= span``. A plant with a
+    ``hold_inputs(u6, dt_s, n_samples, watch=, span=, after=)`` method (a
+    :class:`RecordingPlant`, e.g. the twin in one compiled loop, or a rig whose real-time
+    target records a held input) runs the whole hold in one call; any other plant is
+    stepped sample by sample with :meth:`Plant.advance`. ``n_samples >= 1``.
+    """
+    batched = getattr(plant, "hold_inputs", None)
+    if batched is not None:
+        rows = np.asarray(batched(u6, dt_s, n_samples, watch=watch, span=span, after=after),
+                          dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != N_SENSORS or not 1 <= rows.shape[0] <= n_samples:
+            raise ControllerParameterError(
+                f"the plant's hold_inputs returned shape {rows.shape}, expected (M, "
+                f"{N_SENSORS}) with 1 <= M <= {n_samples}", source="identification")
+        return rows
+    start = np.asarray(sensors, dtype=float)[list(watch)]
+    rows = []
+    for k in range(n_samples):
+        s = np.asarray(plant.advance(u6, dt_s), dtype=float).copy()
+        rows.append(s)
+        if watch and k > after and _moved(s[list(watch)], start, span):
+            break
+    return np.asarray(rows)
+
+
 def run_sweeps(plant: Plant, nominal: RigParams,
                settings: IdentificationSettings) -> tuple[tuple[SweepRecord, ...], np.ndarray]:
     """Run the blocked-piston experiment (steps 1-2 of the module docstring).
@@ -271,6 +328,7 @@ def run_sweeps(plant: Plant, nominal: RigParams,
     grid = np.concatenate((-pos[::-1], [0.0], pos))
     sweeps = []
     pidx = slice(SENSOR_PRESSURE0, SENSOR_PRESSURE0 + N_VALVES)
+    watch = tuple(range(SENSOR_PRESSURE0, SENSOR_PRESSURE0 + N_VALVES))
     for u in grid:
         # Primary sweep from the far end of the range; a slow input (small opening, dead
         # zone, leakage) that does not cross the range gets a second sweep from the other
@@ -278,20 +336,14 @@ def run_sweeps(plant: Plant, nominal: RigParams,
         starts = (u >= 0.0, u < 0.0)
         for n_sweep, start_low in enumerate(starts):
             u_pre = np.full(N_VALVE_INPUTS, -1.0 if start_low else 1.0)
-            for _ in range(n_pre):
-                sensors = plant.advance(u_pre, dt)
+            sensors = hold_inputs(plant, u_pre, dt, n_pre, sensors)[-1]
             u6 = np.full(N_VALVE_INPUTS, float(u))
-            p_start = np.asarray(sensors[pidx], dtype=float).copy()
-            rows = [p_start]
-            crossed = False
-            for k in range(n_max):
-                sensors = plant.advance(u6, dt)
-                p = np.asarray(sensors[pidx], dtype=float)
-                rows.append(p.copy())
-                if k > n_settle and np.all(np.abs(p - p_start) >= span):
-                    crossed = True
-                    break
-            p_rec = np.asarray(rows)
+            record = hold_inputs(plant, u6, dt, n_max, sensors, watch=watch, span=span,
+                                 after=n_settle)
+            p_start = np.asarray(sensors[pidx], dtype=float)
+            crossed = _moved(record[-1, pidx], p_start, span) and record.shape[0] - 1 > n_settle
+            sensors = record[-1]
+            p_rec = np.vstack((p_start, record[:, pidx]))
             t_rec = np.arange(p_rec.shape[0]) * dt
             sweeps.append(SweepRecord(u=float(u), t_s=t_rec, p_pa=p_rec))
             if crossed or n_sweep == 1:
@@ -336,15 +388,21 @@ def fit_valve_map(sweeps: tuple[SweepRecord, ...], volumes_m3: np.ndarray,
 
     for k in range(N_VALVES):
         best = (math.inf, 0.0, None, None)
+        # The basis is elementwise in p: one call per b over every input's windows.
+        p_all = np.concatenate([p_mean for _, p_mean in data[k]])
+        ends = np.cumsum([p_mean.size for _, p_mean in data[k]])
         for b in settings.b_grid:
+            f_all, v_all = basis(p_all, b, nominal)
             cf = np.zeros(nu)
             cv = np.zeros(nu)
             sse = 0.0
-            for i, (mdot, p_mean) in enumerate(data[k]):
+            for i, (mdot, _) in enumerate(data[k]):
                 if mdot.size == 0:
                     continue
-                f, v = basis(p_mean, b, nominal)
-                sol, rnorm = nnls(np.column_stack((f, -v)), mdot)
+                design = np.empty((mdot.size, 2))
+                design[:, 0] = f_all[ends[i] - mdot.size:ends[i]]
+                design[:, 1] = -v_all[ends[i] - mdot.size:ends[i]]
+                sol, rnorm = nnls(design, mdot)
                 cf[i], cv[i] = sol
                 sse += rnorm**2
             if sse < best[0]:

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import math
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -488,7 +489,11 @@ def simulate_closed_loop(true_params: RigParams, controller: CompiledController,
 
 
 class TwinPlant:
-    """The twin behind the :class:`~tumourmimic.control.identification.Plant` interface."""
+    """The twin behind the identification's plant interface.
+
+    A :class:`~tumourmimic.control.identification.RecordingPlant`: besides the sample by
+    sample :meth:`advance` it records a held input in one compiled loop (:meth:`hold_inputs`).
+    """
 
     def __init__(self, twin: Twin):
         self.twin = twin
@@ -508,6 +513,15 @@ class TwinPlant:
     def advance(self, u6: np.ndarray, dt_s: float) -> np.ndarray:
         """Hold ``u6`` for ``dt_s``; the readings."""
         return self.twin.advance(u6, dt_s)
+
+    def hold_inputs(self, u6: np.ndarray, dt_s: float, n_samples: int, *,
+                    watch: Sequence[int] = (), span: float = math.inf,
+                    after: int = 0) -> np.ndarray:
+        """Hold ``u6`` for up to ``n_samples`` samples in one compiled loop; readings (M, 9).
+
+        See :meth:`tumourmimic.twin.plant.Twin.hold_inputs` (the stop test).
+        """
+        return self.twin.hold_inputs(u6, dt_s, n_samples, watch=watch, span=span, after=after)
 
 
 def identification_plant(true_params: RigParams, *, seed: int = 0,

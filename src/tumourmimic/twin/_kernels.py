@@ -720,3 +720,56 @@ def simulate(state: np.ndarray, u_seq: np.ndarray, p: np.ndarray, dt_sample: flo
         states_out[k + 1] = state
         read_sensors(state, p, noise[k + 1], sensors_out[k + 1])
 
+
+@_jit_exact
+def hold_inputs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: float,
+                n_substeps: int, noise: np.ndarray, start: np.ndarray, watch: np.ndarray,
+                span: float, after: int, work: np.ndarray, sensors_out: np.ndarray) -> int:
+    """Hold one valve vector sample after sample, reading the sensors, until a stop test.
+
+    Sample ``k`` (0-based) advances the rig by ``dt_sample`` (:func:`advance_work`) and
+    reads ``sensors_out[k]`` with ``noise[k]`` (:func:`read_sensors`): the same arithmetic
+    as that many :meth:`~tumourmimic.twin.plant.Twin.advance` calls. The loop stops after
+    the first sample ``k > after`` at which every watched reading has moved at least
+    ``span`` from ``start``:
+
+    .. math::
+
+        |s_{k,j} - s_{0,j}| \\ge \\text{span} \\quad \\forall j \\in \\text{watch}
+
+    (a NaN reading never passes). An empty ``watch`` or ``span = inf`` never stops: all
+    rows are filled.
+
+    Parameters
+    ----------
+    state : ndarray, shape (3, NSTATE), advanced in place
+    u6 : ndarray, shape (6,), valve inputs held throughout
+    p : ndarray, shape (NPARAM,)
+    dt_sample : float, s
+    n_substeps : int, RK4 steps per sample
+    noise : ndarray, shape (N, 7), standard-normal draws, one row per sample
+    start : ndarray, shape (9,), readings the stop test compares with (units of the port)
+    watch : ndarray of int64, sensor indices of the stop test
+    span : float, units of the watched readings (Pa for pressures)
+    after : int, the stop test starts after this sample index
+    work : ndarray, shape (5, 3, NSTATE), scratch
+    sensors_out : ndarray, shape (N, 9), receives the readings after every sample
+
+    Returns
+    -------
+    int
+        Samples done (at most N).
+    """
+    n = sensors_out.shape[0]
+    for k in range(n):
+        advance_work(state, u6, p, dt_sample, n_substeps, work)
+        read_sensors(state, p, noise[k], sensors_out[k])
+        if k > after and watch.shape[0] > 0:
+            moved = True
+            for j in watch:
+                if not abs(sensors_out[k, j] - start[j]) >= span:
+                    moved = False
+                    break
+            if moved:
+                return k + 1
+    return n

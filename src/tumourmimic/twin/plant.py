@@ -7,6 +7,8 @@ experiment) talks to it only through the generic plant interface of
     sensors = plant.reset()              # (9,) readings at t = 0
     sensors = plant.advance(u6, dt_s)    # hold the (6,) valve vector for dt_s, read (9,)
     sensors = plant.read_sensors()       # the latest (9,) readings again
+    rows = plant.hold_inputs(u6, dt_s, n, watch=..., span=...)  # n advance calls in one
+                                         # compiled loop, optional early stop; (M, 9)
 
 The evaluation reads the true state (:attr:`Twin.true_state`,
 :attr:`Twin.true_end_effector`), never the sensors. :func:`simulate_valve_sequence` runs a
@@ -21,6 +23,7 @@ from a compiled loop with :attr:`Twin.packed_params`; each Python call of
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -168,6 +171,59 @@ class Twin:
         self._read()
         return self._sensors.copy()
 
+    def hold_inputs(self, u6: ArrayLike, dt_s: float, n_samples: int, *,
+                    watch: Sequence[int] = (), span: float = math.inf,
+                    after: int = 0) -> NDArray[np.float64]:
+        """Hold one valve vector for up to ``n_samples`` samples, reading after each.
+
+        The same as ``n_samples`` calls of :meth:`advance` (same state, readings, noise
+        stream and time), in one compiled loop, except that it stops early after the
+        first sample ``k > after`` (0-based) at which every reading of ``watch`` has moved
+        at least ``span`` from the readings at the call: ``|s_k[j] - s_start[j]| >= span``
+        for all ``j`` in ``watch``. The blocked-piston step test of the valve
+        identification ("hold u until the pressures have crossed the range").
+
+        Parameters
+        ----------
+        u6 : array-like, shape (6,), valve inputs held throughout
+        dt_s : float, s, sample length
+        n_samples : int, >= 0, most samples
+        watch : sensor indices of the stop test (port layout); empty: no stop test
+        span : float, units of the watched readings (Pa for pressures); inf: no stop test
+        after : int, the stop test starts after this sample index
+
+        Returns
+        -------
+        ndarray, shape (M, 9), the readings after each of the M <= n_samples samples
+        """
+        u = _valve_vector(u6)
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise TwinError(f"time step must be > 0, got {dt_s!r} s", source="dt_s")
+        n = int(n_samples)
+        if n < 0:
+            raise TwinError(f"number of samples must be >= 0, got {n_samples!r}",
+                            source="n_samples")
+        idx = np.asarray(watch, dtype=np.int64).reshape(-1)
+        if idx.size and (idx.min() < 0 or idx.max() >= N_SENSORS):
+            raise TwinError(f"sensor indices must be in [0, {N_SENSORS}), got {list(idx)}",
+                            source="watch")
+        if dt_s != self._last_dt:
+            self._last_dt = dt_s
+            self._last_substeps = _substeps(dt_s, self.step_s)
+        out = np.empty((n, N_SENSORS))
+        if n == 0:
+            return out
+        stop = float(span) if idx.size else math.inf
+        done = k.hold_inputs(self._state, u, self._p, float(dt_s), self._last_substeps,
+                             self._upcoming_noise(n), self._sensors.copy(), idx, stop,
+                             int(after), self._work, out)
+        if self.sensor_noise:
+            self._noise_next += done
+        for _ in range(done):  # the same float sum as ``done`` advance calls
+            self._time += dt_s
+        self._sensors[:] = out[done - 1]
+        return out[:done]
+
     def read_sensors(self) -> NDArray[np.float64]:
         """The latest readings (taken at the current time), shape (9,), port layout."""
         return self._sensors.copy()
@@ -266,7 +322,9 @@ class Twin:
 
     def _read(self) -> None:
         if self.sensor_noise:
-            if self._noise_next == _NOISE_BLOCK:
+            if self._noise_next == self._noise.shape[0]:
+                if self._noise.shape[0] != _NOISE_BLOCK:
+                    self._noise = np.empty((_NOISE_BLOCK, _N_NOISE))
                 self._rng.standard_normal(out=self._noise)
                 self._noise_next = 0
             row = self._noise[self._noise_next]
@@ -274,6 +332,18 @@ class Twin:
         else:
             row = self._zeros
         k.read_sensors(self._state, self._p, row, self._sensors)
+
+    def _upcoming_noise(self, n: int) -> NDArray[np.float64]:
+        # The next n rows of the noise stream, not consumed: blocks are drawn exactly as
+        # _read draws them, so any mix of advance and hold_inputs reads one stream.
+        if not self.sensor_noise:
+            return np.zeros((n, _N_NOISE))
+        while self._noise.shape[0] - self._noise_next < n:
+            block = np.empty((_NOISE_BLOCK, _N_NOISE))
+            self._rng.standard_normal(out=block)
+            self._noise = np.concatenate((self._noise[self._noise_next:], block))
+            self._noise_next = 0
+        return self._noise[self._noise_next:self._noise_next + n]
 
 
 @dataclass(frozen=True)
