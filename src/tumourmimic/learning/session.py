@@ -83,19 +83,36 @@ from tumourmimic.learning.schedule import GainSchedule
 
 ALGORITHMS = ("heuristic", "norm-optimal")
 
-RIG_Q_CUTOFFS_HZ = (2.5, 1.5, 8.0)
+RIG_Q_CUTOFFS_HZ = (8.0, 5.0, 8.0)
 """Default Q cutoffs (Hz) per cylinder axis (AP, LR, CC): where the error repeats.
 
-Measured on the twin (cascaded controller, accuracy profile, ILC off, default motion,
-mismatch seeds 0-3, 18 periods each): per DFT bin ``k`` of the measured cylinder error the
-repeating power ``R_k = |mean_j E_jk|^2 - V_k / J`` and the non-repeating power ``V_k``
-(the variance over the periods ``j``). A bin is worth learning when ``R_k`` exceeds the
-non-repeating power the correction picks up; with the Kalman gain schedule that is
-``V_k / (j + 1)`` after ``j`` updates, about ``V_k / 8`` by the 8th trial. ``R / V`` falls
-below 1/8 at about 2.5 Hz on cylinder 1 (AP), 1.5 Hz on cylinder 2 (LR, which barely
-repeats at all) and 8 Hz on cylinder 3 (CC, the reversal lag of the long stroke), so the
--6 dB points of the zero-phase Q sit there. On the faster motion (2.5 s, 2/5/16 mm) the
-band reaches higher (AP 5 Hz, CC 12 Hz): these cutoffs are on the safe side for it.
+Measured on the twin (cascaded controller with the LuGre friction observer on cylinders 1
+and 2, accuracy profile, ILC off, default motion, mismatch seeds 0-3, periods 3-30 of a
+30-period run): per DFT bin ``k`` of the measured cylinder error the repeating power
+``R_k = |mean_j E_jk|^2 - V_k / J`` and the non-repeating power ``V_k`` (the variance over
+the periods ``j``). A bin is worth learning when ``R_k`` exceeds the non-repeating power
+the correction picks up; with the Kalman gain schedule that is ``V_k / (j + 1)`` after
+``j`` updates, about ``V_k / 8`` by the 8th trial. ``R / V`` per band, seeds pooled:
+
+=========  ===========  ===========  ===========
+band, Hz   cyl. 1 (AP)  cyl. 2 (LR)  cyl. 3 (CC)
+=========  ===========  ===========  ===========
+3-4        1.85         0.47         0.48
+4-5        0.61         0.13         0.22
+5-6        0.61         0.04         0.25
+6-8        0.16         0.06         0.17
+8-10       0.05         0.01         0.09
+=========  ===========  ===========  ===========
+
+so ``R / V`` falls below 1/8 at about 8 Hz on cylinder 1, 5 Hz on cylinder 2 and 8-9 Hz on
+cylinder 3, and the -6 dB points of the zero-phase Q sit there. The friction observer
+removed about half of the non-repeating error below 3 Hz on cylinders 1 and 2; before it
+(same method) the crossings were at 2.5, 1.5 and 8 Hz. On the faster motion (2.5 s,
+2/5/16 mm) the band reaches higher (about 12, 8 and 13 Hz): these cutoffs are on the safe
+side for it. Chaos-free replay of the recorded ILC-off trials through the learner
+(``x_meas + G Delta`` with the identified FIR models), mean RMS of trials 8-10 over ILC
+off, seeds 0-3: 0.981 with these cutoffs against 0.991 with (2.5, 1.5, 8) on the default
+motion, 0.968 against 0.987 on the faster one, lower on every seed, both laws.
 """
 
 
