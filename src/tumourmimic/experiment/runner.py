@@ -30,7 +30,7 @@ piece is kept (marked incomplete), the trials done keep their metrics and
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -257,20 +257,24 @@ def feasibility_limits(rig: RigParams) -> FeasibilityLimits:
     )
 
 
-def check_schedule_feasible(schedule: Schedule, rig: RigParams) -> None:
+def check_schedule_feasible(schedule: Schedule, rig: RigParams,
+                            pieces: Sequence[Piece] | None = None) -> None:
     """Refuse a run whose reference leaves the workspace or exceeds the rig's limits.
 
-    Checks the lead-in, one trial (all trials share the reference) and the lead-out.
+    Checks the lead-in, one trial (all trials share the reference) and the lead-out:
+    ``pieces`` when given (those three of ``schedule``, in that order, the lead-out only
+    when there is one), else they are made here.
 
     Raises
     ------
     InfeasibleMotionError
         Listing every violation with its time and axis.
     """
-    pieces = [schedule.lead_in(), schedule.trial(1)]
-    lead_out = schedule.lead_out()
-    if lead_out is not None:
-        pieces.append(lead_out)
+    if pieces is None:
+        pieces = [schedule.lead_in(), schedule.trial(1)]
+        lead_out = schedule.lead_out()
+        if lead_out is not None:
+            pieces.append(lead_out)
     flag = np.concatenate([p.flag_mm for p in pieces], axis=1)
     t = np.arange(flag.shape[1]) * schedule.dt_s
     samples = MotionSamples(t, flag, schedule.rate_hz, schedule.motion.description)
@@ -309,13 +313,15 @@ def reference_limits(rig: RigParams) -> dict[str, np.ndarray]:
 
 
 def guard_reference(x_d: np.ndarray, rig: RigParams, *, t0_s: float = 0.0,
-                    dt_s: float = 1e-3, where: str = "reference"
+                    dt_s: float = 1e-3, where: str = "reference",
+                    limits: dict[str, np.ndarray] | None = None
                     ) -> tuple[np.ndarray, list[dict[str, Any]]]:
     """The last check before the controller: clip a cylinder flag (4, N, 3) to the limits.
 
     Positions outside ``[lo, hi]`` of :func:`reference_limits` are clipped there (their
     derivatives set to 0), speeds above ``v_max`` clipped to ``+-v_max`` (acceleration and
-    jerk there set to 0). Non-finite values are refused.
+    jerk there set to 0). Non-finite values are refused. ``limits``: the rig's
+    :func:`reference_limits`, when the caller keeps them (computed here otherwise).
 
     Returns
     -------
@@ -332,7 +338,7 @@ def guard_reference(x_d: np.ndarray, rig: RigParams, *, t0_s: float = 0.0,
     if not np.all(np.isfinite(x_d)):
         raise InfeasibleMotionError(f"{where}: the cylinder reference is not finite",
                                     source="reference guard")
-    lim = reference_limits(rig)
+    lim = reference_limits(rig) if limits is None else limits
     events: list[dict[str, Any]] = []
     out = x_d
     for i in range(N_CYLINDERS):
@@ -446,7 +452,10 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     true_rig = apply_mismatch(nominal, settings.mismatch, settings.seed)
     schedule = Schedule(motion, params.rates.control_rate_hz, settings.trials,
                         start_s=settings.start_s, duration_s=settings.duration_s)
-    check_schedule_feasible(schedule, nominal)
+    # The pieces are made once: the check and the run use the same ones.
+    lead, first_trial, lead_out = schedule.lead_in(), schedule.trial(1), schedule.lead_out()
+    check_schedule_feasible(schedule, nominal,
+                            [lead, first_trial] + ([lead_out] if lead_out is not None else []))
 
     ident0 = time.perf_counter()
     valve_map = settings.valve_map
@@ -477,10 +486,15 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         if settings.learned_flag is not None:
             learner.load_correction(settings.learned_flag)
 
+    # update(j) returns the flag of trial j + latency; with latency 1 that is the next
+    # trial's flag, so it is kept instead of being blended again
+    issued: dict[int, np.ndarray] = {}
+
     def correction(trial_index: int) -> np.ndarray:
         if learner is None:
             return np.zeros((4, n, 3))
-        return learner.flag_for_trial(trial_index)
+        flag = issued.pop(trial_index, None)
+        return learner.flag_for_trial(trial_index) if flag is None else flag
 
     unscored: list[dict[str, np.ndarray]] = []
     trials: list[TrialResult] = []
@@ -488,11 +502,12 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     interrupted: dict[str, Any] | None = None
 
     x_ref_cache: dict[str, np.ndarray] = {}
+    limits = reference_limits(nominal)
 
     def run_piece(piece: Piece, delta: np.ndarray | None) -> tuple[ClosedLoopResult,
                                                                     np.ndarray, np.ndarray]:
-        if piece.kind == "trial" and schedule.periodic:
-            # every periodic trial has the same reference: map it to cylinder space once
+        if piece.kind == "trial":
+            # every trial (period or replay) has the same reference: map it once
             if "trial" not in x_ref_cache:
                 x_ref_cache["trial"] = _cylinder_flag(piece.flag_mm, nominal)
                 x_ref_cache["trial"].setflags(write=False)
@@ -501,7 +516,8 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
             x_ref = _cylinder_flag(piece.flag_mm, nominal)
         x_d = x_ref if delta is None else x_ref + delta
         where = piece.kind if piece.trial == 0 else f"trial {piece.trial}"
-        x_d, ev = guard_reference(x_d, nominal, t0_s=loop.time_s, dt_s=dt, where=where)
+        x_d, ev = guard_reference(x_d, nominal, t0_s=loop.time_s, dt_s=dt, where=where,
+                                  limits=limits)
         guard_events.extend(ev)
         res = loop.run(x_d)
         if loop.tripped and not loop.hold_done:
@@ -528,7 +544,6 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         interrupted = info
 
     # lead-in, with a loaded correction faded in on periodic runs
-    lead = schedule.lead_in()
     delta = None
     if learner is not None and schedule.periodic and settings.learned_flag is not None:
         w = smooth_window(np.arange(n) * dt, schedule.lead_s)[:, :, None]
@@ -540,13 +555,12 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     elif settings.record:
         unscored.append(_series(lead, res, t0, lead.flag_mm[0] * 1e-3, x_ref[0], x_d[0]))
 
-    first_trial = schedule.trial(1)
-    first_trial.flag_mm.setflags(write=False)  # shared by every periodic trial
+    first_trial.flag_mm.setflags(write=False)  # shared by every trial
     for j in range(1, schedule.trials + 1):
         if loop.tripped:
             break
-        piece = schedule.trial(j) if not (schedule.periodic and j > 1) else replace(
-            first_trial, trial=j)
+        # a trial's reference does not depend on j (same period, or the same replay)
+        piece = first_trial if j == 1 else replace(first_trial, trial=j)
         t0 = loop.time_s
         res, x_ref, x_d = run_piece(piece, correction(j - 1) if learner else None)
         if loop.tripped:
@@ -555,7 +569,9 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         r_ref = piece.flag_mm[0] * 1e-3
         metrics = tracking_metrics(r_ref, res.r_true, piece.scored)
         if learner is not None:
-            learner.update(j - 1, x_ref[0], res.x_meas)
+            flag = learner.update(j - 1, x_ref[0], res.x_meas)
+            if learner.settings.latency == 1:
+                issued[j] = flag
         series = _series(piece, res, t0, r_ref, x_ref[0], x_d[0]) if settings.record else None
         activity = (valve_activity(res.u, dt, dead_zone=nominal.valves[0].dead_zone).summary()
                     if j == schedule.trials or settings.record else None)
@@ -563,7 +579,6 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         if progress:
             progress("trial", j)
 
-    lead_out = schedule.lead_out()
     if lead_out is not None and not loop.tripped:
         delta = None
         if learner is not None:
