@@ -164,7 +164,11 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
     damping, integral ratio), :func:`~tumourmimic.control.observer.observer_gain` (observer
     bandwidth, at the control rate),
     :func:`~tumourmimic.control.pressure_loop.pressure_loop_gains` (pressure time constant,
-    spool pole, nominal spool time constant).
+    spool pole, nominal spool time constant). Settings given per cylinder
+    (:data:`~tumourmimic.control.parameters.PER_CYLINDER_FIELDS`) are resolved with
+    :meth:`~tumourmimic.control.parameters.CascadedParams.for_cylinder`: cylinder ``i``
+    gets its gains, level and friction model; its valves ``2 i``, ``2 i + 1`` its pressure
+    loop.
 
     Raises
     ------
@@ -189,12 +193,13 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
             f"pressure margin {c.pressure_margin_pa / 1e3:g} kPa leaves no pressure range "
             f"between ambient and supply",
             source=f"{settings.source}: cascaded.pressure_margin_kpa")
-    level = pn.ambient_pressure_pa + c.pressure_level_pa
-    if not p[P_P_LO] < level < p[P_P_HI]:
-        raise ControllerParameterError(
-            f"pressure level {c.pressure_level_pa / 1e5:g} bar gauge must lie inside the "
-            f"pressure range with its margins",
-            source=f"{settings.source}: cascaded.pressure_level_bar")
+    for i in range(len(nominal.cylinders)):
+        level_i = c.for_cylinder(i).pressure_level_pa
+        if not p[P_P_LO] < pn.ambient_pressure_pa + level_i < p[P_P_HI]:
+            raise ControllerParameterError(
+                f"pressure level {level_i / 1e5:g} bar gauge (cylinder {i + 1}) must lie "
+                f"inside the pressure range with its margins",
+                source=f"{settings.source}: cascaded.pressure_level_bar")
     p[P_FRIC_VEL] = c.friction_velocity_m_s
     p[k.P_FAST_DOB] = 1.0 if c.disturbance_at_control_rate else 0.0
     f_po = c.pressure_observer_hz
@@ -205,8 +210,11 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
     counts = nominal.sensors.encoder_counts_per_rev
     p[k.P_ENC_QUANTUM] = 2.0 * math.pi / counts if counts > 0 else 0.0
     p[k.P_FRIC_PREDICT] = c.friction_prediction_s
-    k0, k1, k_i = position_gains(c.outer_bandwidth_hz, c.outer_damping, c.integral_ratio)
+    c_all = c
     for i, cyl in enumerate(nominal.cylinders):
+        c = c_all.for_cylinder(i)  # per-cylinder settings resolved
+        k0, k1, k_i = position_gains(c.outer_bandwidth_hz, c.outer_damping, c.integral_ratio)
+        level = pn.ambient_pressure_pa + c.pressure_level_pa
         o = CYL0 + NCYL_PAR * i
         m = cyl.reduced_mass_kg
         p[o + C_MASS] = m
@@ -257,6 +265,7 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
         p[o + k.C_FRIC_VISC] = kappa * cyl.lugre_sigma2_n_s_m
         p[o + k.C_INV_VS2] = 1.0 / cyl.stribeck_velocity_m_s**2
     for kv, v in enumerate(nominal.valves):
+        c = c_all.for_cylinder(kv // 2)  # valves 2 i, 2 i + 1 feed cylinder i
         o = VALVE0 + NVALVE_PAR * kv
         p[o + V_SPOOL_A] = math.exp(-dt / v.spool_time_constant_s)
         p[o + V_KP], p[o + V_SPOOL_GAIN] = pressure_loop_gains(

@@ -25,6 +25,14 @@ from tumourmimic.io.text_files import read_user_text
 
 N_CYLINDERS = 3
 
+#: A setting given once for every cylinder or once per cylinder ``(c1, c2, c3)``.
+PerCylinder = float | tuple[float, float, float]
+
+#: Fields of :class:`CascadedParams` the file may give per cylinder (a list of three).
+PER_CYLINDER_FIELDS = ("outer_bandwidth_hz", "outer_damping", "integral_ratio",
+                       "observer_bandwidth_hz", "pressure_time_constant_s", "spool_pole_s",
+                       "pressure_level_pa", "friction_model_scale", "friction_observer_gains")
+
 
 @dataclass(frozen=True)
 class RateParams:
@@ -112,7 +120,7 @@ class CascadedParams:
         model driven by its velocity estimate, ``F_U`` only the residual; the position
         law compensates the friction estimate as well
         (:mod:`tumourmimic.control.observer`). "off": ``F_U`` lumps everything.
-    friction_observer_gains : "presliding" or "mass"
+    friction_observer_gains : "presliding" or "mass" (or a tuple of three of them)
         Model the LuGre observer's gains are placed on: the pre-sliding linearisation
         (mass on the bristle spring ``sigma_0``, damping ``sigma_1 + sigma_2``) or the
         free mass (the gains of the lumped observer).
@@ -126,16 +134,20 @@ class CascadedParams:
         Horizon ``tau`` over which the friction estimate is predicted for the position law
         (the force reaches the piston through the spool and the pressures later); 0: the
         estimate of the sample.
+
+    The fields named in :data:`PER_CYLINDER_FIELDS` hold either one value for all three
+    cylinders or a tuple of three (cylinders 1, 2, 3; the file gives a list);
+    :meth:`for_cylinder` resolves them.
     """
 
-    outer_bandwidth_hz: float
-    outer_damping: float
-    integral_ratio: float
+    outer_bandwidth_hz: PerCylinder
+    outer_damping: PerCylinder
+    integral_ratio: PerCylinder
     integral_limit_n: float
-    observer_bandwidth_hz: float
-    pressure_time_constant_s: float
-    spool_pole_s: float
-    pressure_level_pa: float
+    observer_bandwidth_hz: PerCylinder
+    pressure_time_constant_s: PerCylinder
+    spool_pole_s: PerCylinder
+    pressure_level_pa: PerCylinder
     pressure_margin_pa: float
     force_filter_s: float
     disturbance_at_control_rate: bool
@@ -149,10 +161,16 @@ class CascadedParams:
     cell_edge_noise_m: float = 1.0e-6
     cell_bound_cells: float = 1000.0
     friction_observer: str = "off"
-    friction_observer_gains: str = "presliding"
-    friction_model_scale: float = 1.0
+    friction_observer_gains: str | tuple[str, str, str] = "presliding"
+    friction_model_scale: PerCylinder = 1.0
     friction_cylinders: tuple[int, ...] = (0, 1, 2)
     friction_prediction_s: float = 0.0
+
+    def for_cylinder(self, i: int) -> CascadedParams:
+        """The settings of cylinder ``i`` (0-based): every per-cylinder tuple -> its value."""
+        changes = {name: value[i] for name in PER_CYLINDER_FIELDS
+                   if isinstance(value := getattr(self, name), tuple)}
+        return replace(self, **changes) if changes else self
 
 
 @dataclass(frozen=True)
@@ -269,6 +287,22 @@ def _choice(doc: dict[str, Any], table: str, key: str, source: str, choices: tup
     return str(value)
 
 
+def _choices(doc: dict[str, Any], table: str, key: str, source: str,
+             choices: tuple[str, ...], default: str) -> str | tuple[str, str, str]:
+    # As :func:`_choice`, or a list of three choices (cylinders 1, 2, 3); three equal
+    # choices give the one.
+    value = doc.get(table, {}).get(key, default)
+    if not isinstance(value, list):
+        return _choice(doc, table, key, source, choices, default)
+    if len(value) != N_CYLINDERS:
+        raise ControllerParameterError(
+            f"needs one value or {N_CYLINDERS} (one per cylinder), got {len(value)}",
+            source=_where(source, table, key))
+    out = tuple(_choice({table: {key: v}}, table, key, source, choices, default)
+                for v in value)
+    return out[0] if out[0] == out[1] == out[2] else out  # type: ignore[return-value]
+
+
 def _cylinders(doc: dict[str, Any], table: str, key: str, source: str
                ) -> tuple[int, ...]:
     # An optional list of cylinder numbers 1..3 (the file's numbering), returned 0-based.
@@ -292,10 +326,13 @@ FRICTION_OBSERVER_GAINS = ("presliding", "mass")
 
 
 def _per_cylinder(doc: dict[str, Any], table: str, key: str, source: str, *, low: float,
-                  high: float = math.inf, low_open: bool = False) -> tuple[float, float, float]:
+                  high: float = math.inf, low_open: bool = False,
+                  default: float | None = None) -> tuple[float, float, float]:
     tab = doc.get(table, {})
     where = _where(source, table, key)
     if key not in tab:
+        if default is not None:
+            return (default, default, default)
         raise ControllerParameterError("missing key", source=where)
     value = tab[key]
     if isinstance(value, list):
@@ -307,6 +344,18 @@ def _per_cylinder(doc: dict[str, Any], table: str, key: str, source: str, *, low
                      for i, v in enumerate(value))
     v = _check(value, where, low, high, low_open)
     return (v, v, v)
+
+
+def _number_or_list(doc: dict[str, Any], table: str, key: str, source: str, scale: float,
+                    *, low: float, high: float = math.inf, low_open: bool = True,
+                    default: float | None = None) -> PerCylinder:
+    # One number (every cylinder) or a list of three (cylinders 1, 2, 3), times ``scale``;
+    # a list of three equal values gives the number.
+    v = _per_cylinder(doc, table, key, source, low=low, high=high, low_open=low_open,
+                      default=default)
+    if v[0] == v[1] == v[2]:
+        return v[0] * scale
+    return (v[0] * scale, v[1] * scale, v[2] * scale)
 
 
 _KNOWN = {
@@ -346,16 +395,19 @@ def _parse(doc: dict[str, Any], source: str) -> ControllerParams:
         control_rate_hz=num("rates", "control_rate_hz", low=0.0, high=1.0e5),
         outer_rate_hz=num("rates", "outer_rate_hz", low=0.0, high=1.0e5),
     )
+    def per(key: str, scale: float, **kw: Any) -> PerCylinder:
+        return _number_or_list(doc, "cascaded", key, source, scale, **kw)
+
     ms = 1.0e-3
     cascaded = CascadedParams(
-        outer_bandwidth_hz=num("cascaded", "outer_bandwidth_hz", low=0.0),
-        outer_damping=num("cascaded", "outer_damping", low=0.0, high=5.0),
-        integral_ratio=num("cascaded", "integral_ratio", low=0.0, high=2.0, low_open=False),
+        outer_bandwidth_hz=per("outer_bandwidth_hz", 1.0, low=0.0),
+        outer_damping=per("outer_damping", 1.0, low=0.0, high=5.0),
+        integral_ratio=per("integral_ratio", 1.0, low=0.0, high=2.0, low_open=False),
         integral_limit_n=num("cascaded", "integral_limit_n", low=0.0, low_open=False),
-        observer_bandwidth_hz=num("cascaded", "observer_bandwidth_hz", low=0.0),
-        pressure_time_constant_s=num("cascaded", "pressure_time_constant_ms", low=0.0) * ms,
-        spool_pole_s=num("cascaded", "spool_pole_ms", low=0.0, low_open=False) * ms,
-        pressure_level_pa=num("cascaded", "pressure_level_bar", low=0.0) * 1.0e5,
+        observer_bandwidth_hz=per("observer_bandwidth_hz", 1.0, low=0.0),
+        pressure_time_constant_s=per("pressure_time_constant_ms", ms, low=0.0),
+        spool_pole_s=per("spool_pole_ms", ms, low=0.0, low_open=False),
+        pressure_level_pa=per("pressure_level_bar", 1.0e5, low=0.0),
         pressure_margin_pa=num("cascaded", "pressure_margin_kpa", low=0.0,
                                low_open=False) * 1.0e3,
         force_filter_s=num("cascaded", "force_filter_ms", low=0.0, low_open=False) * ms,
@@ -380,10 +432,10 @@ def _parse(doc: dict[str, Any], source: str) -> ControllerParams:
                                    low=0.5, low_open=False),
         friction_observer=_choice(doc, "cascaded", "friction_observer", source,
                                   FRICTION_OBSERVERS, "off"),
-        friction_observer_gains=_choice(doc, "cascaded", "friction_observer_gains", source,
-                                        FRICTION_OBSERVER_GAINS, "presliding"),
-        friction_model_scale=_optional(doc, "cascaded", "friction_model_scale", source,
-                                       1.0, low=0.0, high=1.5, low_open=False),
+        friction_observer_gains=_choices(doc, "cascaded", "friction_observer_gains", source,
+                                         FRICTION_OBSERVER_GAINS, "presliding"),
+        friction_model_scale=per("friction_model_scale", 1.0, low=0.0, high=1.5,
+                                 low_open=False, default=1.0),
         friction_cylinders=_cylinders(doc, "cascaded", "friction_cylinders", source),
         friction_prediction_s=_optional(doc, "cascaded", "friction_prediction_ms", source,
                                         0.0, low=0.0, high=20.0, low_open=False) * ms,
@@ -423,28 +475,18 @@ def validate(params: ControllerParams) -> None:
         raise ControllerParameterError(
             f"control_rate_hz / outer_rate_hz must be a whole number >= 1, got {ratio:g}",
             source=_where(src, "rates", "outer_rate_hz"))
-    nyquist_outer = r.outer_rate_hz / 2.0
-    c = params.cascaded
-    if c.outer_bandwidth_hz >= nyquist_outer / 2.0:
-        raise ControllerParameterError(
-            f"outer bandwidth {c.outer_bandwidth_hz:g} Hz must stay below a quarter of the "
-            f"outer rate ({r.outer_rate_hz:g} Hz)",
-            source=_where(src, "cascaded", "outer_bandwidth_hz"))
-    if c.observer_bandwidth_hz >= r.control_rate_hz / 4.0:
-        raise ControllerParameterError(
-            f"observer bandwidth {c.observer_bandwidth_hz:g} Hz must stay below a quarter of "
-            f"the control rate ({r.control_rate_hz:g} Hz)",
-            source=_where(src, "cascaded", "observer_bandwidth_hz"))
-    if c.pressure_time_constant_s < 0.25 * r.dt_s:
-        raise ControllerParameterError(
-            f"pressure time constant {c.pressure_time_constant_s * 1e3:g} ms must be at least "
-            f"a quarter of the control period ({r.dt_s * 1e3:g} ms)",
-            source=_where(src, "cascaded", "pressure_time_constant_ms"))
-    if c.spool_pole_s > c.pressure_time_constant_s:
-        raise ControllerParameterError(
-            f"spool pole {c.spool_pole_s * 1e3:g} ms must not be slower than the pressure "
-            f"time constant {c.pressure_time_constant_s * 1e3:g} ms",
-            source=_where(src, "cascaded", "spool_pole_ms"))
+    c_all = params.cascaded
+    for f in fields(c_all):
+        v = getattr(c_all, f.name)
+        if f.name in PER_CYLINDER_FIELDS and isinstance(v, tuple) and (
+                len(v) != N_CYLINDERS or not all(isinstance(x, int | float | str) for x in v)):
+            raise ControllerParameterError(
+                f"needs one value or {N_CYLINDERS} (one per cylinder), got {v!r}",
+                source=_where(src, "cascaded", f.name))
+    for i in range(N_CYLINDERS):
+        c = c_all.for_cylinder(i)
+        _validate_cylinder(c, r, src, "" if c is c_all else f" (cylinder {i + 1})")
+    c = c_all
     if c.pressure_observer_hz >= r.control_rate_hz / 4.0:
         raise ControllerParameterError(
             f"pressure observer {c.pressure_observer_hz:g} Hz must stay below a quarter of "
@@ -458,11 +500,6 @@ def validate(params: ControllerParams) -> None:
         raise ControllerParameterError(
             f"must be one of {', '.join(FRICTION_OBSERVERS)}, got {c.friction_observer!r}",
             source=_where(src, "cascaded", "friction_observer"))
-    if c.friction_observer_gains not in FRICTION_OBSERVER_GAINS:
-        raise ControllerParameterError(
-            f"must be one of {', '.join(FRICTION_OBSERVER_GAINS)}, got "
-            f"{c.friction_observer_gains!r}",
-            source=_where(src, "cascaded", "friction_observer_gains"))
     if c.friction_observer == "lugre" and c.encoder_observer == "cell":
         raise ControllerParameterError(
             "the LuGre friction observer extends the linear observer; it cannot be combined "
@@ -470,11 +507,43 @@ def validate(params: ControllerParams) -> None:
             source=_where(src, "cascaded", "friction_observer"))
     for f in fields(c):
         v = getattr(c, f.name)
-        if isinstance(v, str | tuple):
+        if isinstance(v, str) or f.name == "friction_cylinders":
             continue
-        if not isinstance(v, bool) and not math.isfinite(v):
+        values = v if isinstance(v, tuple) else (v,)
+        if not all(isinstance(x, bool | str) or math.isfinite(x) for x in values):
             raise ControllerParameterError(f"must be finite, got {v}",
                                            source=_where(src, "cascaded", f.name))
+
+
+def _validate_cylinder(c: CascadedParams, r: RateParams, src: str, which: str) -> None:
+    # The cross-checks of the per-cylinder settings of one cylinder (``c`` resolved by
+    # :meth:`CascadedParams.for_cylinder`); ``which`` names the cylinder in the message.
+    nyquist_outer = r.outer_rate_hz / 2.0
+    if c.friction_observer_gains not in FRICTION_OBSERVER_GAINS:
+        raise ControllerParameterError(
+            f"must be one of {', '.join(FRICTION_OBSERVER_GAINS)}, got "
+            f"{c.friction_observer_gains!r}{which}",
+            source=_where(src, "cascaded", "friction_observer_gains"))
+    if c.outer_bandwidth_hz >= nyquist_outer / 2.0:
+        raise ControllerParameterError(
+            f"outer bandwidth {c.outer_bandwidth_hz:g} Hz{which} must stay below a quarter "
+            f"of the outer rate ({r.outer_rate_hz:g} Hz)",
+            source=_where(src, "cascaded", "outer_bandwidth_hz"))
+    if c.observer_bandwidth_hz >= r.control_rate_hz / 4.0:
+        raise ControllerParameterError(
+            f"observer bandwidth {c.observer_bandwidth_hz:g} Hz{which} must stay below a "
+            f"quarter of the control rate ({r.control_rate_hz:g} Hz)",
+            source=_where(src, "cascaded", "observer_bandwidth_hz"))
+    if c.pressure_time_constant_s < 0.25 * r.dt_s:
+        raise ControllerParameterError(
+            f"pressure time constant {c.pressure_time_constant_s * 1e3:g} ms{which} must be at "
+            f"least a quarter of the control period ({r.dt_s * 1e3:g} ms)",
+            source=_where(src, "cascaded", "pressure_time_constant_ms"))
+    if c.spool_pole_s > c.pressure_time_constant_s:
+        raise ControllerParameterError(
+            f"spool pole {c.spool_pole_s * 1e3:g} ms{which} must not be slower than the "
+            f"pressure time constant {c.pressure_time_constant_s * 1e3:g} ms",
+            source=_where(src, "cascaded", "spool_pole_ms"))
 
 
 def parse_controller_toml(text: str, source: str = "<string>") -> ControllerParams:
