@@ -547,20 +547,31 @@ def _rk4_step(state: np.ndarray, flat: np.ndarray, u6: np.ndarray, p: np.ndarray
     # plain 1-D loops.
     n = flat.shape[0]
     half = 0.5 * h
-    rhs(state, u6, p, k1)
-    for j in range(n):
-        work_flat[4, j] = flat[j] + half * work_flat[0, j]
-    rhs(tmp, u6, p, k2)
-    for j in range(n):
-        work_flat[4, j] = flat[j] + half * work_flat[1, j]
-    rhs(tmp, u6, p, k3)
-    for j in range(n):
-        work_flat[4, j] = flat[j] + h * work_flat[2, j]
-    rhs(tmp, u6, p, k4)
+    # One call site of the inlined right-hand side (a loop over the four stages, not four
+    # copies): the same arithmetic, a quarter of the code to compile.
+    for stage in range(4):
+        rhs(state if stage == 0 else tmp, u6, p, work_stage(k1, k2, k3, k4, stage))
+        if stage < 3:
+            c = h if stage == 2 else half
+            for j in range(n):
+                work_flat[4, j] = flat[j] + c * work_flat[stage, j]
     h6 = h / 6.0
     for j in range(n):
         flat[j] += h6 * (work_flat[0, j] + 2.0 * (work_flat[1, j] + work_flat[2, j])
                          + work_flat[3, j])
+
+
+@_jit_noalloc_inline
+def work_stage(k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, k4: np.ndarray,
+               stage: int) -> np.ndarray:
+    # The stage array k1..k4 of an RK4 stage index 0..3.
+    if stage == 0:
+        return k1
+    if stage == 1:
+        return k2
+    if stage == 2:
+        return k3
+    return k4
 
 
 @_jit_noalloc_inline
@@ -590,12 +601,13 @@ def _advance(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: float,
     for _ in range(n_substeps):
         rate_h = _bristle_rate(state, p) * h
         if rate_h <= BRISTLE_RATE_STEP_MAX:
-            _rk4_step(state, flat, u6, p, h, k1, k2, k3, k4, tmp, work_flat)
+            parts = 1
+            hh = h
         else:
             parts = math.ceil(rate_h / BRISTLE_RATE_STEP_MAX)
             hh = h / parts
-            for _ in range(parts):
-                _rk4_step(state, flat, u6, p, hh, k1, k2, k3, k4, tmp, work_flat)
+        for _ in range(parts):  # one call site: the stage is inlined once
+            _rk4_step(state, flat, u6, p, hh, k1, k2, k3, k4, tmp, work_flat)
 
 
 @_jit_noalloc
