@@ -292,6 +292,8 @@ class AxisLearner:
         self._events: list[LearningEvent] = []
         self._initial = np.zeros((N_FLAG, self.n_samples))
         self._targets: list[tuple[int, NDArray[np.float64]]] = []
+        self._blend_cache: tuple[NDArray[np.float64], NDArray[np.float64],
+                                 NDArray[np.float64]] | None = None
         self._last_trial: int | None = None
         self._law: HeuristicILC | NormOptimalILC | None = None
         self._refine_kappa: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
@@ -338,14 +340,24 @@ class AxisLearner:
         return self._targets[-1][1] if self._targets else self._initial
 
     def flag_for_trial(self, trial: int) -> NDArray[np.float64]:
-        """Correction flag (4, N) to apply in ``trial`` (blended at the period start)."""
+        """Correction flag (4, N) to apply in ``trial`` (blended at the period start).
+
+        The blend of a trial is asked for twice (by the runner when the trial starts and
+        by :meth:`update` after it), so the last one is kept, keyed by the two targets it
+        was made from; a fresh copy is returned each time.
+        """
         cur = self.target_for_trial(trial)
         if not self.settings.periodic:
             return cur.copy()
         prev = self.target_for_trial(trial - 1)
         if prev is cur:
             return cur.copy()
-        return blend_flags(prev, cur, self.dt, self.settings.blend_s)
+        cached = self._blend_cache
+        if cached is not None and cached[0] is prev and cached[1] is cur:
+            return cached[2].copy()
+        blended = blend_flags(prev, cur, self.dt, self.settings.blend_s)
+        self._blend_cache = (prev, cur, blended)
+        return blended.copy()
 
     @property
     def events(self) -> list[LearningEvent]:
