@@ -63,3 +63,14 @@ def test_bad_input_is_one_line_and_status_2(cli_runner, args, where, tmp_path):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and where in lines[0] and "Traceback" not in result.stderr
     assert not (out / "results.h5").exists()
+
+
+def test_norm_optimal_model_events_are_not_guard_actions(cli_runner):
+    """The lifted-model identification is learning bookkeeping; the guard did not act."""
+    result = _run(cli_runner, ["--ilc", "norm-optimal", "--trials", "3", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    actions = {ev["action"] for ev in summary["ilc_events"]}
+    assert "model" in actions                       # the model was identified and reported
+    assert all(ev["action"] in ("rollback", "frozen", "bound")
+               for ev in summary["guard_acted"])

@@ -227,7 +227,10 @@ class RunResult:
             out["ilc_detail"] = {k: v for k, v in self.ilc_summary.items()
                                  if k not in ("trials", "events")}
         out["ilc_events"] = self.events
-        out["guard_acted"] = [ev for ev in self.events if ev.get("action") != "kappa"]
+        # What the guard did (roll-back, freeze) and corrections it bounded; "kappa",
+        # "model" and "loaded" are learning bookkeeping, not guard actions.
+        out["guard_acted"] = [ev for ev in self.events
+                              if ev.get("action") in ("rollback", "frozen", "bound")]
         out["reference_guard"] = self.guard_events
         out["fault"] = self.fault_summary()
         return out
