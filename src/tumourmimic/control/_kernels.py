@@ -335,16 +335,22 @@ def allocate(force_n: float, force_rate_n_s: float, area_a: float, area_b: float
     return p_a, (area_a * p_a - f) / area_b, dp_a, dp_b, 0
 
 
-@_noalloc
-def observer_update(est: np.ndarray, j: int, y: float, force_prev: float, dt: float,
-                    inv_mass: float, l_x: float, l_v: float, l_f: float) -> None:
-    """One predict-correct step of the current estimator of ``(x, v, F_U)`` at ``est[j:]``."""
+@_noalloc_inline
+def _observer_predict(est: np.ndarray, j: int, force_prev: float, dt: float,
+                      inv_mass: float) -> tuple[float, float, float]:
+    """Model step ``Phi xi + Gamma dF`` of ``(x, v, F_U)`` at ``est[j:j+3]``, force held."""
     x = est[j]
     v = est[j + 1]
     f_u = est[j + 2]
     acc = (force_prev - f_u) * inv_mass
-    x_bar = x + dt * v + 0.5 * dt * dt * acc
-    v_bar = v + dt * acc
+    return x + dt * v + 0.5 * dt * dt * acc, v + dt * acc, f_u
+
+
+@_noalloc
+def observer_update(est: np.ndarray, j: int, y: float, force_prev: float, dt: float,
+                    inv_mass: float, l_x: float, l_v: float, l_f: float) -> None:
+    """One predict-correct step of the current estimator of ``(x, v, F_U)`` at ``est[j:]``."""
+    x_bar, v_bar, f_u = _observer_predict(est, j, force_prev, dt, inv_mass)
     innov = y - x_bar
     est[j] = x_bar + l_x * innov
     est[j + 1] = v_bar + l_v * innov
@@ -512,12 +518,7 @@ def cell_kalman_update(est: np.ndarray, j: int, c: int, theta: float, theta_prev
     (``C_KF_*``). Equations: :mod:`tumourmimic.control.observer`.
     """
     # prediction of the state and its covariance: Phi P Phi^T + diag(0, q_v, q_F)
-    x = est[j]
-    v = est[j + 1]
-    f_u = est[j + 2]
-    acc = (force_prev - f_u) * inv_mass
-    x_bar = x + dt * v + 0.5 * dt * dt * acc
-    v_bar = v + dt * acc
+    x_bar, v_bar, _ = _observer_predict(est, j, force_prev, dt, inv_mass)
     est[j] = x_bar
     est[j + 1] = v_bar
     b = 0.5 * dt * dt * inv_mass
