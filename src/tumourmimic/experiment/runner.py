@@ -489,15 +489,10 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         if settings.learned_flag is not None:
             learner.load_correction(settings.learned_flag)
 
-    # update(j) returns the flag of trial j + latency; with latency 1 that is the next
-    # trial's flag, so it is kept instead of being blended again
-    issued: dict[int, np.ndarray] = {}
-
     def correction(trial_index: int) -> np.ndarray:
         if learner is None:
             return np.zeros((4, n, 3))
-        flag = issued.pop(trial_index, None)
-        return learner.flag_for_trial(trial_index) if flag is None else flag
+        return learner.flag_for_trial(trial_index)  # the learner blends each trial once
 
     unscored: list[dict[str, np.ndarray]] = []
     trials: list[TrialResult] = []
@@ -572,9 +567,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         r_ref = piece.flag_mm[0] * 1e-3
         metrics = tracking_metrics(r_ref, res.r_true, piece.scored)
         if learner is not None:
-            flag = learner.update(j - 1, x_ref[0], res.x_meas)
-            if learner.settings.latency == 1:
-                issued[j] = flag
+            learner.update(j - 1, x_ref[0], res.x_meas)
         series = _series(piece, res, t0, r_ref, x_ref[0], x_d[0]) if settings.record else None
         activity = (valve_activity(res.u, dt, dead_zone=nominal.valves[0].dead_zone).summary()
                     if j == schedule.trials or settings.record else None)
