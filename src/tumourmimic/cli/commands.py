@@ -1,25 +1,25 @@
-"""The list of CLI commands; each command module adds itself here."""
+"""The one list of CLI commands (and of ``twin`` subcommands).
+
+A new command is a module of this package that defines one click command; it is added
+here, and nowhere else. No command module imports this one.
+"""
 
 from __future__ import annotations
 
 import click
 
+from tumourmimic.cli.bench_cmd import bench
+from tumourmimic.cli.identify_cmd import identify
 from tumourmimic.cli.motion_cmd import motion
+from tumourmimic.cli.run_cmd import run
+from tumourmimic.cli.study_cmd import study
 from tumourmimic.cli.twin_cmd import twin
 
-ALL: list[click.Command] = []
-ALL.append(motion)
-ALL.append(twin)
+#: Subcommands of ``tumourmimic twin``.
+TWIN_SUBCOMMANDS: list[click.Command] = []
 
-from tumourmimic.cli.run_cmd import run  # noqa: E402
+#: Top-level commands, in the order ``tumourmimic --help`` lists them.
+ALL: list[click.Command] = [motion, twin, run, study, bench, identify]
 
-ALL.append(run)
-
-from tumourmimic.cli.study_cmd import study  # noqa: E402
-
-ALL.append(study)
-
-from tumourmimic.cli.bench_cmd import bench  # noqa: E402
-
-ALL.append(bench)
-import tumourmimic.cli.identify_cmd  # noqa: E402, F401  (adds itself to ALL)
+for _sub in TWIN_SUBCOMMANDS:
+    twin.add_command(_sub)

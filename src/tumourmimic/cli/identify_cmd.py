@@ -1,6 +1,6 @@
 """``tumourmimic identify``: valve identification on the digital twin, written as TOML.
 
-The command adds itself to :data:`tumourmimic.cli.commands.ALL`.
+Listed in :data:`tumourmimic.cli.commands.ALL`.
 """
 
 from __future__ import annotations
@@ -9,8 +9,6 @@ import json
 import time
 
 import click
-
-from tumourmimic.cli.commands import ALL
 
 
 @click.command()
@@ -73,4 +71,3 @@ def identify(out_path: str, rig_path: str | None, seed: str | None, no_noise: bo
                    f"{v['residual_rms_kg_s']:.2e}")
 
 
-ALL.append(identify)

@@ -83,7 +83,8 @@ class _DemoResult:
         self.stroke_m = stroke_m
 
 
-@click.command("twin")
+@click.group("twin", invoke_without_command=True)
+@click.pass_context
 @click.option("--demo", is_flag=True, help="Run the open-loop valve-step demo.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Write the demo figure to this PNG file.")
@@ -96,9 +97,16 @@ class _DemoResult:
               show_default=True, help="Valve input after the step (+ fills, - vents).")
 @click.option("--duration", type=click.FloatRange(0.2, 30.0), default=1.0,
               show_default=True, help="Simulated time, s.")
-def twin(demo: bool, plot_path: Path | None, as_json: bool, rig_path: Path | None,
+def twin(ctx: click.Context, demo: bool, plot_path: Path | None, as_json: bool,
+         rig_path: Path | None,
          valve: str, u_step: float, duration: float) -> None:
-    """Digital twin of the rig: open-loop valve-step demo (pressures in bar gauge, mm)."""
+    """Digital twin of the rig: open-loop valve-step demo (pressures in bar gauge, mm).
+
+    Subcommands (``tumourmimic twin SUBCOMMAND``) use the twin in other roles; they are
+    listed in :data:`tumourmimic.cli.commands.TWIN_SUBCOMMANDS`.
+    """
+    if ctx.invoked_subcommand is not None:
+        return
     if not demo:
         raise click.UsageError("nothing to do: add --demo (optionally --plot FILE.png, --json)")
     from tumourmimic.rig import load_rig
