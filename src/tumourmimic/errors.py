@@ -18,12 +18,17 @@ class TumourMimicError(Exception):
         The file, parameter or option the problem was found in.
     line : int, optional
         1-based line number inside ``source``, where that makes sense.
+    parameter : str, optional
+        The library parameter (argument or field name) that was wrong, so that a caller
+        such as the CLI can name the option or key its user typed instead.
     """
 
-    def __init__(self, message: str, *, source: str | None = None, line: int | None = None):
+    def __init__(self, message: str, *, source: str | None = None, line: int | None = None,
+                 parameter: str | None = None):
         self.message = message
         self.source = source
         self.line = line
+        self.parameter = parameter
         super().__init__(self.__str__())
 
     def __str__(self) -> str:

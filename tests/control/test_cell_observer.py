@@ -200,7 +200,10 @@ def test_bad_encoder_observer_names_the_key():
     from importlib import resources
 
     text = resources.files("tumourmimic").joinpath("data", "controller.toml").read_text()
-    bad = text.replace('encoder_observer = "linear"', 'encoder_observer = "magic"')
-    assert bad != text
-    with pytest.raises(ControllerParameterError, match=r"cascaded\.encoder_observer"):
+    bad = text + '\n[experimental]\nencoder_observer = "magic"\n'
+    with pytest.raises(ControllerParameterError, match=r"experimental\.encoder_observer"):
         parse_controller_toml(bad, "x.toml")
+    # the key belongs in [experimental]; in [cascaded] the error says so
+    moved = text.replace("[cascaded]\n", '[cascaded]\nencoder_observer = "cell"\n')
+    with pytest.raises(ControllerParameterError, match=r"\[experimental\] table"):
+        parse_controller_toml(moved, "x.toml")

@@ -133,7 +133,8 @@ def test_per_cylinder_friction_observer_gains(nominal):
     from tumourmimic.control.observer import lugre_observer_gain, observer_gain
 
     text = _default_text()
-    for old, new in (('friction_observer_gains = "presliding"',
+    for old, new in (('friction_observer = "lugre"',
+                      'friction_observer = "lugre"\n'
                       'friction_observer_gains = ["presliding", "presliding", "mass"]'),
                      ("friction_model_scale = 0.5", "friction_model_scale = [0.5, 0.5, 0.3]"),
                      ("friction_cylinders = [1, 2]", "friction_cylinders = [1, 2, 3]")):

@@ -52,7 +52,8 @@ def test_load_rig_from_a_file_equals_default(rig_file, rig):
         ({"lever_arm_mm": None}, "geometry.lever_arm_mm"),
         ({"gas_constant_j_kg_k": None}, "pneumatics.gas_constant_j_kg_k"),
         ({"static_force_n": "2.0"}, "cylinders.static_force_n[0]"),
-        ({"gravity_direction": "[0.0, -2.0, 0.0]"}, "load.gravity_direction"),
+        ({"gravity_direction": "[0.0, -0.5, 0.0]"}, "load.gravity_direction"),
+        ({"gravity_direction": "[0.0, -2.0, 0.0]"}, "load.gravity_direction[1]"),
         ({"cc_mm": "[5.0, 20.0]"}, "workspace.cc_mm"),
         ({"encoder_counts_per_rev": "400.5"}, "sensors.encoder_counts_per_rev"),
         ({"stroke_mm": '"fifty"'}, "cylinders.stroke_mm[0]"),
@@ -65,7 +66,12 @@ def test_invalid_value_names_the_key(rig_file, changes, key):
     with pytest.raises(RigParameterError) as err:
         load_rig(path)
     assert err.value.source == f"{path}: {key}"
-    assert str(err.value).startswith(f"{path}: {key}: ")
+    # the key's line where the file has the key; a missing key has none
+    line = "" if err.value.line is None else f", line {err.value.line}"
+    assert str(err.value).startswith(f"{path}: {key}{line}: ")
+    if err.value.line is not None:
+        text_line = path.read_text().splitlines()[err.value.line - 1]
+        assert text_line.startswith(key.split(".")[1].split("[")[0] + " =")
 
 
 def test_unknown_key_names_the_key(rig_file):

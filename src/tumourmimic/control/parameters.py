@@ -14,7 +14,6 @@ holds the bandwidths, not the gains, of the cascaded controller.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
@@ -22,16 +21,46 @@ from typing import Any
 
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.io.text_files import read_user_text
+from tumourmimic.io.toml_schema import (
+    SettingsFile,
+    check_si,
+    choice,
+    cylinder_list,
+    flag,
+    key_of,
+    keys_of,
+    number,
+    setting,
+)
 
 N_CYLINDERS = 3
+_MS = 1e-3
+
+#: Estimators of the encoder cylinders (``experimental.encoder_observer``).
+ENCODER_OBSERVERS = ("linear", "cell")
+#: Friction models of the observer (``cascaded.friction_observer``).
+FRICTION_OBSERVERS = ("off", "lugre")
+#: Models the LuGre observer's gains are placed on (``cascaded.friction_observer_gains``).
+FRICTION_OBSERVER_GAINS = ("presliding", "mass")
+#: The table of settings that no shipped profile uses and that measured worse (see
+#: docs/tuning.md); they keep their defaults unless a file sets them there.
+EXPERIMENTAL = "experimental"
+
+
+def _per_cylinder(name: str, low: float, high: float, unit: str = "", scale: float = 1.0, *,
+                  bounds: str = "[]", default: Any = None) -> Any:
+    # A cascaded setting that is one value for all cylinders or a list [c1, c2, c3].
+    kw = {} if default is None else {"default": default}
+    return setting(number(name, low, high, unit, scale, bounds=bounds, count=N_CYLINDERS,
+                          collapse=True, **kw))
+
+
+def _pid(name: str, low: float, high: float, unit: str = "", scale: float = 1.0) -> Any:
+    # A PID gain: one value for all cylinders or a list [c1, c2, c3], held as a tuple.
+    return setting(number(name, low, high, unit, scale, count=N_CYLINDERS))
 
 #: A setting given once for every cylinder or once per cylinder ``(c1, c2, c3)``.
 PerCylinder = float | tuple[float, float, float]
-
-#: Fields of :class:`CascadedParams` the file may give per cylinder (a list of three).
-PER_CYLINDER_FIELDS = ("outer_bandwidth_hz", "outer_damping", "integral_ratio",
-                       "observer_bandwidth_hz", "pressure_time_constant_s", "spool_pole_s",
-                       "pressure_level_pa", "friction_model_scale", "friction_observer_gains")
 
 
 @dataclass(frozen=True)
@@ -46,8 +75,8 @@ class RateParams:
         Rate of the position loops; ``control_rate_hz / outer_rate_hz`` is a whole number.
     """
 
-    control_rate_hz: float
-    outer_rate_hz: float
+    control_rate_hz: float = setting(number("control_rate_hz", 0, 1e5, "Hz", bounds="(]"))
+    outer_rate_hz: float = setting(number("outer_rate_hz", 0, 1e5, "Hz", bounds="(]"))
 
     @property
     def dt_s(self) -> float:
@@ -140,37 +169,65 @@ class CascadedParams:
     :meth:`for_cylinder` resolves them.
     """
 
-    outer_bandwidth_hz: PerCylinder
-    outer_damping: PerCylinder
-    integral_ratio: PerCylinder
-    integral_limit_n: float
-    observer_bandwidth_hz: PerCylinder
-    pressure_time_constant_s: PerCylinder
-    spool_pole_s: PerCylinder
-    pressure_level_pa: PerCylinder
-    pressure_margin_pa: float
-    force_filter_s: float
-    disturbance_at_control_rate: bool
-    friction_feedforward: float
-    friction_stribeck: float
-    friction_velocity_m_s: float
-    pressure_observer_hz: float = 0.0
-    deadzone_linear_fraction: float = 0.0
-    encoder_observer: str = "linear"
-    cell_force_noise_n_sqrt_s: float = 30.0
-    cell_edge_noise_m: float = 1.0e-6
-    cell_bound_cells: float = 1000.0
-    friction_observer: str = "off"
-    friction_observer_gains: str | tuple[str, str, str] = "presliding"
-    friction_model_scale: PerCylinder = 1.0
-    friction_cylinders: tuple[int, ...] = (0, 1, 2)
-    friction_prediction_s: float = 0.0
+    outer_bandwidth_hz: PerCylinder = _per_cylinder("outer_bandwidth_hz", 0, 1000, "Hz",
+                                                    bounds="(]")
+    outer_damping: PerCylinder = _per_cylinder("outer_damping", 0, 5, bounds="(]")
+    integral_ratio: PerCylinder = _per_cylinder("integral_ratio", 0, 2)
+    integral_limit_n: float = setting(number("integral_limit_n", 0, 1000, "N"))
+    observer_bandwidth_hz: PerCylinder = _per_cylinder("observer_bandwidth_hz", 0, 1e4, "Hz",
+                                                       bounds="(]")
+    pressure_time_constant_s: PerCylinder = _per_cylinder(
+        "pressure_time_constant_ms", 0, 1000, "ms", _MS, bounds="(]")
+    spool_pole_s: PerCylinder = _per_cylinder("spool_pole_ms", 0, 1000, "ms", _MS)
+    pressure_level_pa: PerCylinder = _per_cylinder("pressure_level_bar", 0, 10, "bar gauge",
+                                                   1.0e5, bounds="(]")
+    pressure_margin_pa: float = setting(number("pressure_margin_kpa", 0, 500, "kPa", 1.0e3))
+    disturbance_at_control_rate: bool = setting(flag("disturbance_at_control_rate"))
+    pressure_observer_hz: float = setting(number("pressure_observer_hz", 0, 1e4, "Hz",
+                                                 default=0.0))
+    deadzone_linear_fraction: float = setting(number("deadzone_linear_fraction", 0, 0.5,
+                                                     default=0.0))
+    friction_observer: str = setting(choice("friction_observer", FRICTION_OBSERVERS,
+                                            default="off"))
+    friction_observer_gains: str | tuple[str, str, str] = setting(choice(
+        "friction_observer_gains", FRICTION_OBSERVER_GAINS, default="presliding",
+        count=N_CYLINDERS, collapse=True))
+    friction_model_scale: PerCylinder = _per_cylinder("friction_model_scale", 0, 1.5,
+                                                      default=1.0)
+    friction_cylinders: tuple[int, ...] = setting(cylinder_list(
+        "friction_cylinders", N_CYLINDERS, default=[1, 2, 3]))
+    # [experimental]: no shipped profile uses them, and they measured worse.
+    force_filter_s: float = setting(number("force_filter_ms", 0, 1000, "ms", _MS,
+                                           default=0.0), table=EXPERIMENTAL)
+    friction_feedforward: float = setting(number("friction_feedforward", 0, 1.5, default=0.0),
+                                          table=EXPERIMENTAL)
+    friction_stribeck: float = setting(number("friction_stribeck", 0, 1, default=0.0),
+                                       table=EXPERIMENTAL)
+    friction_velocity_m_s: float = setting(number("friction_velocity_mm_s", 0, 1000, "mm/s",
+                                                  1e-3, bounds="(]", default=1.0),
+                                           table=EXPERIMENTAL)
+    friction_prediction_s: float = setting(number("friction_prediction_ms", 0, 20, "ms", _MS,
+                                                  default=0.0), table=EXPERIMENTAL)
+    encoder_observer: str = setting(choice("encoder_observer", ENCODER_OBSERVERS,
+                                           default="linear"), table=EXPERIMENTAL)
+    cell_force_noise_n_sqrt_s: float = setting(number(
+        "cell_force_noise_n_sqrt_s", 0, 1e4, "N/sqrt(s)", bounds="(]", default=30.0),
+        table=EXPERIMENTAL)
+    cell_edge_noise_m: float = setting(number("cell_edge_noise_um", 0, 1000, "um", 1e-6,
+                                              bounds="(]", default=1.0), table=EXPERIMENTAL)
+    cell_bound_cells: float = setting(number("cell_bound_cells", 0.5, 1e6, default=1000.0),
+                                      table=EXPERIMENTAL)
 
     def for_cylinder(self, i: int) -> CascadedParams:
         """The settings of cylinder ``i`` (0-based): every per-cylinder tuple -> its value."""
         changes = {name: value[i] for name in PER_CYLINDER_FIELDS
                    if isinstance(value := getattr(self, name), tuple)}
         return replace(self, **changes) if changes else self
+
+
+#: Fields of :class:`CascadedParams` the file may give per cylinder (a list of three).
+PER_CYLINDER_FIELDS = tuple(name for name, key in keys_of(CascadedParams, every=True).items()
+                            if key.collapse)
 
 
 @dataclass(frozen=True)
@@ -195,14 +252,14 @@ class PIDParams:
         ``|u| < w`` (continuous through zero), ``u + d sign(u)`` beyond; 0 is the step.
     """
 
-    kp_per_m: tuple[float, float, float]
-    ki_per_m_s: tuple[float, float, float]
-    kd_s_per_m: tuple[float, float, float]
-    kv_s_per_m: tuple[float, float, float]
-    deadband_compensation: tuple[float, float, float]
-    derivative_filter_s: float
-    integral_limit: float
-    deadband_width: float = 0.0
+    kp_per_m: tuple[float, float, float] = _pid("kp_per_mm", 0, 100, "1/mm", 1e3)
+    ki_per_m_s: tuple[float, float, float] = _pid("ki_per_mm_s", 0, 1000, "1/(mm s)", 1e3)
+    kd_s_per_m: tuple[float, float, float] = _pid("kd_s_per_mm", 0, 10, "s/mm", 1e3)
+    kv_s_per_m: tuple[float, float, float] = _pid("kv_s_per_mm", 0, 10, "s/mm", 1e3)
+    deadband_compensation: tuple[float, float, float] = _pid("deadband_compensation", 0, 0.5)
+    derivative_filter_s: float = setting(number("derivative_filter_ms", 0, 1000, "ms", _MS))
+    integral_limit: float = setting(number("integral_limit", 0, 1))
+    deadband_width: float = setting(number("deadband_width", 0, 1, default=0.0))
 
 
 @dataclass(frozen=True)
@@ -229,321 +286,116 @@ class ControllerParams:
 
 # ----------------------------------------------------------------------------- parsing
 
-
-def _where(source: str, table: str, key: str) -> str:
-    return f"{source}: {table}.{key}"
-
-
-def _number(doc: dict[str, Any], table: str, key: str, source: str, *, low: float,
-            high: float = math.inf, low_open: bool = True) -> float:
-    tab = doc.get(table, {})
-    if key not in tab:
-        raise ControllerParameterError("missing key", source=_where(source, table, key))
-    value = tab[key]
-    return _check(value, _where(source, table, key), low, high, low_open)
+#: Tables of the controller file.
+TABLES = ("rates", "cascaded", "pid", EXPERIMENTAL)
 
 
-def _check(value: Any, where: str, low: float, high: float, low_open: bool) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ControllerParameterError(f"must be a number, got {value!r}", source=where)
-    v = float(value)
-    if not math.isfinite(v):
-        raise ControllerParameterError(f"must be finite, got {v}", source=where)
-    bad_low = v <= low if low_open else v < low
-    if bad_low or v > high:
-        lo = "(" if low_open else "["
-        raise ControllerParameterError(
-            f"must lie in {lo}{low:g}, {high:g}], got {v:g}", source=where)
-    return v
-
-
-def _flag(doc: dict[str, Any], table: str, key: str, source: str) -> bool:
-    tab = doc.get(table, {})
-    where = _where(source, table, key)
-    if key not in tab:
-        raise ControllerParameterError("missing key", source=where)
-    value = tab[key]
-    if not isinstance(value, bool):
-        raise ControllerParameterError(f"must be true or false, got {value!r}", source=where)
-    return value
-
-
-def _optional(doc: dict[str, Any], table: str, key: str, source: str, default: float,
-              **kw: Any) -> float:
-    # An optional number (a file without it gets ``default``).
-    if key not in doc.get(table, {}):
-        return default
-    return _number(doc, table, key, source, **kw)
-
-
-def _choice(doc: dict[str, Any], table: str, key: str, source: str, choices: tuple[str, ...],
-            default: str) -> str:
-    # An optional key whose value is one of ``choices``.
-    value = doc.get(table, {}).get(key, default)
-    if value not in choices:
-        raise ControllerParameterError(
-            f"must be one of {', '.join(repr(c) for c in choices)}, got {value!r}",
-            source=_where(source, table, key))
-    return str(value)
-
-
-def _choices(doc: dict[str, Any], table: str, key: str, source: str,
-             choices: tuple[str, ...], default: str) -> str | tuple[str, str, str]:
-    # As :func:`_choice`, or a list of three choices (cylinders 1, 2, 3); three equal
-    # choices give the one.
-    value = doc.get(table, {}).get(key, default)
-    if not isinstance(value, list):
-        return _choice(doc, table, key, source, choices, default)
-    if len(value) != N_CYLINDERS:
-        raise ControllerParameterError(
-            f"needs one value or {N_CYLINDERS} (one per cylinder), got {len(value)}",
-            source=_where(source, table, key))
-    out = tuple(_choice({table: {key: v}}, table, key, source, choices, default)
-                for v in value)
-    return out[0] if out[0] == out[1] == out[2] else out  # type: ignore[return-value]
-
-
-def _cylinders(doc: dict[str, Any], table: str, key: str, source: str
-               ) -> tuple[int, ...]:
-    # An optional list of cylinder numbers 1..3 (the file's numbering), returned 0-based.
-    value = doc.get(table, {}).get(key, [1, 2, 3])
-    where = _where(source, table, key)
-    if (not isinstance(value, list) or len(set(value)) != len(value)
-            or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= N_CYLINDERS
-                       for v in value)):
-        raise ControllerParameterError(
-            f"must be a list of distinct cylinder numbers 1-{N_CYLINDERS}, got {value!r}",
-            source=where)
-    return tuple(sorted(v - 1 for v in value))
-
-
-#: Estimators of the encoder cylinders (``cascaded.encoder_observer``).
-ENCODER_OBSERVERS = ("linear", "cell")
-#: Friction models of the observer (``cascaded.friction_observer``).
-FRICTION_OBSERVERS = ("off", "lugre")
-#: Models the LuGre observer's gains are placed on (``cascaded.friction_observer_gains``).
-FRICTION_OBSERVER_GAINS = ("presliding", "mass")
-
-
-def _per_cylinder(doc: dict[str, Any], table: str, key: str, source: str, *, low: float,
-                  high: float = math.inf, low_open: bool = False,
-                  default: float | None = None) -> tuple[float, float, float]:
-    tab = doc.get(table, {})
-    where = _where(source, table, key)
-    if key not in tab:
-        if default is not None:
-            return (default, default, default)
-        raise ControllerParameterError("missing key", source=where)
-    value = tab[key]
-    if isinstance(value, list):
-        if len(value) != N_CYLINDERS:
-            raise ControllerParameterError(
-                f"needs one value or {N_CYLINDERS} (one per cylinder), got {len(value)}",
-                source=where)
-        return tuple(_check(v, f"{where}[{i}]", low, high, low_open)  # type: ignore[return-value]
-                     for i, v in enumerate(value))
-    v = _check(value, where, low, high, low_open)
-    return (v, v, v)
-
-
-def _number_or_list(doc: dict[str, Any], table: str, key: str, source: str, scale: float,
-                    *, low: float, high: float = math.inf, low_open: bool = True,
-                    default: float | None = None) -> PerCylinder:
-    # One number (every cylinder) or a list of three (cylinders 1, 2, 3), times ``scale``;
-    # a list of three equal values gives the number.
-    v = _per_cylinder(doc, table, key, source, low=low, high=high, low_open=low_open,
-                      default=default)
-    if v[0] == v[1] == v[2]:
-        return v[0] * scale
-    return (v[0] * scale, v[1] * scale, v[2] * scale)
-
-
-_KNOWN = {
-    "rates": {"control_rate_hz", "outer_rate_hz"},
-    "cascaded": {"outer_bandwidth_hz", "outer_damping", "integral_ratio", "integral_limit_n",
-                 "observer_bandwidth_hz", "pressure_time_constant_ms", "spool_pole_ms",
-                 "pressure_level_bar", "pressure_margin_kpa", "force_filter_ms",
-                 "disturbance_at_control_rate",
-                 "friction_feedforward", "friction_stribeck", "friction_velocity_mm_s",
-                 "pressure_observer_hz", "deadzone_linear_fraction",
-                 "encoder_observer", "cell_force_noise_n_sqrt_s", "cell_edge_noise_um",
-                 "cell_bound_cells", "friction_observer", "friction_observer_gains",
-                 "friction_model_scale", "friction_cylinders", "friction_prediction_ms"},
-    "pid": {"kp_per_mm", "ki_per_mm_s", "kd_s_per_mm", "kv_s_per_mm", "deadband_compensation",
-            "derivative_filter_ms", "integral_limit", "deadband_width"},
-}
-
-
-def _parse(doc: dict[str, Any], source: str) -> ControllerParams:
-    for table, value in doc.items():
-        if table not in _KNOWN:
-            raise ControllerParameterError(
-                f"unknown table (known: {', '.join(sorted(_KNOWN))})", source=f"{source}: {table}")
-        if not isinstance(value, dict):
-            raise ControllerParameterError("must be a table", source=f"{source}: {table}")
-        for key in value:
-            if key not in _KNOWN[table]:
-                raise ControllerParameterError("unknown key", source=_where(source, table, key))
-    for table in _KNOWN:
-        if table not in doc:
-            raise ControllerParameterError("missing table", source=f"{source}: {table}")
-
-    def num(table: str, key: str, **kw: Any) -> float:
-        return _number(doc, table, key, source, **kw)
-
-    rates = RateParams(
-        control_rate_hz=num("rates", "control_rate_hz", low=0.0, high=1.0e5),
-        outer_rate_hz=num("rates", "outer_rate_hz", low=0.0, high=1.0e5),
-    )
-    def per(key: str, scale: float, **kw: Any) -> PerCylinder:
-        return _number_or_list(doc, "cascaded", key, source, scale, **kw)
-
-    ms = 1.0e-3
-    cascaded = CascadedParams(
-        outer_bandwidth_hz=per("outer_bandwidth_hz", 1.0, low=0.0),
-        outer_damping=per("outer_damping", 1.0, low=0.0, high=5.0),
-        integral_ratio=per("integral_ratio", 1.0, low=0.0, high=2.0, low_open=False),
-        integral_limit_n=num("cascaded", "integral_limit_n", low=0.0, low_open=False),
-        observer_bandwidth_hz=per("observer_bandwidth_hz", 1.0, low=0.0),
-        pressure_time_constant_s=per("pressure_time_constant_ms", ms, low=0.0),
-        spool_pole_s=per("spool_pole_ms", ms, low=0.0, low_open=False),
-        pressure_level_pa=per("pressure_level_bar", 1.0e5, low=0.0),
-        pressure_margin_pa=num("cascaded", "pressure_margin_kpa", low=0.0,
-                               low_open=False) * 1.0e3,
-        force_filter_s=num("cascaded", "force_filter_ms", low=0.0, low_open=False) * ms,
-        disturbance_at_control_rate=_flag(doc, "cascaded", "disturbance_at_control_rate",
-                                          source),
-        friction_feedforward=num("cascaded", "friction_feedforward", low=0.0, high=1.5,
-                                 low_open=False),
-        friction_stribeck=num("cascaded", "friction_stribeck", low=0.0, high=1.0,
-                              low_open=False),
-        friction_velocity_m_s=num("cascaded", "friction_velocity_mm_s", low=0.0) * 1e-3,
-        pressure_observer_hz=num("cascaded", "pressure_observer_hz", low=0.0,
-                                 low_open=False),
-        deadzone_linear_fraction=num("cascaded", "deadzone_linear_fraction", low=0.0,
-                                     high=0.5, low_open=False),
-        encoder_observer=_choice(doc, "cascaded", "encoder_observer", source,
-                                 ENCODER_OBSERVERS, "linear"),
-        cell_force_noise_n_sqrt_s=_optional(doc, "cascaded", "cell_force_noise_n_sqrt_s",
-                                            source, 30.0, low=0.0),
-        cell_edge_noise_m=_optional(doc, "cascaded", "cell_edge_noise_um", source, 1.0,
-                                    low=0.0) * 1e-6,
-        cell_bound_cells=_optional(doc, "cascaded", "cell_bound_cells", source, 1000.0,
-                                   low=0.5, low_open=False),
-        friction_observer=_choice(doc, "cascaded", "friction_observer", source,
-                                  FRICTION_OBSERVERS, "off"),
-        friction_observer_gains=_choices(doc, "cascaded", "friction_observer_gains", source,
-                                         FRICTION_OBSERVER_GAINS, "presliding"),
-        friction_model_scale=per("friction_model_scale", 1.0, low=0.0, high=1.5,
-                                 low_open=False, default=1.0),
-        friction_cylinders=_cylinders(doc, "cascaded", "friction_cylinders", source),
-        friction_prediction_s=_optional(doc, "cascaded", "friction_prediction_ms", source,
-                                        0.0, low=0.0, high=20.0, low_open=False) * ms,
-    )
-
-    def cyl(key: str, scale: float, **kw: Any) -> tuple[float, float, float]:
-        v = _per_cylinder(doc, "pid", key, source, **kw)
-        return (v[0] * scale, v[1] * scale, v[2] * scale)
-
-    pid = PIDParams(
-        kp_per_m=cyl("kp_per_mm", 1e3, low=0.0),
-        ki_per_m_s=cyl("ki_per_mm_s", 1e3, low=0.0),
-        kd_s_per_m=cyl("kd_s_per_mm", 1e3, low=0.0),
-        kv_s_per_m=cyl("kv_s_per_mm", 1e3, low=0.0),
-        deadband_compensation=cyl("deadband_compensation", 1.0, low=0.0, high=0.5),
-        derivative_filter_s=num("pid", "derivative_filter_ms", low=0.0, low_open=False) * ms,
-        integral_limit=num("pid", "integral_limit", low=0.0, high=1.0, low_open=False),
-        deadband_width=num("pid", "deadband_width", low=0.0, high=1.0, low_open=False),
-    )
-    out = ControllerParams(rates=rates, cascaded=cascaded, pid=pid, source=source)
-    validate(out)
+def _parse(f: SettingsFile) -> ControllerParams:
+    f.refuse_unknown("", f.doc, set(TABLES))
+    # a key that moved to [experimental] is named as such in [cascaded]
+    f.hints = {key.name: f"it belongs in the [{EXPERIMENTAL}] table"
+               for key in keys_of(CascadedParams, EXPERIMENTAL).values()}
+    rates = f.build(RateParams, "rates")
+    cascaded = f.build(CascadedParams, "cascaded")
+    f.hints = {}
+    pid = f.build(PIDParams, "pid")
+    out = ControllerParams(rates=rates, cascaded=cascaded, pid=pid, source=f.source)
+    _validate(out, checked=True, settings_file=f)
     return out
 
 
 def validate(params: ControllerParams) -> None:
-    """Cross-checks between settings (the per-key ranges are checked while parsing).
+    """Check every setting against its range and the settings against each other.
 
     Raises
     ------
     ControllerParameterError
-        Naming the key whose value does not fit the others.
+        Naming the key whose value does not fit (``source``) and the field (``parameter``).
     """
+    _validate(params, checked=False)
+
+
+class _Fail:
+    # Errors of the cross-checks: the key of a field in the file (source, line) and the
+    # field itself (parameter).
+    def __init__(self, source: str, settings_file: SettingsFile | None):
+        self.source = source
+        self.file = settings_file
+
+    def __call__(self, cls: type, name: str, message: str) -> ControllerParameterError:
+        table = {RateParams: "rates", PIDParams: "pid"}.get(cls, "cascaded")
+        table = _TABLE_OF.get(name, table)
+        key = key_of(cls, name).name
+        line = self.file.line_of(table, key) if self.file is not None else None
+        return ControllerParameterError(message, source=f"{self.source}: {table}.{key}",
+                                        line=line, parameter=name)
+
+
+#: Fields of :class:`CascadedParams` that live in another table of the file.
+_TABLE_OF = {name: EXPERIMENTAL for name in keys_of(CascadedParams, EXPERIMENTAL)}
+
+
+def _validate(params: ControllerParams, *, checked: bool,
+              settings_file: SettingsFile | None = None) -> None:
+    # ``checked``: the per-key ranges were checked while parsing (else check them here).
     src = params.source
+    fail = _Fail(src, settings_file)
     r = params.rates
+    c_all = params.cascaded
+    if not checked:
+        check_si(r, "rates", src, ControllerParameterError)
+        for name, key in keys_of(CascadedParams, every=True).items():
+            v = getattr(c_all, name)
+            if key.count is not None and isinstance(v, tuple) and not key.cylinders and (
+                    len(v) != N_CYLINDERS or not all(isinstance(x, int | float | str)
+                                                     for x in v)):
+                raise fail(CascadedParams, name, f"needs one value or a list of {N_CYLINDERS} "
+                           f"(one per cylinder), got {v!r}")
+            values = v if isinstance(v, tuple) else (v,)
+            if key.kind is str and not all(x in key.choices for x in values):
+                raise fail(CascadedParams, name, f"must be {key.describe()}, got {v!r}")
+        for table in (None, EXPERIMENTAL):
+            check_si(c_all, table or "cascaded", src, ControllerParameterError,
+                     keys_of(CascadedParams, table))
+        check_si(params.pid, "pid", src, ControllerParameterError)
     ratio = r.control_rate_hz / r.outer_rate_hz
     if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
-        raise ControllerParameterError(
-            f"control_rate_hz / outer_rate_hz must be a whole number >= 1, got {ratio:g}",
-            source=_where(src, "rates", "outer_rate_hz"))
-    c_all = params.cascaded
-    for f in fields(c_all):
-        v = getattr(c_all, f.name)
-        if f.name in PER_CYLINDER_FIELDS and isinstance(v, tuple) and (
-                len(v) != N_CYLINDERS or not all(isinstance(x, int | float | str) for x in v)):
-            raise ControllerParameterError(
-                f"needs one value or {N_CYLINDERS} (one per cylinder), got {v!r}",
-                source=_where(src, "cascaded", f.name))
+        raise fail(RateParams, "outer_rate_hz", "control_rate_hz / outer_rate_hz must be a "
+                   f"whole number >= 1, got {ratio:g}")
     for i in range(N_CYLINDERS):
         c = c_all.for_cylinder(i)
-        _validate_cylinder(c, r, src, "" if c is c_all else f" (cylinder {i + 1})")
+        _validate_cylinder(c, r, fail, "" if c is c_all else f" (cylinder {i + 1})")
     c = c_all
     if c.pressure_observer_hz >= r.control_rate_hz / 4.0:
-        raise ControllerParameterError(
-            f"pressure observer {c.pressure_observer_hz:g} Hz must stay below a quarter of "
-            f"the control rate ({r.control_rate_hz:g} Hz)",
-            source=_where(src, "cascaded", "pressure_observer_hz"))
-    if c.encoder_observer not in ENCODER_OBSERVERS:
-        raise ControllerParameterError(
-            f"must be one of {', '.join(ENCODER_OBSERVERS)}, got {c.encoder_observer!r}",
-            source=_where(src, "cascaded", "encoder_observer"))
-    if c.friction_observer not in FRICTION_OBSERVERS:
-        raise ControllerParameterError(
-            f"must be one of {', '.join(FRICTION_OBSERVERS)}, got {c.friction_observer!r}",
-            source=_where(src, "cascaded", "friction_observer"))
+        raise fail(CascadedParams, "pressure_observer_hz",
+                   f"pressure observer {c.pressure_observer_hz:g} Hz must stay below a "
+                   f"quarter of the control rate ({r.control_rate_hz:g} Hz)")
     if c.friction_observer == "lugre" and c.encoder_observer == "cell":
-        raise ControllerParameterError(
-            "the LuGre friction observer extends the linear observer; it cannot be combined "
-            "with encoder_observer = \"cell\"",
-            source=_where(src, "cascaded", "friction_observer"))
-    for f in fields(c):
-        v = getattr(c, f.name)
-        if isinstance(v, str) or f.name == "friction_cylinders":
-            continue
-        values = v if isinstance(v, tuple) else (v,)
-        if not all(isinstance(x, bool | str) or math.isfinite(x) for x in values):
-            raise ControllerParameterError(f"must be finite, got {v}",
-                                           source=_where(src, "cascaded", f.name))
+        raise fail(CascadedParams, "friction_observer",
+                   "the LuGre friction observer extends the linear observer; it cannot be "
+                   "combined with encoder_observer = \"cell\"")
 
 
-def _validate_cylinder(c: CascadedParams, r: RateParams, src: str, which: str) -> None:
+def _validate_cylinder(c: CascadedParams, r: RateParams, fail: _Fail, which: str) -> None:
     # The cross-checks of the per-cylinder settings of one cylinder (``c`` resolved by
     # :meth:`CascadedParams.for_cylinder`); ``which`` names the cylinder in the message.
     nyquist_outer = r.outer_rate_hz / 2.0
-    if c.friction_observer_gains not in FRICTION_OBSERVER_GAINS:
-        raise ControllerParameterError(
-            f"must be one of {', '.join(FRICTION_OBSERVER_GAINS)}, got "
-            f"{c.friction_observer_gains!r}{which}",
-            source=_where(src, "cascaded", "friction_observer_gains"))
     if c.outer_bandwidth_hz >= nyquist_outer / 2.0:
-        raise ControllerParameterError(
-            f"outer bandwidth {c.outer_bandwidth_hz:g} Hz{which} must stay below a quarter "
-            f"of the outer rate ({r.outer_rate_hz:g} Hz)",
-            source=_where(src, "cascaded", "outer_bandwidth_hz"))
+        raise fail(CascadedParams, "outer_bandwidth_hz",
+                   f"outer bandwidth {c.outer_bandwidth_hz:g} Hz{which} must stay below a "
+                   f"quarter of the outer rate ({r.outer_rate_hz:g} Hz)")
     if c.observer_bandwidth_hz >= r.control_rate_hz / 4.0:
-        raise ControllerParameterError(
-            f"observer bandwidth {c.observer_bandwidth_hz:g} Hz{which} must stay below a "
-            f"quarter of the control rate ({r.control_rate_hz:g} Hz)",
-            source=_where(src, "cascaded", "observer_bandwidth_hz"))
+        raise fail(CascadedParams, "observer_bandwidth_hz",
+                   f"observer bandwidth {c.observer_bandwidth_hz:g} Hz{which} must stay below "
+                   f"a quarter of the control rate ({r.control_rate_hz:g} Hz)")
     if c.pressure_time_constant_s < 0.25 * r.dt_s:
-        raise ControllerParameterError(
-            f"pressure time constant {c.pressure_time_constant_s * 1e3:g} ms{which} must be at "
-            f"least a quarter of the control period ({r.dt_s * 1e3:g} ms)",
-            source=_where(src, "cascaded", "pressure_time_constant_ms"))
+        raise fail(CascadedParams, "pressure_time_constant_s",
+                   f"pressure time constant {c.pressure_time_constant_s * 1e3:g} ms{which} "
+                   f"must be at least a quarter of the control period ({r.dt_s * 1e3:g} ms)")
     if c.spool_pole_s > c.pressure_time_constant_s:
-        raise ControllerParameterError(
-            f"spool pole {c.spool_pole_s * 1e3:g} ms{which} must not be slower than the "
-            f"pressure time constant {c.pressure_time_constant_s * 1e3:g} ms",
-            source=_where(src, "cascaded", "spool_pole_ms"))
+        raise fail(CascadedParams, "spool_pole_s",
+                   f"spool pole {c.spool_pole_s * 1e3:g} ms{which} must not be slower than "
+                   f"the pressure time constant {c.pressure_time_constant_s * 1e3:g} ms")
 
 
 def parse_controller_toml(text: str, source: str = "<string>") -> ControllerParams:
@@ -555,11 +407,7 @@ def parse_controller_toml(text: str, source: str = "<string>") -> ControllerPara
         Malformed TOML, a missing or unknown key, or a value outside what is allowed;
         ``source`` names the file and the key.
     """
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ControllerParameterError(f"not valid TOML: {err}", source=source) from None
-    return _parse(doc, source)
+    return _parse(SettingsFile(text, source, ControllerParameterError))
 
 
 #: Shipped controller settings: ``accuracy`` (the default, tuned for the lowest tracking

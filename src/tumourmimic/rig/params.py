@@ -5,8 +5,10 @@ hold SI units only (m, m^2, m^3, kg, Pa, K, s), and their field names end in the
 A key given as one number applies to every cylinder (or valve); a list gives one value per
 cylinder ``[1, 2, 3]`` or per valve ``[1A, 1B, 2A, 2B, 3A, 3B]``.
 
-Every invalid value raises :class:`~tumourmimic.errors.RigParameterError` whose ``source``
-is ``"<file>: <table>.<key>"``. Checks that need the kinematics (does the workspace fit
+Every key, its unit, its physical range and its default are declared once, on the field
+that holds it (:mod:`tumourmimic.io.toml_schema`). Every invalid value raises
+:class:`~tumourmimic.errors.RigParameterError` whose ``source`` is
+``"<file>: <table>.<key>"`` and whose ``line`` is the key's line in the file. Checks that need the kinematics (does the workspace fit
 inside the strokes?) live in :mod:`tumourmimic.rig.kinematics` and are run by
 :func:`tumourmimic.rig.load_rig`.
 """
@@ -14,7 +16,6 @@ inside the strokes?) live in :mod:`tumourmimic.rig.kinematics` and are run by
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -22,10 +23,20 @@ from typing import Any
 
 from tumourmimic.errors import RigParameterError
 from tumourmimic.io.text_files import read_user_text
+from tumourmimic.io.toml_schema import SettingsFile, integer, number, setting
 
 N_CYLINDERS = 3
 N_VALVES = 6
 VALVE_NAMES = ("1A", "1B", "2A", "2B", "3A", "3B")
+
+
+_MM = 1e-3
+_PI = math.pi
+
+
+def _absolute_supply(gauge_bar: float, table: dict[str, Any]) -> float:
+    # The file gives the supply above ambient; the dataclass holds it absolute.
+    return float(table["ambient_pressure_pa"]) + gauge_bar * 1e5
 
 
 @dataclass(frozen=True)
@@ -46,11 +57,16 @@ class Geometry:
         Cylinder positions ``x_C`` at the home pose, from the A-side end.
     """
 
-    rod_length_home_m: float
-    lever_arm_m: tuple[float, float]
-    base_distance_m: tuple[float, float]
-    crank_angle_home_rad: tuple[float, float]
-    home_cylinder_position_m: tuple[float, float, float]
+    rod_length_home_m: float = setting(number("rod_length_home_mm", 0, 1000, "mm", _MM,
+                                              bounds="(]"))
+    lever_arm_m: tuple[float, float] = setting(number("lever_arm_mm", 0, 1000, "mm", _MM,
+                                                      bounds="(]", count=2))
+    base_distance_m: tuple[float, float] = setting(number("base_distance_mm", 0, 1000, "mm",
+                                                          _MM, bounds="(]", count=2))
+    crank_angle_home_rad: tuple[float, float] = setting(number(
+        "crank_angle_home_rad", 0, _PI, "rad", bounds="(]", count=2))
+    home_cylinder_position_m: tuple[float, float, float] = setting(number(
+        "home_cylinder_position_mm", 0, 2000, "mm", _MM, bounds="(]", count=3))
 
 
 @dataclass(frozen=True)
@@ -65,22 +81,29 @@ class CylinderParams:
 
         z' = v - sigma0 |v| z / g(v),   g(v) = F_C + (F_S - F_C) exp(-(v/v_s)^2)
         F_fric = sigma0 z + sigma1 z' + sigma2 v
+
+    In the file each key is one value for all three cylinders or a list ``[1, 2, 3]``.
     """
 
-    bore_m: float
-    rod_m: float
-    stroke_m: float
-    dead_volume_a_m3: float
-    dead_volume_b_m3: float
-    reduced_mass_kg: float
-    lugre_sigma0_n_m: float
-    lugre_sigma1_n_s_m: float
-    lugre_sigma2_n_s_m: float
-    coulomb_force_n: float
-    static_force_n: float
-    stribeck_velocity_m_s: float
-    end_stop_stiffness_n_m: float
-    end_stop_damping_n_s_m: float
+    bore_m: float = setting(number("bore_mm", 0, 320, "mm", _MM, bounds="(]"))
+    rod_m: float = setting(number("rod_mm", 0, 320, "mm", _MM))
+    stroke_m: float = setting(number("stroke_mm", 0, 2000, "mm", _MM, bounds="(]"))
+    dead_volume_a_m3: float = setting(number("dead_volume_a_cm3", 0, 1000, "cm^3", 1e-6,
+                                             bounds="(]"))
+    dead_volume_b_m3: float = setting(number("dead_volume_b_cm3", 0, 1000, "cm^3", 1e-6,
+                                             bounds="(]"))
+    reduced_mass_kg: float = setting(number("reduced_mass_kg", 0, 100, "kg", bounds="(]"))
+    lugre_sigma0_n_m: float = setting(number("lugre_sigma0_n_m", 0, 1e9, "N/m", bounds="(]"))
+    lugre_sigma1_n_s_m: float = setting(number("lugre_sigma1_n_s_m", 0, 1e6, "N s/m"))
+    lugre_sigma2_n_s_m: float = setting(number("lugre_sigma2_n_s_m", 0, 1e5, "N s/m"))
+    coulomb_force_n: float = setting(number("coulomb_force_n", 0, 1e4, "N"))
+    static_force_n: float = setting(number("static_force_n", 0, 1e4, "N"))
+    stribeck_velocity_m_s: float = setting(number("stribeck_velocity_mm_s", 0, 1000, "mm/s",
+                                                  _MM, bounds="(]"))
+    end_stop_stiffness_n_m: float = setting(number("end_stop_stiffness_n_m", 0, 1e10, "N/m",
+                                                   bounds="(]"))
+    end_stop_damping_n_s_m: float = setting(number("end_stop_damping_n_s_m", 0, 1e6,
+                                                   "N s/m"))
 
     @property
     def area_a_m2(self) -> float:
@@ -99,57 +122,90 @@ class ValveParams:
 
     ``m' = C(u) rho_0 p_up sqrt(T_0/T_up) psi(p_dn/p_up)`` with
     ``psi = 1`` for ``r <= b`` else ``sqrt(1 - ((r - b)/(1 - b))^2)``.
+
+    In the file each key is one value for all six valves or a list
+    ``[1A, 1B, 2A, 2B, 3A, 3B]``.
     """
 
-    sonic_conductance_max_m3_s_pa: float
-    critical_pressure_ratio: float
-    spool_time_constant_s: float
-    dead_zone: float
-    leakage_fraction: float
+    sonic_conductance_max_m3_s_pa: float = setting(number(
+        "sonic_conductance_max_m3_s_pa", 0, 1e-6, "m^3/(s Pa)", bounds="(]"))
+    critical_pressure_ratio: float = setting(number("critical_pressure_ratio", 0, 0.999,
+                                                    bounds="(]"))
+    spool_time_constant_s: float = setting(number("spool_time_constant_ms", 0, 1000, "ms",
+                                                  1e-3, bounds="(]"))
+    dead_zone: float = setting(number("dead_zone", 0, 0.5))
+    leakage_fraction: float = setting(number("leakage_fraction", 0, 0.1))
 
 
 @dataclass(frozen=True)
 class PneumaticParams:
-    """Air supply and thermodynamics; pressures absolute, Pa."""
+    """Air supply and thermodynamics; pressures absolute, Pa.
 
-    supply_pressure_pa: float
-    ambient_pressure_pa: float
-    supply_temperature_k: float
-    gas_constant_j_kg_k: float
-    polytropic_exponent: float
-    iso6358_reference_density_kg_m3: float
-    iso6358_reference_temperature_k: float
+    The file gives the supply as gauge pressure (above ambient), in bar; up to 10 bar,
+    the rating of common pneumatic valves and cylinders.
+    """
+
+    supply_pressure_pa: float = setting(number("supply_pressure_gauge_bar", 0, 10,
+                                               "bar gauge", bounds="(]",
+                                               to_si=_absolute_supply))
+    ambient_pressure_pa: float = setting(number("ambient_pressure_pa", 5e4, 1.1e5, "Pa"))
+    supply_temperature_k: float = setting(number("supply_temperature_k", 250, 350, "K"))
+    gas_constant_j_kg_k: float = setting(number("gas_constant_j_kg_k", 100, 5000, "J/(kg K)"))
+    polytropic_exponent: float = setting(number("polytropic_exponent", 1.0, 1.4))
+    iso6358_reference_density_kg_m3: float = setting(number(
+        "iso6358_reference_density_kg_m3", 0.5, 2.0, "kg/m^3"))
+    iso6358_reference_temperature_k: float = setting(number(
+        "iso6358_reference_temperature_k", 250, 350, "K"))
 
 
 @dataclass(frozen=True)
 class LoadParams:
     """Gravity on the payload carried at the end effector."""
 
-    payload_mass_kg: float
-    gravity_m_s2: float
-    gravity_direction: tuple[float, float, float]
+    payload_mass_kg: float = setting(number("payload_mass_kg", 0, 10, "kg"))
+    gravity_m_s2: float = setting(number("gravity_m_s2", 0, 20, "m/s^2"))
+    gravity_direction: tuple[float, float, float] = setting(number(
+        "gravity_direction", -1, 1, count=3))
 
 
 @dataclass(frozen=True)
 class SensorParams:
     """Sensor resolution and noise (noise values are 1-sigma)."""
 
-    encoder_counts_per_rev: int
-    position_noise_m: float
-    position_resolution_m: float
-    pressure_noise_pa: float
-    pressure_resolution_pa: float
+    encoder_counts_per_rev: int = setting(integer("encoder_counts_per_rev", 1, 100_000_000))
+    position_noise_m: float = setting(number("position_noise_um", 0, 1000, "um", 1e-6))
+    position_resolution_m: float = setting(number("position_resolution_um", 0, 1000, "um",
+                                                  1e-6))
+    pressure_noise_pa: float = setting(number("pressure_noise_kpa", 0, 100, "kPa", 1e3))
+    pressure_resolution_pa: float = setting(number("pressure_resolution_pa", 0, 1e4, "Pa"))
 
 
 @dataclass(frozen=True)
 class WorkspaceParams:
-    """End-effector workspace box (from the home pose) and motion limits, per axis (LR, AP, CC)."""
+    """End-effector workspace box (from the home pose) and motion limits, per axis (LR, AP, CC).
 
-    lower_m: tuple[float, float, float]
-    upper_m: tuple[float, float, float]
-    stroke_margin_m: float
-    max_velocity_m_s: tuple[float, float, float]
-    max_acceleration_m_s2: tuple[float, float, float]
+    The box is ``[lower, upper]`` per axis with ``lower < 0 < upper`` (the home pose
+    inside).
+    """
+
+    lr_m: tuple[float, float] = setting(number("lr_mm", -500, 500, "mm", _MM, count=2))
+    ap_m: tuple[float, float] = setting(number("ap_mm", -500, 500, "mm", _MM, count=2))
+    cc_m: tuple[float, float] = setting(number("cc_mm", -500, 500, "mm", _MM, count=2))
+    stroke_margin_m: float = setting(number("stroke_margin_mm", 0, 100, "mm", _MM))
+    max_velocity_m_s: tuple[float, float, float] = setting(number(
+        "max_velocity_mm_s", 0, 10_000, "mm/s", _MM, bounds="(]", count=3))
+    max_acceleration_m_s2: tuple[float, float, float] = setting(number(
+        "max_acceleration_mm_s2", 0, 1e6, "mm/s^2", _MM, bounds="(]", count=3))
+
+    @property
+    def lower_m(self) -> tuple[float, float, float]:
+        """Lower corner of the box (LR, AP, CC), m."""
+        return (self.lr_m[0], self.ap_m[0], self.cc_m[0])
+
+    @property
+    def upper_m(self) -> tuple[float, float, float]:
+        """Upper corner of the box (LR, AP, CC), m."""
+        return (self.lr_m[1], self.ap_m[1], self.cc_m[1])
 
 
 @dataclass(frozen=True)
@@ -177,230 +233,48 @@ class RigParams:
 
 # ----------------------------------------------------------------------------- parsing
 
-
-class _Table:
-    """A TOML table that tracks which keys were used, so unknown keys can be reported."""
-
-    def __init__(self, data: dict[str, Any], name: str, source: str):
-        self.data = data
-        self.name = name
-        self.source = source
-        self.used: set[str] = set()
-
-    def where(self, key: str) -> str:
-        return f"{self.source}: {self.name}.{key}" if self.name else f"{self.source}: {key}"
-
-    def raw(self, key: str) -> Any:
-        if key not in self.data:
-            raise RigParameterError("missing key", source=self.where(key))
-        self.used.add(key)
-        return self.data[key]
-
-    def number(self, key: str, *, low: float | None = None, high: float | None = None,
-               low_open: bool = True, what: str = "") -> float:
-        return _check_number(self.raw(key), self.where(key), low, high, low_open, what)
-
-    def numbers(self, key: str, n: int, *, low: float | None = None, high: float | None = None,
-                low_open: bool = True, what: str = "") -> tuple[float, ...]:
-        value = self.raw(key)
-        if not isinstance(value, list):
-            value = [value] * n
-        if len(value) != n:
-            raise RigParameterError(
-                f"expected one number or a list of {n}, got a list of {len(value)}",
-                source=self.where(key),
-            )
-        return tuple(
-            _check_number(v, f"{self.where(key)}[{i}]", low, high, low_open, what)
-            for i, v in enumerate(value)
-        )
-
-    def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            raise RigParameterError(
-                f"unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(self.used))}",
-                source=self.where(unknown[0]),
-            )
+#: Tables of the rig file, in order.
+TABLES = ("geometry", "cylinders", "valves", "pneumatics", "load", "sensors", "workspace")
 
 
-def _check_number(value: Any, where: str, low: float | None, high: float | None,
-                  low_open: bool, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise RigParameterError(f"expected a number, got {value!r}", source=where)
-    v = float(value)
-    if not math.isfinite(v):
-        raise RigParameterError(f"expected a finite number, got {value!r}", source=where)
-    if low is not None and (v <= low if low_open else v < low):
-        op = ">" if low_open else ">="
-        raise RigParameterError(f"must be {op} {low:g}{what}, got {v:g}", source=where)
-    if high is not None and v > high:
-        raise RigParameterError(f"must be <= {high:g}{what}, got {v:g}", source=where)
-    return v
-
-
-def _table(doc: dict[str, Any], name: str, source: str) -> _Table:
-    if name not in doc:
-        raise RigParameterError("missing table", source=f"{source}: [{name}]")
-    if not isinstance(doc[name], dict):
-        raise RigParameterError("expected a table", source=f"{source}: [{name}]")
-    return _Table(doc[name], name, source)
-
-
-def _parse(doc: dict[str, Any], source: str) -> RigParams:
-    top = _Table(doc, "", source)
-    name = top.raw("name")
+def _parse(f: SettingsFile) -> RigParams:
+    f.refuse_unknown("", f.doc, {"name", *TABLES})
+    name = f.doc.get("name")
     if not isinstance(name, str):
-        raise RigParameterError("expected a string", source=top.where("name"))
-    for key in ("geometry", "cylinders", "valves", "pneumatics", "load", "sensors", "workspace"):
-        top.used.add(key)
-    top.finish()
-    mm = 1e-3
-
-    g = _table(doc, "geometry", source)
-    geometry = Geometry(
-        rod_length_home_m=g.number("rod_length_home_mm", low=0) * mm,
-        lever_arm_m=tuple(v * mm for v in g.numbers("lever_arm_mm", 2, low=0)),  # type: ignore[arg-type]
-        base_distance_m=tuple(v * mm for v in g.numbers("base_distance_mm", 2, low=0)),  # type: ignore[arg-type]
-        crank_angle_home_rad=g.numbers("crank_angle_home_rad", 2, low=0, high=math.pi),  # type: ignore[arg-type]
-        home_cylinder_position_m=tuple(  # type: ignore[arg-type]
-            v * mm for v in g.numbers("home_cylinder_position_mm", 3, low=0)
-        ),
-    )
-    g.finish()
-
-    c = _table(doc, "cylinders", source)
-    n = N_CYLINDERS
-    bore = c.numbers("bore_mm", n, low=0)
-    rod = c.numbers("rod_mm", n, low=0, low_open=False)
-    for i in range(n):
-        if rod[i] >= bore[i]:
-            raise RigParameterError(
-                f"rod diameter {rod[i]:g} mm must be smaller than the bore {bore[i]:g} mm",
-                source=c.where("rod_mm") + f"[{i}]",
-            )
-    stroke = c.numbers("stroke_mm", n, low=0)
-    dead_a = c.numbers("dead_volume_a_cm3", n, low=0)
-    dead_b = c.numbers("dead_volume_b_cm3", n, low=0)
-    mass = c.numbers("reduced_mass_kg", n, low=0)
-    s0 = c.numbers("lugre_sigma0_n_m", n, low=0)
-    s1 = c.numbers("lugre_sigma1_n_s_m", n, low=0, low_open=False)
-    s2 = c.numbers("lugre_sigma2_n_s_m", n, low=0, low_open=False)
-    fc = c.numbers("coulomb_force_n", n, low=0, low_open=False)
-    fs = c.numbers("static_force_n", n, low=0, low_open=False)
-    for i in range(n):
-        if fs[i] < fc[i]:
-            raise RigParameterError(
-                f"static force {fs[i]:g} N must be >= the Coulomb force {fc[i]:g} N",
-                source=c.where("static_force_n") + f"[{i}]",
-            )
-    vs = c.numbers("stribeck_velocity_mm_s", n, low=0)
-    k_stop = c.numbers("end_stop_stiffness_n_m", n, low=0)
-    d_stop = c.numbers("end_stop_damping_n_s_m", n, low=0, low_open=False)
-    c.finish()
-    cylinders = tuple(
-        CylinderParams(
-            bore_m=bore[i] * mm, rod_m=rod[i] * mm, stroke_m=stroke[i] * mm,
-            dead_volume_a_m3=dead_a[i] * 1e-6, dead_volume_b_m3=dead_b[i] * 1e-6,
-            reduced_mass_kg=mass[i], lugre_sigma0_n_m=s0[i], lugre_sigma1_n_s_m=s1[i],
-            lugre_sigma2_n_s_m=s2[i], coulomb_force_n=fc[i], static_force_n=fs[i],
-            stribeck_velocity_m_s=vs[i] * mm, end_stop_stiffness_n_m=k_stop[i],
-            end_stop_damping_n_s_m=d_stop[i],
-        )
-        for i in range(n)
-    )
-    for i in range(n):
+        raise f.fail("missing key; expected a string" if name is None else
+                     f"must be a string, got {name!r}", "", "name")
+    geometry = f.build(Geometry, "geometry")
+    cylinders = f.build_each(CylinderParams, "cylinders", N_CYLINDERS)
+    for i, c in enumerate(cylinders):
+        if c.rod_m >= c.bore_m:
+            raise f.fail(f"rod diameter {c.rod_m / _MM:g} mm must be smaller than the bore "
+                         f"{c.bore_m / _MM:g} mm", "cylinders", "rod_mm", i)
+        if c.static_force_n < c.coulomb_force_n:
+            raise f.fail(f"static force {c.static_force_n:g} N must be >= the Coulomb force "
+                         f"{c.coulomb_force_n:g} N", "cylinders", "static_force_n", i)
         home = geometry.home_cylinder_position_m[i]
-        if home >= cylinders[i].stroke_m:
-            raise RigParameterError(
-                f"home position {home / mm:g} mm of cylinder {i + 1} lies outside its stroke "
-                f"{cylinders[i].stroke_m / mm:g} mm",
-                source=g.where("home_cylinder_position_mm") + f"[{i}]",
-            )
-
-    v = _table(doc, "valves", source)
-    m = N_VALVES
-    cmax = v.numbers("sonic_conductance_max_m3_s_pa", m, low=0)
-    b = v.numbers("critical_pressure_ratio", m, low=0, high=0.999)
-    tau = v.numbers("spool_time_constant_ms", m, low=0)
-    dz = v.numbers("dead_zone", m, low=0, high=0.5, low_open=False)
-    leak = v.numbers("leakage_fraction", m, low=0, high=0.1, low_open=False)
-    v.finish()
-    valves = tuple(
-        ValveParams(
-            sonic_conductance_max_m3_s_pa=cmax[k], critical_pressure_ratio=b[k],
-            spool_time_constant_s=tau[k] * 1e-3, dead_zone=dz[k], leakage_fraction=leak[k],
-        )
-        for k in range(m)
-    )
-
-    p = _table(doc, "pneumatics", source)
-    ambient = p.number("ambient_pressure_pa", low=0)
-    supply_gauge = p.number("supply_pressure_gauge_bar", low=0, what=" bar (supply above ambient)")
-    pneumatics = PneumaticParams(
-        supply_pressure_pa=ambient + supply_gauge * 1e5,
-        ambient_pressure_pa=ambient,
-        supply_temperature_k=p.number("supply_temperature_k", low=0),
-        gas_constant_j_kg_k=p.number("gas_constant_j_kg_k", low=0),
-        polytropic_exponent=p.number("polytropic_exponent", low=1.0, high=1.4, low_open=False),
-        iso6358_reference_density_kg_m3=p.number("iso6358_reference_density_kg_m3", low=0),
-        iso6358_reference_temperature_k=p.number("iso6358_reference_temperature_k", low=0),
-    )
-    p.finish()
-
-    ld = _table(doc, "load", source)
-    direction = ld.numbers("gravity_direction", 3)
-    norm = math.sqrt(sum(d * d for d in direction))
+        if home >= c.stroke_m:
+            raise f.fail(f"home position {home / _MM:g} mm of cylinder {i + 1} lies outside "
+                         f"its stroke {c.stroke_m / _MM:g} mm", "geometry",
+                         "home_cylinder_position_mm", i)
+    valves = f.build_each(ValveParams, "valves", N_VALVES)
+    pneumatics = f.build(PneumaticParams, "pneumatics")
+    load = f.build(LoadParams, "load")
+    norm = math.sqrt(sum(d * d for d in load.gravity_direction))
     if not 0.999 < norm < 1.001:
-        raise RigParameterError(
-            f"must be a unit vector, has length {norm:g}", source=ld.where("gravity_direction")
-        )
-    load = LoadParams(
-        payload_mass_kg=ld.number("payload_mass_kg", low=0, low_open=False),
-        gravity_m_s2=ld.number("gravity_m_s2", low=0, low_open=False),
-        gravity_direction=direction,  # type: ignore[arg-type]
-    )
-    ld.finish()
-
-    s = _table(doc, "sensors", source)
-    counts = s.number("encoder_counts_per_rev", low=0)
-    if counts != int(counts):
-        raise RigParameterError(f"must be a whole number, got {counts:g}",
-                                source=s.where("encoder_counts_per_rev"))
-    sensors = SensorParams(
-        encoder_counts_per_rev=int(counts),
-        position_noise_m=s.number("position_noise_um", low=0, low_open=False) * 1e-6,
-        position_resolution_m=s.number("position_resolution_um", low=0, low_open=False) * 1e-6,
-        pressure_noise_pa=s.number("pressure_noise_kpa", low=0, low_open=False) * 1e3,
-        pressure_resolution_pa=s.number("pressure_resolution_pa", low=0, low_open=False),
-    )
-    s.finish()
-
-    w = _table(doc, "workspace", source)
-    box = []
-    for key in ("lr_mm", "ap_mm", "cc_mm"):
-        lo, hi = w.numbers(key, 2)
+        raise f.fail(f"must be a unit vector, has length {norm:g}", "load",
+                     "gravity_direction")
+    sensors = f.build(SensorParams, "sensors")
+    workspace = f.build(WorkspaceParams, "workspace")
+    for key, (lo, hi) in (("lr_mm", workspace.lr_m), ("ap_mm", workspace.ap_m),
+                          ("cc_mm", workspace.cc_m)):
         if not lo < 0.0 < hi:
-            raise RigParameterError(
-                f"must be [lower, upper] with lower < 0 < upper (the home pose inside), "
-                f"got [{lo:g}, {hi:g}]",
-                source=w.where(key),
-            )
-        box.append((lo * mm, hi * mm))
-    workspace = WorkspaceParams(
-        lower_m=tuple(b_[0] for b_ in box),  # type: ignore[arg-type]
-        upper_m=tuple(b_[1] for b_ in box),  # type: ignore[arg-type]
-        stroke_margin_m=w.number("stroke_margin_mm", low=0, low_open=False) * mm,
-        max_velocity_m_s=tuple(x * mm for x in w.numbers("max_velocity_mm_s", 3, low=0)),  # type: ignore[arg-type]
-        max_acceleration_m_s2=tuple(  # type: ignore[arg-type]
-            x * mm for x in w.numbers("max_acceleration_mm_s2", 3, low=0)
-        ),
-    )
-    w.finish()
-
+            raise f.fail(f"must be [lower, upper] with lower < 0 < upper (the home pose "
+                         f"inside), got [{lo / _MM:g}, {hi / _MM:g}]", "workspace", key)
     return RigParams(
         name=name, geometry=geometry, cylinders=cylinders, valves=valves,  # type: ignore[arg-type]
-        pneumatics=pneumatics, load=load, sensors=sensors, workspace=workspace, source=source,
+        pneumatics=pneumatics, load=load, sensors=sensors, workspace=workspace,
+        source=f.source,
     )
 
 
@@ -413,11 +287,7 @@ def parse_rig_toml(text: str, source: str = "<string>") -> RigParams:
         Malformed TOML, a missing or unknown key, or a value outside what is allowed;
         ``source`` names the file and the key.
     """
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise RigParameterError(f"not valid TOML: {err}", source=source) from None
-    return _parse(doc, source)
+    return _parse(SettingsFile(text, source, RigParameterError))
 
 
 def read_rig_file(path: str | Path | None = None) -> RigParams:
