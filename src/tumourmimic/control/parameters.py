@@ -13,8 +13,7 @@ holds the bandwidths, not the gains, of the cascaded controller.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -46,18 +45,6 @@ FRICTION_OBSERVER_GAINS = ("presliding", "mass")
 #: docs/tuning.md); they keep their defaults unless a file sets them there.
 EXPERIMENTAL = "experimental"
 
-
-def _per_cylinder(name: str, low: float, high: float, unit: str = "", scale: float = 1.0, *,
-                  bounds: str = "[]", default: Any = None) -> Any:
-    # A cascaded setting that is one value for all cylinders or a list [c1, c2, c3].
-    kw = {} if default is None else {"default": default}
-    return setting(number(name, low, high, unit, scale, bounds=bounds, count=N_CYLINDERS,
-                          collapse=True, **kw))
-
-
-def _pid(name: str, low: float, high: float, unit: str = "", scale: float = 1.0) -> Any:
-    # A PID gain: one value for all cylinders or a list [c1, c2, c3], held as a tuple.
-    return setting(number(name, low, high, unit, scale, count=N_CYLINDERS))
 
 #: A setting given once for every cylinder or once per cylinder ``(c1, c2, c3)``.
 PerCylinder = float | tuple[float, float, float]
@@ -169,18 +156,23 @@ class CascadedParams:
     :meth:`for_cylinder` resolves them.
     """
 
-    outer_bandwidth_hz: PerCylinder = _per_cylinder("outer_bandwidth_hz", 0, 1000, "Hz",
-                                                    bounds="(]")
-    outer_damping: PerCylinder = _per_cylinder("outer_damping", 0, 5, bounds="(]")
-    integral_ratio: PerCylinder = _per_cylinder("integral_ratio", 0, 2)
+    outer_bandwidth_hz: float | tuple[float, float, float] = setting(number(
+        "outer_bandwidth_hz", 0, 1000, "Hz", bounds="(]", count=N_CYLINDERS, collapse=True))
+    outer_damping: float | tuple[float, float, float] = setting(number(
+        "outer_damping", 0, 5, bounds="(]", count=N_CYLINDERS, collapse=True))
+    integral_ratio: float | tuple[float, float, float] = setting(number(
+        "integral_ratio", 0, 2, count=N_CYLINDERS, collapse=True))
     integral_limit_n: float = setting(number("integral_limit_n", 0, 1000, "N"))
-    observer_bandwidth_hz: PerCylinder = _per_cylinder("observer_bandwidth_hz", 0, 1e4, "Hz",
-                                                       bounds="(]")
-    pressure_time_constant_s: PerCylinder = _per_cylinder(
-        "pressure_time_constant_ms", 0, 1000, "ms", _MS, bounds="(]")
-    spool_pole_s: PerCylinder = _per_cylinder("spool_pole_ms", 0, 1000, "ms", _MS)
-    pressure_level_pa: PerCylinder = _per_cylinder("pressure_level_bar", 0, 10, "bar gauge",
-                                                   1.0e5, bounds="(]")
+    observer_bandwidth_hz: float | tuple[float, float, float] = setting(number(
+        "observer_bandwidth_hz", 0, 1e4, "Hz", bounds="(]", count=N_CYLINDERS, collapse=True))
+    pressure_time_constant_s: float | tuple[float, float, float] = setting(number(
+        "pressure_time_constant_ms", 0, 1000, "ms", _MS, bounds="(]", count=N_CYLINDERS,
+        collapse=True))
+    spool_pole_s: float | tuple[float, float, float] = setting(number(
+        "spool_pole_ms", 0, 1000, "ms", _MS, count=N_CYLINDERS, collapse=True))
+    pressure_level_pa: float | tuple[float, float, float] = setting(number(
+        "pressure_level_bar", 0, 10, "bar gauge", 1.0e5, bounds="(]", count=N_CYLINDERS,
+        collapse=True))
     pressure_margin_pa: float = setting(number("pressure_margin_kpa", 0, 500, "kPa", 1.0e3))
     disturbance_at_control_rate: bool = setting(flag("disturbance_at_control_rate"))
     pressure_observer_hz: float = setting(number("pressure_observer_hz", 0, 1e4, "Hz",
@@ -192,8 +184,8 @@ class CascadedParams:
     friction_observer_gains: str | tuple[str, str, str] = setting(choice(
         "friction_observer_gains", FRICTION_OBSERVER_GAINS, default="presliding",
         count=N_CYLINDERS, collapse=True))
-    friction_model_scale: PerCylinder = _per_cylinder("friction_model_scale", 0, 1.5,
-                                                      default=1.0)
+    friction_model_scale: float | tuple[float, float, float] = setting(number(
+        "friction_model_scale", 0, 1.5, default=1.0, count=N_CYLINDERS, collapse=True))
     friction_cylinders: tuple[int, ...] = setting(cylinder_list(
         "friction_cylinders", N_CYLINDERS, default=[1, 2, 3]))
     # [experimental]: no shipped profile uses them, and they measured worse.
@@ -252,11 +244,16 @@ class PIDParams:
         ``|u| < w`` (continuous through zero), ``u + d sign(u)`` beyond; 0 is the step.
     """
 
-    kp_per_m: tuple[float, float, float] = _pid("kp_per_mm", 0, 100, "1/mm", 1e3)
-    ki_per_m_s: tuple[float, float, float] = _pid("ki_per_mm_s", 0, 1000, "1/(mm s)", 1e3)
-    kd_s_per_m: tuple[float, float, float] = _pid("kd_s_per_mm", 0, 10, "s/mm", 1e3)
-    kv_s_per_m: tuple[float, float, float] = _pid("kv_s_per_mm", 0, 10, "s/mm", 1e3)
-    deadband_compensation: tuple[float, float, float] = _pid("deadband_compensation", 0, 0.5)
+    kp_per_m: tuple[float, float, float] = setting(number(
+        "kp_per_mm", 0, 100, "1/mm", 1e3, count=N_CYLINDERS))
+    ki_per_m_s: tuple[float, float, float] = setting(number(
+        "ki_per_mm_s", 0, 1000, "1/(mm s)", 1e3, count=N_CYLINDERS))
+    kd_s_per_m: tuple[float, float, float] = setting(number(
+        "kd_s_per_mm", 0, 10, "s/mm", 1e3, count=N_CYLINDERS))
+    kv_s_per_m: tuple[float, float, float] = setting(number(
+        "kv_s_per_mm", 0, 10, "s/mm", 1e3, count=N_CYLINDERS))
+    deadband_compensation: tuple[float, float, float] = setting(number(
+        "deadband_compensation", 0, 0.5, count=N_CYLINDERS))
     derivative_filter_s: float = setting(number("derivative_filter_ms", 0, 1000, "ms", _MS))
     integral_limit: float = setting(number("integral_limit", 0, 1))
     deadband_width: float = setting(number("deadband_width", 0, 1, default=0.0))

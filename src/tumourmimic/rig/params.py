@@ -8,9 +8,9 @@ cylinder ``[1, 2, 3]`` or per valve ``[1A, 1B, 2A, 2B, 3A, 3B]``.
 Every key, its unit, its physical range and its default are declared once, on the field
 that holds it (:mod:`tumourmimic.io.toml_schema`). Every invalid value raises
 :class:`~tumourmimic.errors.RigParameterError` whose ``source`` is
-``"<file>: <table>.<key>"`` and whose ``line`` is the key's line in the file. Checks that need the kinematics (does the workspace fit
-inside the strokes?) live in :mod:`tumourmimic.rig.kinematics` and are run by
-:func:`tumourmimic.rig.load_rig`.
+``"<file>: <table>.<key>"`` and whose ``line`` is the key's line in the file. Checks
+that need the kinematics (does the workspace fit inside the strokes?) live in
+:mod:`tumourmimic.rig.kinematics` and are run by :func:`tumourmimic.rig.load_rig`.
 """
 
 from __future__ import annotations
