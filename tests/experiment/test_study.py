@@ -173,14 +173,15 @@ def test_infeasible_motion_is_refused_before_any_sample_runs(nominal):
     assert executor.submitted == 0
 
 
-@pytest.mark.parametrize("field,value,option", [
-    ("samples", 0, "--samples"), ("trials", 0, "--trials"), ("controller", "lqr", "--controller"),
-    ("ilc", "on", "--ilc"), ("seed", -1, "--seed"), ("worst", -2, "--worst"),
+@pytest.mark.parametrize("field,value", [
+    ("samples", 0), ("trials", 0), ("controller", "lqr"), ("ilc", "on"), ("seed", -1),
+    ("worst", -2),
 ])
-def test_bad_settings_name_the_option(field, value, option):
+def test_bad_settings_name_the_parameter(field, value):
+    # the library names its parameter; the CLI names the option (test_cli_* below)
     with pytest.raises(TumourMimicError) as err:
         StudySettings(**{field: value})
-    assert err.value.source == option
+    assert err.value.source == field
 
 
 def test_cli_json_and_out_files(cli_runner, tmp_path: Path):

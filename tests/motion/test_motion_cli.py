@@ -132,7 +132,7 @@ def test_bad_trace_files_through_cli(cli_runner, tmp_path, name, lines, line, fr
         (["--plot", "x.jpg"], "--plot"),
         (["--plot", "/nonexistent/dir/x.png"], "--plot"),
         (["--export", "x.txt"], "--export"),
-        (["triangle"], "SOURCE"),
+        (["triangle"], "triangle"),   # the source the user typed, not the metavar
     ],
 )
 def test_bad_options_name_the_option(cli_runner, args, option):

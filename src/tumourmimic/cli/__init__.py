@@ -8,22 +8,55 @@ stderr and exit status 2; any other exception is a bug and keeps its traceback.
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import click
 
 from tumourmimic import __version__
+from tumourmimic.cli.error_line import (
+    EXIT_USAGE,
+    error_line,
+    remaining_args,
+    renamed_for_user,
+    typed_options,
+)
 from tumourmimic.errors import TumourMimicError
 
 
 class _Group(click.Group):
-    """Click group that turns user errors into one line and exit status 2."""
+    """Click group that turns user errors into one line and exit status 2.
 
-    def invoke(self, ctx: click.Context):  # type: ignore[override]
+    Both the package's own errors and click's usage errors are written as
+    ``tumourmimic: error: <where>: <what>`` (see :mod:`tumourmimic.cli.error_line`).
+    """
+
+    def main(self, args: Any = None, prog_name: str | None = None,  # type: ignore[override]
+             complete_var: str | None = None, standalone_mode: bool = True,
+             **extra: Any) -> Any:
+        prog_name = prog_name or "tumourmimic"   # also under `python -m tumourmimic`
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.exceptions.NoArgsIsHelpError as err:
+            err.show()   # plain `tumourmimic`: the help text, as click shows it
+            sys.exit(err.exit_code)
+        except (TumourMimicError, click.ClickException) as err:
+            click.echo(error_line(getattr(err, "for_user", err)), err=True)
+            sys.exit(EXIT_USAGE)
+        except click.Abort:
+            click.echo("Aborted!", err=True)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) and not isinstance(rv, bool) else 0)
+
+    def invoke(self, ctx: click.Context) -> Any:
+        args = remaining_args(ctx)
         try:
             return super().invoke(ctx)
         except TumourMimicError as err:
-            click.echo(f"tumourmimic: error: {err}", err=True)
-            sys.exit(2)
+            # name the option the user typed, not the library's parameter
+            err.for_user = renamed_for_user(err, typed_options(self, ctx, args))  # type: ignore[attr-defined]
+            raise
 
 
 @click.group(cls=_Group)

@@ -2,20 +2,21 @@
 
 from __future__ import annotations
 
-import json
 import sys
 
 import click
 
-from tumourmimic.cli.motion_options import parse_count
+from tumourmimic.cli.types import Count
+from tumourmimic.io import strict_json
 
 
 @click.command("bench")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-@click.option("--repeats", metavar="N", help="Median of N measurements (default 3).")
+@click.option("--repeats", metavar="N", type=Count(1, 100), default=3, show_default=True,
+              help="Median of N measurements.")
 @click.option("--quick", is_flag=True,
               help="Short horizons, one warm start, no cold start (a first look, the tests).")
-def bench(as_json: bool, repeats: str | None, quick: bool) -> None:
+def bench(as_json: bool, repeats: int, quick: bool) -> None:
     """Benchmark on one core: real-time factor, scipy speed-up, controller step, start-up.
 
     Measures the full closed loop (twin, cascaded controller, heuristic ILC) in simulated
@@ -26,7 +27,7 @@ def bench(as_json: bool, repeats: str | None, quick: bool) -> None:
     """
     from tumourmimic.experiment.bench import BenchSettings, format_table, run_bench
 
-    n = parse_count(repeats, "--repeats", minimum=1) if repeats is not None else 3
+    n = repeats
     settings = BenchSettings.quick(n) if quick else BenchSettings(repeats=n)
 
     def progress(stage: str) -> None:
@@ -35,6 +36,6 @@ def bench(as_json: bool, repeats: str | None, quick: bool) -> None:
 
     report = run_bench(settings, progress)
     if as_json:
-        click.echo(json.dumps(report))
+        click.echo(strict_json.dumps(report))
         return
     click.echo(format_table(report))

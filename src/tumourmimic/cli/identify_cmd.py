@@ -5,23 +5,26 @@ Listed in :data:`tumourmimic.cli.commands.ALL`.
 
 from __future__ import annotations
 
-import json
 import time
 
 import click
+
+from tumourmimic.cli.types import SEED
+from tumourmimic.io import strict_json
 
 
 @click.command()
 @click.option("--out", "out_path", metavar="FILE.toml", required=True,
               help="Where to write the identified valve map.")
 @click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
-@click.option("--seed", metavar="N", help="Seed of the parameter mismatch and the sensor "
-              "noise (default 0; the same seed as 'tumourmimic run --seed').")
+@click.option("--seed", metavar="N", type=SEED, default=0, show_default=True,
+              help="Seed of the parameter mismatch and the sensor noise (the same seed as "
+              "'tumourmimic run --seed').")
 @click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
 @click.option("--no-mismatch", is_flag=True,
               help="Let the twin be exactly the nominal rig (no parameter mismatch).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def identify(out_path: str, rig_path: str | None, seed: str | None, no_noise: bool,
+def identify(out_path: str, rig_path: str | None, seed: int, no_noise: bool,
              no_mismatch: bool, as_json: bool) -> None:
     """Identify the six valve maps m' = f(u, p) on the twin (blocked pistons).
 
@@ -29,14 +32,14 @@ def identify(out_path: str, rig_path: str | None, seed: str | None, no_noise: bo
     from the pressure rate (m' = V p' / (n R T), nominal volumes) and is fitted by the ISO
     6358 structure, monotone in u. The file is what 'tumourmimic run --valves FILE' loads.
     """
-    from tumourmimic.cli.motion_options import output_path, parse_count
+    from tumourmimic.cli.motion_options import output_path
     from tumourmimic.experiment.closed_loop import identify_on_twin
     from tumourmimic.rig import load_rig
     from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
     from tumourmimic.rig.params import VALVE_NAMES
 
     path = output_path(out_path, "--out", (".toml",))
-    seed_n = parse_count(seed, "--seed") if seed is not None else 0
+    seed_n = seed
     nominal = load_rig(rig_path)
     mismatch = ParameterMismatch.none() if no_mismatch else ParameterMismatch()
     true_rig = apply_mismatch(nominal, mismatch, seed_n)
@@ -60,7 +63,7 @@ def identify(out_path: str, rig_path: str | None, seed: str | None, no_noise: bo
         },
     }
     if as_json:
-        click.echo(json.dumps(summary))
+        click.echo(strict_json.dumps(summary))
         return
     click.echo(f"valve map written to {path} ({summary['sweeps']} sweeps, "
                f"{summary['simulated_s']:.1f} s simulated, {wall:.1f} s)")

@@ -2,24 +2,26 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import click
 
 from tumourmimic.cli.motion_options import (
+    MAX_START_S,
     build_motion,
     motion_options,
     output_path,
-    parse_count,
-    parse_number,
-    renamed,
 )
-from tumourmimic.errors import MotionParameterError
+from tumourmimic.cli.types import SEED, Number
+from tumourmimic.io import strict_json
 
 DEFAULT_MODEL_DURATION_S = 60.0
 DEFAULT_RATE_HZ = 500.0
+#: Highest sample rate, Hz (the controller runs at 1 kHz).
+MAX_RATE_HZ = 10_000.0
+#: Longest ramp in or out, s.
+MAX_RAMP_S = 60.0
 
 
 def _round(value: float) -> float:
@@ -35,19 +37,23 @@ def _per_axis(values: Any) -> dict[str, float]:
 @click.command("motion")
 @click.argument("source", required=False, default="seppenwoolde")
 @motion_options
-@click.option("--seed", metavar="N", help="Seed of --irregular (default 0).")
-@click.option("--duration", metavar="S", help="Run length, s (models 60, files the rest).")
-@click.option("--rate", metavar="HZ", help="Sample rate, Hz (default 500).")
-@click.option("--ramp", metavar="S", help="Smooth ramp-in and ramp-out length, s.")
+@click.option("--seed", metavar="N", type=SEED, default=0, show_default=True,
+              help="Seed of --irregular.")
+@click.option("--duration", metavar="S", type=Number(0, MAX_START_S, min_open=True, unit="s"),
+              help="Run length, s (models 60, files the rest).")
+@click.option("--rate", metavar="HZ", type=Number(0, MAX_RATE_HZ, min_open=True, unit="Hz"),
+              default=DEFAULT_RATE_HZ, show_default=True, help="Sample rate, Hz.")
+@click.option("--ramp", metavar="S", type=Number(0, MAX_RAMP_S, unit="s"), default=0.0,
+              help="Smooth ramp-in and ramp-out length, s.")
 @click.option("--plot", "plot_path", metavar="FILE.png", help="Write an overview plot.")
 @click.option("--export", "export_path", metavar="FILE.csv", help="Write the samples as CSV.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def motion(
     source: str,
-    seed: str | None,
-    duration: str | None,
-    rate: str | None,
-    ramp: str | None,
+    seed: int,
+    duration: float | None,
+    rate: float,
+    ramp: float,
     plot_path: str | None,
     export_path: str | None,
     as_json: bool,
@@ -62,11 +68,7 @@ def motion(
     """
     plot_file = output_path(plot_path, "--plot", (".png", ".pdf", ".svg"))
     export_file = output_path(export_path, "--export", (".csv",))
-    duration_s = (parse_number(duration, "--duration", positive=True)
-                  if duration is not None else None)
-    rate_hz = parse_number(rate, "--rate", positive=True) if rate is not None else DEFAULT_RATE_HZ
-    ramp_s = parse_number(ramp, "--ramp", nonneg=True) if ramp is not None else 0.0
-    seed_n = parse_count(seed, "--seed") if seed is not None else 0
+    duration_s, rate_hz, ramp_s, seed_n = duration, rate, ramp, seed
 
     from tumourmimic.motion import check_feasibility, prepare_run, write_samples_csv
 
@@ -75,11 +77,8 @@ def motion(
     start_s = choice.start_s
     if choice.is_model and duration_s is None:
         duration_s = DEFAULT_MODEL_DURATION_S
-    try:
-        run = prepare_run(choice.motion, start_s=start_s, duration_s=duration_s, ramp_s=ramp_s)
-        samples = run.sample(rate_hz)
-    except MotionParameterError as err:
-        raise renamed(err) from None
+    run = prepare_run(choice.motion, start_s=start_s, duration_s=duration_s, ramp_s=ramp_s)
+    samples = run.sample(rate_hz)
     report = check_feasibility(samples)
 
     if export_file is not None:
@@ -100,7 +99,7 @@ def motion(
         "problems": report.problems,
     }
     if as_json:
-        click.echo(json.dumps(summary))
+        click.echo(strict_json.dumps(summary))
         return
     if start_s:
         notes = (*notes, f"times count from the run start: source time = t + {start_s:g} s")

@@ -7,7 +7,6 @@ report is printed, the results written so far are complete).
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -15,38 +14,44 @@ from typing import Any
 
 import click
 
-from tumourmimic.cli.motion_options import (
-    build_motion,
-    output_path,
-    parse_count,
-    parse_number,
-    run_motion_options,
-)
+from tumourmimic.cli.motion_options import build_motion, output_path, run_motion_options
+from tumourmimic.cli.types import SEED, Count, Number
+from tumourmimic.control.parameters import PROFILES, CascadedParams
 from tumourmimic.errors import ControllerParameterError
+from tumourmimic.experiment.choices import CONTROLLER_CHOICES, ILC_CHOICES
+from tumourmimic.io import strict_json
+from tumourmimic.io.toml_schema import key_of
 
 DEFAULT_TRIALS = 10
+#: Most trials of one run.
+MAX_TRIALS = 1000
 #: Exit status of a run ended by a detected fault.
 EXIT_FAULT = 3
 
 
 @click.command("run")
 @run_motion_options
-@click.option("--controller", type=click.Choice(["cascaded", "pid"]), default="cascaded",
+@click.option("--controller", type=click.Choice(CONTROLLER_CHOICES), default="cascaded",
               show_default=True, help="Cascaded flatness-based controller or PID baseline.")
-@click.option("--ilc", type=click.Choice(["heuristic", "norm-optimal", "off"]),
+@click.option("--ilc", type=click.Choice(ILC_CHOICES),
               default="heuristic", show_default=True, help="Iterative learning control.")
-@click.option("--trials", metavar="N", help=f"Trials: periods or replays (default "
-              f"{DEFAULT_TRIALS}).")
+@click.option("--trials", metavar="N", type=Count(1, MAX_TRIALS), default=DEFAULT_TRIALS,
+              show_default=True, help="Trials: periods or replays.")
 @click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
 @click.option("--controller-config", "controller_path", metavar="FILE",
               help="Controller TOML (default: the shipped profile, see --profile).")
-@click.option("--profile", type=click.Choice(["accuracy", "valve-friendly"]),
+@click.option("--profile", type=click.Choice(tuple(PROFILES)),
               default="accuracy", show_default=True,
               help="Shipped controller tuning: lowest error, or both controllers under a "
               "common valve-activity limit.")
-@click.option("--bandwidth", metavar="HZ", help="Outer (position) loop bandwidth, Hz.")
-@click.option("--observer-bandwidth", metavar="HZ", help="Disturbance observer bandwidth, Hz.")
+@click.option("--bandwidth", metavar="HZ",
+              type=Number.of(key_of(CascadedParams, "outer_bandwidth_hz")),
+              help="Outer (position) loop bandwidth, Hz.")
+@click.option("--observer-bandwidth", metavar="HZ",
+              type=Number.of(key_of(CascadedParams, "observer_bandwidth_hz")),
+              help="Disturbance observer bandwidth, Hz.")
 @click.option("--pressure-time-constant", metavar="MS",
+              type=Number.of(key_of(CascadedParams, "pressure_time_constant_s")),
               help="Pressure-loop time constant, ms.")
 @click.option("--valves", "valves_path", metavar="FILE",
               help="Identified valve map (tumourmimic identify); default: identify on the "
@@ -55,8 +60,8 @@ EXIT_FAULT = 3
               help="Store the best learned correction.")
 @click.option("--learned", "learned_path", metavar="FILE.npz",
               help="Start from a stored correction (same motion, rig and rate).")
-@click.option("--seed", metavar="N", help="Seed of mismatch, sensor noise, irregular motion "
-              "(default 0).")
+@click.option("--seed", metavar="N", type=SEED, default=0, show_default=True,
+              help="Seed of mismatch, sensor noise, irregular motion.")
 @click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
 @click.option("--no-mismatch", is_flag=True,
               help="Let the twin be exactly the nominal rig (no parameter mismatch).")
@@ -69,12 +74,12 @@ EXIT_FAULT = 3
               "TIME_S from the start of the run, default 2 s after the lead-in. A detected "
               "fault ends the run with exit status 3.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def run(source: str, duration: str | None, controller: str, ilc: str, trials: str | None,
+def run(source: str, duration: float | None, controller: str, ilc: str, trials: int,
         rig_path: str | None, controller_path: str | None, profile: str,
-        bandwidth: str | None,
-        observer_bandwidth: str | None, pressure_time_constant: str | None,
+        bandwidth: float | None,
+        observer_bandwidth: float | None, pressure_time_constant: float | None,
         valves_path: str | None, save_learned: str | None, learned_path: str | None,
-        seed: str | None, no_noise: bool, no_mismatch: bool, out_dir: str | None,
+        seed: int, no_noise: bool, no_mismatch: bool, out_dir: str | None,
         fault_texts: tuple[str, ...], as_json: bool, **motion_opts: Any) -> None:
     """Run the closed loop on the digital twin and report the tracking error.
 
@@ -83,7 +88,7 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
     are the end effector's, from the twin's TRUE state, in mm.
     """
     from tumourmimic.control.parameters import load_controller_params
-    from tumourmimic.control.valve_map import load_valve_map
+    from tumourmimic.control.valve_map import check_map_fits_rig, load_valve_map
     from tumourmimic.experiment.runner import RunSettings, run_experiment
     from tumourmimic.learning import storage
     from tumourmimic.rig import load_rig
@@ -91,10 +96,7 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
     from tumourmimic.twin.faults import parse_fault
 
     faults = tuple(parse_fault(text) for text in fault_texts)
-    n_trials = parse_count(trials, "--trials", minimum=1) if trials is not None else DEFAULT_TRIALS
-    seed_n = parse_count(seed, "--seed") if seed is not None else 0
-    duration_s = (parse_number(duration, "--duration", positive=True)
-                  if duration is not None else None)
+    n_trials, seed_n, duration_s = trials, seed, duration
     save_path = output_path(save_learned, "--save-learned", (".npz",))
     if (save_learned or learned_path) and ilc == "off":
         raise ControllerParameterError("needs ILC on (--ilc heuristic or norm-optimal)",
@@ -102,19 +104,21 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
 
     nominal = load_rig(rig_path)
     params = load_controller_params(controller_path, profile=profile)
-    # option text, option name, field of CascadedParams (SI), factor from the option's unit
+    # option value, field of CascadedParams (SI), factor from the option's unit (the
+    # file's); an error names the field, and the CLI the option
     changes = {}
-    for text, option, key, factor in (
-            (bandwidth, "--bandwidth", "outer_bandwidth_hz", 1.0),
-            (observer_bandwidth, "--observer-bandwidth", "observer_bandwidth_hz", 1.0),
-            (pressure_time_constant, "--pressure-time-constant", "pressure_time_constant_s",
-             1e-3)):
-        if text is not None:
-            changes[key] = parse_number(text, option, positive=True) * factor
+    for value, field in ((bandwidth, "outer_bandwidth_hz"),
+                         (observer_bandwidth, "observer_bandwidth_hz"),
+                         (pressure_time_constant, "pressure_time_constant_s")):
+        if value is not None:
+            changes[field] = value * key_of(CascadedParams, field).scale
     if changes:
         params = params.with_cascaded(**changes)
-    choice = build_motion(source, motion_opts, seed_n)
-    valve_map = load_valve_map(valves_path) if valves_path else None
+    choice = build_motion(source, motion_opts, seed_n, source_option="--motion")
+    valve_map = None
+    if valves_path:
+        valve_map = load_valve_map(valves_path)
+        check_map_fits_rig(valve_map, nominal, valves_path)
 
     settings = RunSettings(
         controller=controller, ilc=ilc, trials=n_trials, seed=seed_n,
@@ -170,7 +174,7 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
 
     summary = result.summary()
     if as_json:
-        click.echo(json.dumps(summary))
+        click.echo(strict_json.dumps(summary))
     else:
         _print(summary, written)
     if result.ended_by_fault:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 from pathlib import Path
@@ -10,31 +9,23 @@ from typing import Any
 
 import click
 
-from tumourmimic.cli.motion_options import (
-    build_motion,
-    parse_count,
-    parse_number,
-    run_motion_options,
-)
+from tumourmimic.cli.motion_options import build_motion, run_motion_options
+from tumourmimic.cli.types import SEED, Count
 from tumourmimic.errors import ControllerParameterError, TumourMimicError
+from tumourmimic.experiment.choices import CONTROLLER_CHOICES, ILC_CHOICES
+from tumourmimic.io import strict_json
 
 DEFAULT_SAMPLES = 100
 DEFAULT_TRIALS = 10
 DEFAULT_WORST = 5
-_CONTROLLERS = ("cascaded", "pid")
-_ILCS = ("heuristic", "norm-optimal", "off")
+#: Most samples of one study, trials per sample, local workers.
+MAX_SAMPLES = 100_000
+MAX_TRIALS = 1000
+MAX_WORKERS = 256
 
 
 class SchedulerError(TumourMimicError):
     """The dask scheduler named by ``--scheduler`` cannot be used."""
-
-
-def _choice(value: str, choices: tuple[str, ...], option: str) -> str:
-    # Checked here rather than by click.Choice, whose error is a usage block, not one line.
-    if value not in choices:
-        raise ControllerParameterError(f"{value!r} is not one of {', '.join(choices)}",
-                                       source=option)
-    return value
 
 
 def _dask_executor(address: str) -> tuple[Any, Any]:
@@ -55,19 +46,22 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
 
 @click.command("study")
 @run_motion_options
-@click.option("--controller", default="cascaded", show_default=True,
-              help="cascaded (flatness-based) or pid (baseline).")
-@click.option("--ilc", default="heuristic", show_default=True,
-              help="Iterative learning control: heuristic, norm-optimal or off.")
-@click.option("--samples", metavar="N", help=f"Mismatched rigs to draw (default "
-              f"{DEFAULT_SAMPLES}).")
-@click.option("--trials", metavar="N", help=f"Trials per sample; the last is scored (default "
-              f"{DEFAULT_TRIALS}).")
-@click.option("--workers", metavar="N", help="Local worker processes (default: the number of "
-              "CPUs; 1 runs in this process).")
-@click.option("--seed", metavar="N", help="Study seed: every sample's seed derives from it, "
-              "and an --irregular motion is drawn from it (default 0).")
-@click.option("--worst", metavar="K", help=f"Worst samples to report (default {DEFAULT_WORST}).")
+@click.option("--controller", type=click.Choice(CONTROLLER_CHOICES), default="cascaded",
+              show_default=True, help="cascaded (flatness-based) or pid (baseline).")
+@click.option("--ilc", type=click.Choice(ILC_CHOICES), default="heuristic", show_default=True,
+              help="Iterative learning control.")
+@click.option("--samples", metavar="N", type=Count(1, MAX_SAMPLES), default=DEFAULT_SAMPLES,
+              show_default=True, help="Mismatched rigs to draw.")
+@click.option("--trials", metavar="N", type=Count(1, MAX_TRIALS), default=DEFAULT_TRIALS,
+              show_default=True, help="Trials per sample; the last is scored.")
+@click.option("--workers", metavar="N", type=Count(1, MAX_WORKERS),
+              help="Local worker processes (default: the number of CPUs; 1 runs in this "
+              "process).")
+@click.option("--seed", metavar="N", type=SEED, default=0, show_default=True,
+              help="Study seed: every sample's seed derives from it, and an --irregular "
+              "motion is drawn from it.")
+@click.option("--worst", metavar="K", type=Count(0, MAX_SAMPLES), default=DEFAULT_WORST,
+              show_default=True, help="Worst samples to report.")
 @click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
 @click.option("--scheduler", metavar="ADDRESS",
               help="Run on a dask.distributed scheduler (e.g. tcp://host:8786) instead of a "
@@ -76,8 +70,8 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
               help="Write study.json, samples.csv and histogram.png here.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print one JSON object: percentiles and worst cases.")
-def study(source: str, duration: str | None, controller: str, ilc: str, samples: str | None,
-          trials: str | None, workers: str | None, seed: str | None, worst: str | None,
+def study(source: str, duration: float | None, controller: str, ilc: str, samples: int,
+          trials: int, workers: int | None, seed: int, worst: int,
           rig_path: str | None, scheduler: str | None, out_dir: str | None, as_json: bool,
           **motion_opts: Any) -> None:
     """Monte Carlo study over rig-parameter mismatch.
@@ -92,23 +86,13 @@ def study(source: str, duration: str | None, controller: str, ilc: str, samples:
     from tumourmimic.experiment.study import StudySettings, run_study, write_study_outputs
     from tumourmimic.rig import load_rig
 
-    _choice(controller, _CONTROLLERS, "--controller")
-    _choice(ilc, _ILCS, "--ilc")
-    n_samples = (parse_count(samples, "--samples", minimum=1) if samples is not None
-                 else DEFAULT_SAMPLES)
-    n_trials = (parse_count(trials, "--trials", minimum=1) if trials is not None
-                else DEFAULT_TRIALS)
-    n_worst = parse_count(worst, "--worst") if worst is not None else DEFAULT_WORST
-    seed_n = parse_count(seed, "--seed") if seed is not None else 0
+    n_samples, n_trials, n_worst, seed_n, duration_s = samples, trials, worst, seed, duration
     if workers is not None and scheduler is not None:
         raise ControllerParameterError("the scheduler's workers run the samples; give "
                                        "--workers or --scheduler, not both", source="--workers")
-    n_workers = (parse_count(workers, "--workers", minimum=1) if workers is not None
-                 else os.cpu_count() or 1)
-    duration_s = (parse_number(duration, "--duration", positive=True)
-                  if duration is not None else None)
+    n_workers = workers if workers is not None else os.cpu_count() or 1
     nominal = load_rig(rig_path)
-    choice = build_motion(source, motion_opts, seed_n)
+    choice = build_motion(source, motion_opts, seed_n, source_option="--motion")
     settings = StudySettings(controller=controller, ilc=ilc, samples=n_samples,
                              trials=n_trials, seed=seed_n, worst=n_worst,
                              start_s=choice.start_s, duration_s=duration_s)
@@ -139,9 +123,7 @@ def study(source: str, duration: str | None, controller: str, ilc: str, samples:
 
     written = write_study_outputs(result, out_dir) if out_dir is not None else []
     if as_json:
-        from tumourmimic.experiment.study import jsonable
-
-        click.echo(json.dumps(jsonable(result.summary()), allow_nan=False))
+        click.echo(strict_json.dumps(result.summary()))
         return
     _print(result.summary(), written)
 

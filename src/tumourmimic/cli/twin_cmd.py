@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import tempfile
 import time
@@ -11,6 +10,10 @@ from pathlib import Path
 import click
 import numpy as np
 
+from tumourmimic.cli.motion_options import output_path
+from tumourmimic.cli.types import Number
+from tumourmimic.errors import ResultsFileError
+from tumourmimic.io import strict_json
 from tumourmimic.rig.params import VALVE_NAMES
 
 
@@ -86,18 +89,18 @@ class _DemoResult:
 @click.group("twin", invoke_without_command=True)
 @click.pass_context
 @click.option("--demo", is_flag=True, help="Run the open-loop valve-step demo.")
-@click.option("--plot", "plot_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Write the demo figure to this PNG file.")
+@click.option("--plot", "plot_path", metavar="FILE.png", default=None,
+              help="Write the demo figure to this PNG file.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--rig", "rig_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Rig TOML file (default: the shipped rig).")
 @click.option("--valve", type=click.Choice(VALVE_NAMES), default="3A", show_default=True,
               help="Valve to step.")
-@click.option("--input", "u_step", type=click.FloatRange(-1.0, 1.0), default=0.5,
+@click.option("--input", "u_step", type=Number(-1.0, 1.0), default=0.5,
               show_default=True, help="Valve input after the step (+ fills, - vents).")
-@click.option("--duration", type=click.FloatRange(0.2, 30.0), default=1.0,
+@click.option("--duration", type=Number(0.2, 30.0, unit="s"), default=1.0,
               show_default=True, help="Simulated time, s.")
-def twin(ctx: click.Context, demo: bool, plot_path: Path | None, as_json: bool,
+def twin(ctx: click.Context, demo: bool, plot_path: str | None, as_json: bool,
          rig_path: Path | None,
          valve: str, u_step: float, duration: float) -> None:
     """Digital twin of the rig: open-loop valve-step demo (pressures in bar gauge, mm).
@@ -112,6 +115,7 @@ def twin(ctx: click.Context, demo: bool, plot_path: Path | None, as_json: bool,
     from tumourmimic.rig import load_rig
     from tumourmimic.twin import DEFAULT_STEP_S, P_A, P_B, X, simulate_valve_sequence
 
+    plot_file = output_path(plot_path, "--plot", (".png",))
     params = load_rig(rig_path)
     k = VALVE_NAMES.index(valve)
     cylinder, chamber = divmod(k, 2)
@@ -142,13 +146,17 @@ def twin(ctx: click.Context, demo: bool, plot_path: Path | None, as_json: bool,
         "motion_onset_s": float(sim.t_s[first_move[0]]) if first_move.size else None,
         "wall_time_s": wall,
     }
-    if plot_path is not None:
+    if plot_file is not None:
         fig = _demo_figure(_DemoResult(sim, params.cylinders[cylinder].stroke_m), cylinder,
                            chamber, valve, u_step, t_step, pn.supply_pressure_pa, p_amb)
-        _write_png_atomically(fig, plot_path)
-        summary["plot"] = str(plot_path)
+        try:
+            _write_png_atomically(fig, plot_file)
+        except OSError as err:
+            raise ResultsFileError(f"cannot write the figure: {err.strerror or err}",
+                                   source="--plot") from None
+        summary["plot"] = str(plot_file)
     if as_json:
-        click.echo(json.dumps(summary, indent=2))
+        click.echo(strict_json.dumps(summary, indent=2))
         return
     onset = summary["motion_onset_s"]
     click.echo(f"twin demo: valve {valve} -> {u_step:+.2f} at t = {t_step:g} s, "

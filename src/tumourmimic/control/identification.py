@@ -52,7 +52,7 @@ from scipy.optimize import nnls
 from tumourmimic.control.valve_map import ValveMap
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.rig.kinematics import t1_inverse
-from tumourmimic.rig.params import N_VALVES, RigParams
+from tumourmimic.rig.params import N_VALVES, RigParams, rig_identity
 from tumourmimic.rig.ports import (
     N_SENSORS,
     N_VALVE_INPUTS,
@@ -435,6 +435,7 @@ def fit_valve_map(sweeps: tuple[SweepRecord, ...], volumes_m3: np.ndarray,
     meta = {
         "identified_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "nominal_rig": nominal.name,
+        "rig_identity": rig_identity(nominal),
         "method": "blocked-piston pressure sweeps, ISO 6358 fit (nominal volumes)",
         "critical_pressure_ratio": " ".join(f"{x:.3f}" for x in b_fit),
         "residual_rms_kg_s": " ".join(f"{x:.3e}" for x in resid),

@@ -42,12 +42,16 @@ from tumourmimic.control._kernels import (
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.io.atomic import write_text_atomic
 from tumourmimic.io.text_files import read_user_text
-from tumourmimic.rig.params import N_VALVES, VALVE_NAMES
+from tumourmimic.rig.params import N_VALVES, VALVE_NAMES, RigParams, rig_identity
 
 FORMAT = "tumourmimic valve map 1"
 
-__all__ = ["FORMAT", "ValveMap", "load_valve_map", "parse_valve_map", "valve_flow",
-           "valve_inverse"]
+__all__ = ["FORMAT", "ValveMap", "check_map_fits_rig", "load_valve_map", "parse_valve_map",
+           "valve_flow", "valve_inverse"]
+
+#: How far (relative) the map's pressure grid may fall short of the rig's ambient-to-supply
+#: range at either end: the identification grid spans exactly that range.
+PRESSURE_RANGE_TOLERANCE = 0.02
 
 
 @dataclass(frozen=True)
@@ -269,3 +273,43 @@ def load_valve_map(path: str | Path) -> ValveMap:
         The file is missing, unreadable or not a valid map.
     """
     return parse_valve_map(read_user_text(path, ControllerParameterError), str(path))
+
+
+def check_map_fits_rig(vmap: ValveMap, rig: RigParams, source: str = "valve map") -> None:
+    """Refuse a valve map identified on another rig.
+
+    The map must carry the rig identity (:func:`~tumourmimic.rig.params.rig_identity`) of
+    ``rig``, and its pressure grid must span the rig's ambient-to-supply range (within
+    :data:`PRESSURE_RANGE_TOLERANCE`). A map from another rig inverts the wrong valves:
+    the controller would command flows the valves do not give, so it is an error, not a
+    warning.
+
+    Raises
+    ------
+    ControllerParameterError
+        With ``source`` naming the map file and key, ``parameter`` ``"valve_map"``.
+    """
+    p0 = rig.pneumatics.ambient_pressure_pa
+    ps = rig.pneumatics.supply_pressure_pa
+    lo, hi = float(vmap.p_grid_pa[0]), float(vmap.p_grid_pa[-1])
+    tol = PRESSURE_RANGE_TOLERANCE * (ps - p0)
+    if lo > p0 + tol or hi < ps - tol:
+        raise ControllerParameterError(
+            f"its pressure grid {lo / 1e5:.3f}-{hi / 1e5:.3f} bar (absolute) does not span "
+            f"the rig's ambient-to-supply range {p0 / 1e5:.3f}-{ps / 1e5:.3f} bar; identify "
+            "the valves on this rig (tumourmimic identify)",
+            source=f"{source}: valve_map.p_pa", parameter="valve_map")
+    stored = vmap.info.get("rig_identity")
+    want = rig_identity(rig)
+    if stored is None:
+        raise ControllerParameterError(
+            "carries no rig identity, so it cannot be checked against the rig "
+            f"(identity {want}); identify the valves on this rig (tumourmimic identify)",
+            source=f"{source}: valve_map.rig_identity", parameter="valve_map")
+    if stored != want:
+        named = vmap.info.get("nominal_rig")
+        of = f" ({named})" if named else ""
+        raise ControllerParameterError(
+            f"identified on rig {stored}{of}, not on this rig {want} ({rig.name}); identify "
+            "the valves on this rig (tumourmimic identify)",
+            source=f"{source}: valve_map.rig_identity", parameter="valve_map")

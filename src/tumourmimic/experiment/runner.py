@@ -40,6 +40,7 @@ from tumourmimic.control.parameters import ControllerParams, load_controller_par
 from tumourmimic.control.supervisor import SAFE_STATE
 from tumourmimic.control.valve_map import ValveMap
 from tumourmimic.errors import ControllerParameterError, InfeasibleMotionError
+from tumourmimic.experiment.choices import CONTROLLER_CHOICES, ILC_CHOICES
 from tumourmimic.experiment.closed_loop import (
     DEFAULT_HOLD_S,
     ClosedLoop,
@@ -58,9 +59,6 @@ from tumourmimic.rig import kinematics
 from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
 from tumourmimic.twin.faults import DEFAULT_DELAY_AFTER_LEAD_S, FaultSpec
-
-ILC_CHOICES = ("off", "heuristic", "norm-optimal")
-CONTROLLER_CHOICES = ("cascaded", "pid")
 
 #: Units and descriptions of the recorded time series (HDF5 attributes).
 SERIES_UNITS: dict[str, tuple[str, str]] = {
@@ -131,10 +129,10 @@ class RunSettings:
         if self.controller not in CONTROLLER_CHOICES:
             raise ControllerParameterError(
                 f"unknown controller {self.controller!r}; use {' or '.join(CONTROLLER_CHOICES)}",
-                source="--controller")
+                source="controller")
         if self.ilc not in ILC_CHOICES:
             raise ControllerParameterError(
-                f"unknown ILC {self.ilc!r}; use one of {', '.join(ILC_CHOICES)}", source="--ilc")
+                f"unknown ILC {self.ilc!r}; use one of {', '.join(ILC_CHOICES)}", source="ilc")
 
 
 @dataclass

@@ -94,7 +94,7 @@ class Schedule:
                  duration_s: float | None = None, centre: bool = True):
         if trials < 1:
             raise MotionParameterError(f"need at least one trial, got {trials}",
-                                       source="--trials")
+                                       source="trials")
         self.motion = motion
         self.rate_hz = float(rate_hz)
         self.dt_s = 1.0 / self.rate_hz
@@ -107,11 +107,12 @@ class Schedule:
             if abs(n * self.dt_s - period) > 1e-9 * period:
                 raise MotionParameterError(
                     f"the period {period:g} s must be a whole number of control samples "
-                    f"({self.dt_s * 1e3:g} ms)", source="--period")
+                    f"({self.dt_s * 1e3:g} ms)", source="tau_s")
             if start_s or duration_s is not None:
                 raise MotionParameterError(
-                    "a periodic motion runs whole periods: give --trials, not "
-                    "--start/--duration", source="--duration" if duration_s else "--start")
+                    "a periodic motion runs whole periods (their number is the number of "
+                    "trials); a start or duration applies to traces and irregular motion",
+                    source="duration_s" if duration_s else "start_s")
             self.trial_samples = n
             self.trial_s = n * self.dt_s
             self.start_s = 0.0
@@ -122,18 +123,18 @@ class Schedule:
             if left is not None and left <= 0:
                 raise MotionParameterError(
                     f"starts at {start_s:g} s, after the end of the motion "
-                    f"({motion.duration_s:g} s)", source="--start")
+                    f"({motion.duration_s:g} s)", source="start_s")
             if duration_s is None:
                 duration_s = DEFAULT_SEGMENT_S if left is None else min(DEFAULT_SEGMENT_S, left)
             if left is not None and duration_s > left + 1e-9:
                 raise MotionParameterError(
                     f"{duration_s:g} s from {start_s:g} s runs past the end of the motion "
-                    f"({motion.duration_s:g} s)", source="--duration")
+                    f"({motion.duration_s:g} s)", source="duration_s")
             if duration_s < 3.0 * REPLAY_RAMP_S:
                 raise MotionParameterError(
                     f"a replay needs at least {3.0 * REPLAY_RAMP_S:g} s (ramps of "
                     f"{REPLAY_RAMP_S:g} s in and out), got {duration_s:g} s",
-                    source="--duration")
+                    source="duration_s")
             self.start_s = float(start_s)
             self.trial_samples = math.floor(duration_s * self.rate_hz + 1e-9)
             self.trial_s = self.trial_samples * self.dt_s

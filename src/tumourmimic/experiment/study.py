@@ -67,6 +67,7 @@ from tumourmimic.experiment.runner import (
 )
 from tumourmimic.experiment.schedule import Schedule
 from tumourmimic.io.atomic import atomic_path, write_text_atomic
+from tumourmimic.io.strict_json import jsonable
 from tumourmimic.motion import Motion
 from tumourmimic.rig.mismatch import ParameterMismatch
 from tumourmimic.rig.params import RigParams
@@ -133,12 +134,12 @@ class StudySettings:
     duration_s: float | None = None
 
     def __post_init__(self) -> None:
-        _check_choice(self.controller, CONTROLLER_CHOICES, "--controller")
-        _check_choice(self.ilc, ILC_CHOICES, "--ilc")
-        _check_count(self.samples, "--samples", 1)
-        _check_count(self.trials, "--trials", 1)
-        _check_count(self.seed, "--seed", 0)
-        _check_count(self.worst, "--worst", 0)
+        _check_choice(self.controller, CONTROLLER_CHOICES, "controller")
+        _check_choice(self.ilc, ILC_CHOICES, "ilc")
+        _check_count(self.samples, "samples", 1)
+        _check_count(self.trials, "trials", 1)
+        _check_count(self.seed, "seed", 0)
+        _check_count(self.worst, "worst", 0)
 
     def run_settings(self, seed: int) -> RunSettings:
         """The :class:`RunSettings` of the sample with seed ``seed`` (nothing recorded)."""
@@ -423,19 +424,6 @@ class StudyResult:
         return {**self.summary(), "sample_results": [x.as_dict() for x in self.samples]}
 
 
-def jsonable(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None (strict JSON has no NaN)."""
-    if isinstance(value, dict):
-        return {k: jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
-    if isinstance(value, float | np.floating):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
-
-
 def _pool(workers: int) -> cf.Executor:
     # spawn, not fork: a fork of a process with threads (a notebook, a dask client, BLAS)
     # can deadlock, and spawn behaves the same on every platform. Its cost, one import and
@@ -479,7 +467,7 @@ def run_study(motion: Motion, nominal: RigParams, settings: StudySettings, *,
         From the first sample that fails with one (an infeasible motion, for instance);
         the samples not yet started are cancelled. Other exceptions propagate likewise.
     """
-    _check_count(workers, "--workers", 1)
+    _check_count(workers, "workers", 1)
     # Read the controller settings once here: every sample then runs with the same ones.
     if settings.controller_params is None:
         settings = replace(settings, controller_params=load_controller_params())

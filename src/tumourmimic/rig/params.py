@@ -15,8 +15,9 @@ that need the kinematics (does the workspace fit inside the strokes?) live in
 
 from __future__ import annotations
 
+import hashlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -276,6 +277,17 @@ def _parse(f: SettingsFile) -> RigParams:
         pneumatics=pneumatics, load=load, sensors=sensors, workspace=workspace,
         source=f.source,
     )
+
+
+def rig_identity(params: RigParams) -> str:
+    """A content hash of the rig's physical parameters: 16 hex digits.
+
+    Two rigs with equal parameters have the same identity whatever their file names or
+    ``name``; any changed parameter changes it. Stored with a valve map, so that a map is
+    used only on the rig it was identified for.
+    """
+    canonical = repr(replace(params, name="", source=""))
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()[:16]
 
 
 def parse_rig_toml(text: str, source: str = "<string>") -> RigParams:

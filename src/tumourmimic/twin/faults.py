@@ -133,26 +133,26 @@ def parse_fault(text: str) -> FaultSpec:
             when = math.nan
         if not (math.isfinite(when) and when >= 0.0):
             raise FaultSpecError(f"time {t_text!r} of {text!r} must be a number of seconds "
-                                 ">= 0", source="--fault")
+                                 ">= 0", source="fault")
     name, _, target = raw.partition(":")
     name = name.strip().lower()
     if name not in FAULT_NAMES:
         raise FaultSpecError(f"unknown fault {name!r}; use one of {', '.join(FAULT_NAMES)} "
-                             "as NAME[:TARGET][@TIME_S]", source="--fault")
+                             "as NAME[:TARGET][@TIME_S]", source="fault")
     target = target.strip() or _DEFAULT_TARGET[name]
     if name == "supply-loss":
         if target:
-            raise FaultSpecError("supply-loss takes no target", source="--fault")
+            raise FaultSpecError("supply-loss takes no target", source="fault")
     elif name == "encoder-skip":
         target = target.lower()
         if target not in _ENCODERS:
             raise FaultSpecError(f"encoder-skip target {target!r}: use alpha or beta",
-                                 source="--fault")
+                                 source="fault")
     else:
         target = target.upper()
         if target not in VALVE_NAMES:
             raise FaultSpecError(f"{name} target {target!r}: use one of "
-                                 f"{', '.join(VALVE_NAMES)}", source="--fault")
+                                 f"{', '.join(VALVE_NAMES)}", source="fault")
     return FaultSpec(name, target, when)
 
 
