@@ -40,7 +40,9 @@ def _per_axis(values: Any) -> dict[str, float]:
 @click.option("--rate", metavar="HZ", help="Sample rate, Hz (default 500).")
 @click.option("--ramp", metavar="S", help="Smooth ramp-in and ramp-out length, s.")
 @click.option("--plot", "plot_path", metavar="FILE.png", help="Write an overview plot.")
-@click.option("--export", "export_path", metavar="FILE.csv", help="Write the samples as CSV.")
+@click.option("--export", "export_path", metavar="FILE.csv",
+              help="Write the samples as CSV (never onto SOURCE itself).")
+@click.option("--force", is_flag=True, help="Replace an existing --export file.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def motion(
     source: str,
@@ -50,6 +52,7 @@ def motion(
     ramp: str | None,
     plot_path: str | None,
     export_path: str | None,
+    force: bool,
     as_json: bool,
     **motion_opts: Any,
 ) -> None:
@@ -62,6 +65,10 @@ def motion(
     """
     plot_file = output_path(plot_path, "--plot", (".png", ".pdf", ".svg"))
     export_file = output_path(export_path, "--export", (".csv",))
+    if export_file is not None:
+        from tumourmimic.io.atomic import check_output_path
+
+        check_output_path(export_file, "--export", force=force, inputs=(source,))
     duration_s = (parse_number(duration, "--duration", positive=True)
                   if duration is not None else None)
     rate_hz = parse_number(rate, "--rate", positive=True) if rate is not None else DEFAULT_RATE_HZ

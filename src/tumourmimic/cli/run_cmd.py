@@ -61,13 +61,19 @@ EXIT_FAULT = 3
 @click.option("--no-mismatch", is_flag=True,
               help="Let the twin be exactly the nominal rig (no parameter mismatch).")
 @click.option("--out", "out_dir", metavar="DIR",
-              help="Write results.h5, metrics.csv, summary.json and figures here.")
+              help="Write results.h5, metrics.csv, summary.json and figures as this new "
+              "folder (it appears only when complete).")
+@click.option("--force", is_flag=True,
+              help="Replace an existing --out folder (as a whole) or --save-learned file.")
 @click.option("--fault", "fault_texts", metavar="NAME[:TARGET][@TIME_S]", multiple=True,
               help="Inject a fault into the twin (repeatable): pressure-dropout, "
               "pressure-freeze (target chamber 1A..3B, default 3A), encoder-skip (alpha or "
               "beta, default alpha), supply-loss, valve-stuck (valve 1A..3B, default 3A); "
               "TIME_S from the start of the run, default 2 s after the lead-in. A detected "
               "fault ends the run with exit status 3.")
+@click.option("--allow-late-faults", is_flag=True,
+              help="Accept a --fault time in the unscored lead-out or after the end of the "
+              "run (refused otherwise; one after the end is reported 'not injected').")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def run(source: str, duration: str | None, controller: str, ilc: str, trials: str | None,
         rig_path: str | None, controller_path: str | None, profile: str,
@@ -75,7 +81,8 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
         observer_bandwidth: str | None, pressure_time_constant: str | None,
         valves_path: str | None, save_learned: str | None, learned_path: str | None,
         seed: str | None, no_noise: bool, no_mismatch: bool, out_dir: str | None,
-        fault_texts: tuple[str, ...], as_json: bool, **motion_opts: Any) -> None:
+        force: bool, fault_texts: tuple[str, ...], allow_late_faults: bool, as_json: bool,
+        **motion_opts: Any) -> None:
     """Run the closed loop on the digital twin and report the tracking error.
 
     The twin (default rig with parameter mismatch and sensor noise) is driven through the
@@ -95,7 +102,14 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
     seed_n = parse_count(seed, "--seed") if seed is not None else 0
     duration_s = (parse_number(duration, "--duration", positive=True)
                   if duration is not None else None)
+    from tumourmimic.cli import interrupts
+    from tumourmimic.io.atomic import check_output_path
+
     save_path = output_path(save_learned, "--save-learned", (".npz",))
+    if save_path is not None:
+        check_output_path(save_path, "--save-learned", force=force)
+    if out_dir is not None:
+        check_output_path(out_dir, "--out", force=force, directory=True)
     if (save_learned or learned_path) and ilc == "off":
         raise ControllerParameterError("needs ILC on (--ilc heuristic or norm-optimal)",
                                        source="--save-learned" if save_learned else "--learned")
@@ -122,6 +136,7 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
         mismatch=ParameterMismatch.none() if no_mismatch else ParameterMismatch(),
         controller_params=params, valve_map=valve_map, start_s=choice.start_s,
         duration_s=duration_s, record=out_dir is not None, faults=faults,
+        allow_late_faults=allow_late_faults,
     )
     ids = None
     if save_learned or learned_path:
@@ -132,10 +147,6 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
                                          rate_hz=params.rates.control_rate_hz,
                                          n_samples=ids[2], periodic=ids[3])
         settings = replace(settings, learned_flag=stored.flag)
-    if out_dir is not None:
-        from tumourmimic.experiment.outputs import prepare_out_dir
-
-        prepare_out_dir(out_dir)
 
     bar = None
     if not as_json:
@@ -147,17 +158,26 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
         if bar is not None:
             bar.update(1)
 
+    # SIGINT / SIGTERM during the closed loop: the hook asks for an e-stop (cli.interrupts)
+    guard = interrupts.active()
     try:
-        result = run_experiment(choice.motion, nominal, settings, progress=progress)
+        result = run_experiment(choice.motion, nominal, settings, progress=progress,
+                                on_chunk=guard.chunk_hook if guard is not None else None)
     finally:
+        if guard is not None:
+            guard.end_of_run()
         if bar is not None:
             bar.__exit__(None, None, None)
+    if guard is not None and guard.signum is not None:
+        _interrupted(result, guard.signum, out_dir, force)
 
     written: list[Path] = []
     if out_dir is not None:
         from tumourmimic.experiment.outputs import write_run_outputs
 
-        written = write_run_outputs(result, out_dir)
+        written = write_run_outputs(result, out_dir, force=force)
+        if guard is not None:
+            guard.check(f"the complete results were written to {out_dir}")
     if save_path is not None and result.learner is not None:
         assert ids is not None
         best = result.learner.best_flag()
@@ -175,6 +195,27 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
         _print(summary, written)
     if result.ended_by_fault:
         sys.exit(EXIT_FAULT)
+
+
+def _interrupted(result: Any, signum: int, out_dir: str | None, force: bool) -> None:
+    """A signal came during the run: write the marked interrupted result, if any; raise."""
+    from tumourmimic.cli.interrupts import Interrupted
+
+    if result.stop is None or result.complete:
+        # the run had ended by itself (or never got to run the closed loop)
+        raise Interrupted(signum, "nothing written")
+    result.stop["reason"] = Interrupted(signum).name
+    stop = result.stop
+    during = f"trial {stop['trial']}" if stop["trial"] else stop["piece"]
+    where = "nothing written"
+    if out_dir is not None:
+        from tumourmimic.experiment.outputs import write_run_outputs
+
+        write_run_outputs(result, out_dir, force=force)
+        where = f"interrupted result (complete = false) written to {out_dir}"
+    raise Interrupted(signum, f"run stopped at t = {stop['t_s']:g} s during {during}, "
+                      f"safe state ({stop.get('safe_state')}); {len(result.trials)} of "
+                      f"{result.settings.trials} trials complete; {where}")
 
 
 def _learned_ids(motion: Any, nominal: Any, settings: Any) -> tuple[str, str, int, bool]:
@@ -227,10 +268,15 @@ def _print_fault(fault: dict[str, Any]) -> None:
     echo = click.echo
     for f in fault["injected"]:
         tgt = f" on {f['target']}" if f["target"] else ""
-        echo(f"fault injected: {f['name']}{tgt} at t = {f['t_s']:g} s")
+        if f.get("status", "injected") == "injected":
+            echo(f"fault injected: {f['name']}{tgt} at t = {f['t_s']:g} s")
+        else:
+            echo(f"fault NOT injected: {f['name']}{tgt} at t = {f['t_s']:g} s "
+                 f"({f['status'].removeprefix('not injected: ')})")
     det = fault["detected"]
     if det is None:
-        echo("fault detected: none (the run completed)")
+        echo("fault detected: none" + (" (the run completed)" if fault["interrupted"] is None
+                                       else ""))
         return
     delay = fault["detection_delay_s"]
     after = f", {delay * 1e3:.0f} ms after the injection" if delay is not None else ""

@@ -73,13 +73,15 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
               help="Run on a dask.distributed scheduler (e.g. tcp://host:8786) instead of a "
               "local pool; needs the 'study' extra, and tumourmimic on the workers.")
 @click.option("--out", "out_dir", metavar="DIR",
-              help="Write study.json, samples.csv and histogram.png here.")
+              help="Write study.json, samples.csv and histogram.png as this new folder (it "
+              "appears only when complete).")
+@click.option("--force", is_flag=True, help="Replace an existing --out folder as a whole.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print one JSON object: percentiles and worst cases.")
 def study(source: str, duration: str | None, controller: str, ilc: str, samples: str | None,
           trials: str | None, workers: str | None, seed: str | None, worst: str | None,
-          rig_path: str | None, scheduler: str | None, out_dir: str | None, as_json: bool,
-          **motion_opts: Any) -> None:
+          rig_path: str | None, scheduler: str | None, out_dir: str | None, force: bool,
+          as_json: bool, **motion_opts: Any) -> None:
     """Monte Carlo study over rig-parameter mismatch.
 
     Each sample draws a true rig from the nominal one (masses and friction +-50 %, valve
@@ -113,9 +115,9 @@ def study(source: str, duration: str | None, controller: str, ilc: str, samples:
                              trials=n_trials, seed=seed_n, worst=n_worst,
                              start_s=choice.start_s, duration_s=duration_s)
     if out_dir is not None:
-        from tumourmimic.experiment.outputs import prepare_out_dir
+        from tumourmimic.io.atomic import check_output_path
 
-        prepare_out_dir(out_dir)
+        check_output_path(out_dir, "--out", force=force, directory=True)
 
     client, executor = _dask_executor(scheduler) if scheduler else (None, None)
     bar = None
@@ -137,7 +139,15 @@ def study(source: str, duration: str | None, controller: str, ilc: str, samples:
         if client is not None:
             client.close()
 
-    written = write_study_outputs(result, out_dir) if out_dir is not None else []
+    from tumourmimic.cli import interrupts
+
+    guard = interrupts.active()
+    if guard is not None:
+        guard.check()  # a signal a finaliser swallowed: nothing is written
+    written = (write_study_outputs(result, out_dir, force=force) if out_dir is not None
+               else [])
+    if guard is not None:
+        guard.check(f"the complete study was written to {out_dir}")
     if as_json:
         from tumourmimic.experiment.study import jsonable
 

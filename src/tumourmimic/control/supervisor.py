@@ -95,9 +95,10 @@ STROKE_MARGIN_M = 1e-3
 #: Fault codes (index = code; 0 = none).
 FAULT_CODES = ("none", "pressure-out-of-range", "position-jump", "supply-loss",
                "pressure-falling-while-fed", "pressure-rising-while-vented",
-               "pressure-frozen", "position-out-of-stroke", "tracking-error")
+               "pressure-frozen", "position-out-of-stroke", "tracking-error",
+               "operator-stop")
 (CODE_NONE, CODE_RANGE, CODE_JUMP, CODE_SUPPLY, CODE_FED_FALLING, CODE_VENT_RISING,
- CODE_FROZEN, CODE_STROKE, CODE_TRACKING) = range(9)
+ CODE_FROZEN, CODE_STROKE, CODE_TRACKING, CODE_OPERATOR) = range(10)
 SAFE_STATE = "valves closed"
 
 _RING = 32
@@ -237,6 +238,16 @@ def _trip(state: np.ndarray, code: int, channel: int, t: float, value: float,
     state[S_T_TRIP] = t
     state[S_VALUE] = value
     state[S_LIMIT] = limit
+
+
+def latch_operator_stop(state: np.ndarray, t: float) -> None:
+    """Latch an operator's e-stop at time ``t`` (s): the same safe state as a trip.
+
+    Not a detected fault: :func:`describe_trip` names it ``"operator-stop"`` (code
+    :data:`CODE_OPERATOR`). Has no effect on a state that has already tripped.
+    """
+    if state[S_TRIPPED] == 0.0:
+        _trip(state, CODE_OPERATOR, -1, t, 0.0, 0.0)
 
 
 @nb.njit(cache=True)
@@ -397,6 +408,9 @@ def describe_trip(state: np.ndarray) -> dict[str, object] | None:
         detail = (f"cylinder {ch + 1} measured at {v * 1e3:.2f} mm, outside its stroke "
                   f"[0, {lim * 1e3:g}] mm")
         channel = f"cylinder {ch + 1}"
+    elif code == CODE_OPERATOR:
+        detail = "stop requested by the operator (not a detected fault)"
+        channel = "operator"
     else:
         detail = (f"cylinder {ch + 1} tracking error {v * 1e3:+.2f} mm beyond "
                   f"{lim * 1e3:g} mm for {TRACK_SAMPLES} samples")

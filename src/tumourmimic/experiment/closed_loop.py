@@ -173,27 +173,34 @@ def _control(kind, state, params, table, sensors, ref, u, diag):
 
 @nb.njit(cache=True, _nrt=False)
 def _run(kind, ctrl_state, ctrl_params, table, twin_state, base_params, twin_params, faults,
-         sv_on, sv_state, sv_params, t0, dt, n_sub, noise, ref, hold_left, contact,
-         x_true, v_true, p_true, sensors_out, u_out, diag_out, work, scratch):
-    # ref: (N, 4, 3) contiguous; noise: (N + 1, 7); every output has N rows. Returns the
-    # number of samples done: N, or fewer when the supervisor tripped and the safe state
-    # has been held for ``hold_left`` samples. ``contact`` (2, 3): row 0 piston in
-    # contact with a stop (1.0), row 1 the highest speed at the start of a contact, m/s
-    # (-1: none), both updated at every twin step. ``work`` (5, 3, NSTATE) and ``scratch``
-    # (5, >= 21) are caller-owned: the loop allocates nothing and runs without the numba
-    # runtime (no reference counting of the array views it hands to the kernels).
+         sv_on, sv_state, sv_params, t0, dt, n_sub, noise, ref, k_start, k_stop, hold_left,
+         contact, x_true, v_true, p_true, sensors_out, u_out, diag_out, work, scratch):
+    # ref: (N, 4, 3) contiguous; noise: (N + 1, 7); every output has N rows. Runs samples
+    # k_start <= k < k_stop and returns the index after the last one done: k_stop, or
+    # less when the supervisor tripped (or an e-stop was latched into its state) and the
+    # safe state has been held for ``hold_left`` samples. A call with k_start > 0 resumes
+    # exactly where the call that stopped at k_start left off (the readings and valve
+    # inputs of sample k_start live on in ``scratch``), so a run split into chunks gives
+    # the same numbers, bit for bit, as one call; sample times are always t0 + k dt.
+    # ``contact`` (2, 3): row 0 piston in contact with a stop (1.0), row 1 the highest
+    # speed at the start of a contact, m/s (-1: none), both updated at every twin step.
+    # ``work`` (5, 3, NSTATE) and ``scratch`` (5, >= 21) are caller-owned: the loop
+    # allocates nothing and runs without the numba runtime (no reference counting of
+    # the array views it hands to the kernels).
     sensors = scratch[0, :N_SENSORS]
     u = scratch[1, :N_VALVE_INPUTS]
-    u[:] = 0.0
     u_valve = scratch[2, :N_VALVE_INPUTS]
-    u_valve[:] = 0.0
     diag = scratch[3, :ck.N_DIAG]
-    diag[:] = 0.0
     v_before = scratch[4, :N_CYLINDERS]
-    tripped = sv_on and sv_state[sv.S_TRIPPED] != 0.0
-    tk.read_sensors(twin_state, twin_params, noise[0], sensors)
-    fl.apply_sensor_faults(faults, t0, twin_params, sensors)
-    for k in range(ref.shape[0]):
+    # tripped: a supervisor trip, or an e-stop latched into the supervisor's state
+    tripped = sv_state[sv.S_TRIPPED] != 0.0
+    if k_start == 0:
+        u[:] = 0.0
+        u_valve[:] = 0.0
+        diag[:] = 0.0
+        tk.read_sensors(twin_state, twin_params, noise[0], sensors)
+        fl.apply_sensor_faults(faults, t0, twin_params, sensors)
+    for k in range(k_start, k_stop):
         t = t0 + k * dt
         for i in range(N_CYLINDERS):
             x_true[k, i] = twin_state[i, tk.X]
@@ -222,7 +229,7 @@ def _run(kind, ctrl_state, ctrl_params, table, twin_state, base_params, twin_par
             hold_left -= 1
             if hold_left <= 0:
                 return k + 1
-    return ref.shape[0]
+    return k_stop
 
 
 @nb.njit(cache=True)
@@ -326,6 +333,7 @@ class ClosedLoop:
         self._rng = np.random.default_rng(seed)
         self._sensor_noise = bool(sensor_noise)
         self._pending_noise: np.ndarray | None = None
+        self._estop_pending = False
         self._buffer = np.empty((0, _N_NOISE))
         self.twin_state = np.zeros((N_CYLINDERS, tk.NSTATE))
         self._work = np.empty((5, N_CYLINDERS, tk.NSTATE))
@@ -361,6 +369,7 @@ class ClosedLoop:
                self._twin_params, first[0], sensors)
         sv.supervisor_reset(self.supervisor_state, self._sv_params, sensors)
         self._hold_left = self._hold_samples
+        self._estop_pending = False
         self._frozen = np.zeros((4, 1, N_CYLINDERS))
         self.stop_contact[0] = 0.0
         self.stop_contact[1] = -1.0
@@ -369,8 +378,8 @@ class ClosedLoop:
 
     @property
     def tripped(self) -> bool:
-        """True once the supervisor has tripped (latched until :meth:`restart`)."""
-        return self.supervise and self.supervisor_state[sv.S_TRIPPED] != 0.0
+        """True once the supervisor has tripped or :meth:`estop` latched (until :meth:`restart`)."""
+        return self.supervisor_state[sv.S_TRIPPED] != 0.0
 
     @property
     def hold_done(self) -> bool:
@@ -379,14 +388,40 @@ class ClosedLoop:
 
     def trip_report(self) -> dict[str, object] | None:
         """The supervisor's latched trip (:func:`~tumourmimic.control.supervisor.describe_trip`)."""
-        return sv.describe_trip(self.supervisor_state) if self.supervise else None
+        return sv.describe_trip(self.supervisor_state)
 
-    def run(self, ref_flag: np.ndarray) -> ClosedLoopResult:
+    def estop(self, t_s: float) -> None:
+        """Latch the safe state (valves closed, reference frozen) from time ``t_s`` on.
+
+        ``t_s`` in s since the last :meth:`restart`, a sample time (normally
+        :attr:`time_s` or a chunk boundary inside :meth:`run`). Once latched the loop
+        behaves as after a supervisor trip (code ``operator-stop``): the safe state is
+        held for the hold time, then :meth:`run` returns.
+        """
+        sv.latch_operator_stop(self.supervisor_state, float(t_s))
+
+    def run(self, ref_flag: np.ndarray, *, chunk_samples: int | None = None,
+            on_chunk: Callable[[int, int, dict[str, np.ndarray]], bool] | None = None
+            ) -> ClosedLoopResult:
         """Simulate the reference ``ref_flag`` (4, N, 3), continuing from the current state.
 
         With the supervisor on, a trip ends the run early: the safe state is held for the
         hold time (across consecutive calls if this reference ends first) and the result
         holds the samples up to there.
+
+        Parameters
+        ----------
+        ref_flag : ndarray, shape (4, N, 3)
+        chunk_samples : int, optional
+            Run the compiled loop this many samples at a time (the last chunk may be
+            shorter); the numbers are identical, bit for bit, to one call.
+        on_chunk : callable, optional
+            ``on_chunk(k0, k1, arrays) -> estop`` after each chunk (samples
+            ``k0 <= k < k1`` of this run), in Python, so signal handlers and other
+            threads get to run. ``arrays`` holds views of this run's buffers, valid
+            rows ``k0:k1``: ``x_true``, ``v_true``, ``p_true`` (twin state), ``sensors``
+            (readings), ``u`` (valve inputs) and ``x_d`` (the reference sent, (N, 3)).
+            A true return latches the safe state at sample ``k1`` (:meth:`estop`).
 
         Returns
         -------
@@ -411,16 +446,40 @@ class ClosedLoop:
         diag = np.zeros((n, ck.N_DIAG))
         c = self.controller
         was_tripped = self.tripped
-        done = _run(self._kind, c.state, c.param_vector, c.table, self.twin_state,
-                    self._twin_base, self._twin_params, self._fault_table, self.supervise,
-                    self.supervisor_state, self._sv_params, self.time_s, self.dt_s,
-                    self._n_sub, noise, ref_k, self._hold_left, self.stop_contact,
-                    x_true, v_true, p_true, sensors, u, diag, self._work, self._scratch)
+        if self._estop_pending:
+            # requested at the very end of the last run: the safe state starts here
+            self._estop_pending = False
+            self.estop(self.time_s)
+        step = n if chunk_samples is None else max(1, int(chunk_samples))
+        views = {"x_true": x_true, "v_true": v_true, "p_true": p_true, "sensors": sensors,
+                 "u": u, "x_d": ref[0]}
+        done = k_trip = 0
+        hold_left = self._hold_left
+        while True:
+            k0 = done
+            k1 = min(n, k0 + step)
+            done = _run(self._kind, c.state, c.param_vector, c.table, self.twin_state,
+                        self._twin_base, self._twin_params, self._fault_table,
+                        self.supervise, self.supervisor_state, self._sv_params, self.time_s,
+                        self.dt_s, self._n_sub, noise, ref_k, k0, k1, hold_left,
+                        self.stop_contact, x_true, v_true, p_true, sensors, u, diag,
+                        self._work, self._scratch)
+            if self.tripped:
+                k_trip = 0 if was_tripped else round(
+                    (self.supervisor_state[sv.S_T_TRIP] - self.time_s) / self.dt_s)
+                hold_left -= done - max(k_trip, k0)
+            if on_chunk is not None and done > k0 and on_chunk(k0, done, views):
+                if done < n:
+                    self.estop(self.time_s + done * self.dt_s)
+                elif not self.tripped:
+                    self._estop_pending = True
+            if done >= n or (self.tripped and hold_left <= 0):
+                break
         tripped_at = None
         if self.tripped:
             k_trip = 0 if was_tripped else round(
                 (self.supervisor_state[sv.S_T_TRIP] - self.time_s) / self.dt_s)
-            self._hold_left -= done - k_trip
+            self._hold_left = hold_left
             tripped_at = None if was_tripped else k_trip
             frozen = self._frozen if was_tripped else ref[:, k_trip:k_trip + 1, :].copy()
             ref = ref[:, :done].copy()

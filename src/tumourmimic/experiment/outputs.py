@@ -7,11 +7,17 @@
 ``DIR/pneumatics.png`` measured chamber pressures and valve inputs, last two trials
 ``DIR/convergence.png`` RMS and max error per trial, log scale (with more than one trial)
 
-Every file is written atomically. A run a detected fault ended is written the same way:
+The folder is one unit: it is written into a temporary sibling folder and put in place
+only when complete (:func:`tumourmimic.io.atomic.atomic_directory`); an existing folder is
+refused unless ``force``, which replaces it as a whole. A run a detected fault ended is
+written the same way:
 the complete trials as usual, the interrupted piece as one more group (attributes
 ``piece``, ``trial``, ``complete = False``, ``tripped_at_s``) holding what was recorded up
 to the end of the safe-state hold, and the fault report in ``summary.json`` (and the
-``summary_json`` attribute of the HDF5 file) under ``"fault"``.
+``summary_json`` attribute of the HDF5 file) under ``"fault"``. A run stopped by the
+operator (an e-stop from the run's chunk hook, e.g. on SIGINT) likewise, plus
+``DIR/INTERRUPTED.txt`` (one line: what stopped it, when) and ``"complete": false``,
+``"stopped"`` in the summary (the HDF5 root attributes ``complete`` and ``stopped``).
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ import numpy as np
 
 from tumourmimic.errors import ResultsFileError
 from tumourmimic.experiment.runner import SERIES_UNITS, RunResult
-from tumourmimic.io.atomic import write_text_atomic
+from tumourmimic.io.atomic import atomic_directory, write_text_atomic
 from tumourmimic.io.results import write_metrics_csv, write_results_h5
 from tumourmimic.report import plots
 
@@ -59,15 +65,41 @@ def _timeline(result: RunResult) -> dict[str, np.ndarray]:
                                                                "scored", "p_meas", "u")}
 
 
-def write_run_outputs(result: RunResult, out_dir: str | Path) -> list[Path]:
-    """Write the results files and figures of ``result`` into ``out_dir``.
+def interrupted_note(result: RunResult) -> str | None:
+    """One line saying what stopped ``result`` early (None for a run that was not stopped)."""
+    stop = result.stop
+    if stop is None or result.complete:
+        return None
+    during = f"trial {stop['trial']}" if stop["trial"] else stop["piece"]
+    by = f" by {stop['reason']}" if stop.get("reason") else ""
+    if stop["action"] == "estop":
+        what = f"the safe state ({stop.get('safe_state')}) from t = {stop['t_s']:g} s on"
+    else:
+        what = (f"a clean stop requested at t = {stop['t_s']:g} s, the rig brought back "
+                "to rest")
+    return (f"INTERRUPTED{by} during {during}: {what}; {len(result.trials)} of "
+            f"{result.settings.trials} trials complete (summary.json: complete = false)")
+
+
+def write_run_outputs(result: RunResult, out_dir: str | Path, *,
+                      force: bool = False) -> list[Path]:
+    """Write the results files and figures of ``result`` as the folder ``out_dir``.
+
+    The folder appears complete or not at all; an existing ``out_dir`` is refused unless
+    ``force`` (then replaced as a whole).
 
     Returns
     -------
     list of Path
-        The files written.
+        The files written (their final names).
     """
-    out = prepare_out_dir(out_dir)
+    final = Path(out_dir)
+    with atomic_directory(final, force=force) as tmp:
+        written = _write_run_files(result, tmp)
+    return [final / p.name for p in written]
+
+
+def _write_run_files(result: RunResult, out: Path) -> list[Path]:
     summary = result.summary()
     written: list[Path] = []
     meta = {
@@ -81,6 +113,8 @@ def write_run_outputs(result: RunResult, out_dir: str | Path) -> list[Path]:
         "rate_hz": result.schedule.rate_hz,
         "scoring": result.schedule.describe(),
         "summary_json": json.dumps(summary),
+        "complete": result.complete,
+        "stopped": json.dumps(result.stop),
     }
     if result.settings.record and all(t.series is not None for t in result.trials):
         trials = [t.series for t in result.trials]
@@ -100,7 +134,10 @@ def write_run_outputs(result: RunResult, out_dir: str | Path) -> list[Path]:
             extra.append(dict(cut["series"]))
             extra_attrs.append({"piece": cut["piece"].replace("-", "_"),
                                 "trial": cut["trial"] or 0, "complete": False,
-                                "tripped_at_s": (result.trip or {}).get("t_s", -1.0)})
+                                "tripped_at_s": (result.trip or result.stop or {}).get(
+                                    "t_s", -1.0),
+                                "cause": ("fault" if result.trip is not None
+                                          else "operator-stop")})
         h5 = out / "results.h5"
         write_results_h5(h5, meta, [*trials, *extra],
                          [*attrs, *extra_attrs], SERIES_UNITS,
@@ -138,4 +175,8 @@ def write_run_outputs(result: RunResult, out_dir: str | Path) -> list[Path]:
                                f"learning curve: {result.settings.controller}, "
                                f"ILC {result.settings.ilc}")
         written.append(out / "convergence.png")
+    note = interrupted_note(result)
+    if note is not None:
+        write_text_atomic(out / "INTERRUPTED.txt", note + "\n")
+        written.append(out / "INTERRUPTED.txt")
     return written

@@ -47,6 +47,14 @@ from tumourmimic.experiment.closed_loop import (
     identify_on_twin,
     make_controller,
 )
+from tumourmimic.experiment.hooks import (
+    DEFAULT_CHUNK_S,
+    ESTOP,
+    STOP,
+    Chunk,
+    ChunkHook,
+    check_action,
+)
 from tumourmimic.experiment.schedule import REPLAY_RAMP_S, Piece, Schedule, smooth_window
 from tumourmimic.learning.guard import GuardSettings
 from tumourmimic.learning.session import ILCLearner, ILCSettings
@@ -109,6 +117,9 @@ class RunSettings:
     faults : faults injected into the twin; an onset of None means
         :data:`~tumourmimic.twin.faults.DEFAULT_DELAY_AFTER_LEAD_S` after the lead-in
     supervise : run the safety supervisor (a trip ends the run)
+    allow_late_faults : accept faults whose onset is at or after the end of the last
+        scored sample (in the unscored lead-out, or after the end of the run, where they
+        never fire and are reported "not injected"); refused otherwise
     """
 
     controller: str = "cascaded"
@@ -126,6 +137,7 @@ class RunSettings:
     record: bool = True
     faults: tuple[FaultSpec, ...] = ()
     supervise: bool = True
+    allow_late_faults: bool = False
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLER_CHOICES:
@@ -168,6 +180,17 @@ class RunResult:
     interrupted: dict[str, Any] | None = None
     stop_hit_speed_m_s: float | None = None
     guard_events: list[dict[str, Any]] = field(default_factory=list)
+    #: A stop or e-stop the chunk hook asked for (see :mod:`tumourmimic.experiment.hooks`):
+    #: ``{"action", "t_s", "piece", "trial", "trials_done", "trials_requested", "reason"}``;
+    #: ``reason`` is None, for the caller to fill in (the CLI writes the signal's name).
+    stop: dict[str, Any] | None = None
+
+    @property
+    def complete(self) -> bool:
+        """True when every requested trial and the lead-out ran (no trip, stop or e-stop cut
+        the run short)."""
+        return (self.trip is None and self.interrupted is None
+                and len(self.trials) == self.settings.trials)
 
     @property
     def ended_by_fault(self) -> bool:
@@ -181,13 +204,18 @@ class RunResult:
         """
         if not self.faults and self.trip is None:
             return None
-        onsets = [f.time_s for f in self.faults if f.time_s is not None]
+        fired = [self.fault_fired(f) for f in self.faults]
+        onsets = [f.time_s for f, on in zip(self.faults, fired, strict=True)
+                  if on and f.time_s is not None]
         delay = None
         if self.trip is not None and onsets:
             delay = round(float(self.trip["t_s"]) - min(onsets), 6)
         speed = self.stop_hit_speed_m_s
         return {
-            "injected": [f.as_dict() for f in self.faults],
+            # every fault asked for; "status" says whether the run reached its onset
+            "injected": [{**f.as_dict(), "status": "injected" if on else
+                          f"not injected: the run ended at t = {self.simulated_s:g} s first"}
+                         for f, on in zip(self.faults, fired, strict=True)],
             "detected": self.trip,
             "detection_delay_s": delay,
             "safe_state": SAFE_STATE if self.trip is not None else None,
@@ -195,6 +223,11 @@ class RunResult:
             "interrupted": (None if self.interrupted is None else
                             {k: v for k, v in self.interrupted.items() if k != "series"}),
         }
+
+    def fault_fired(self, fault: FaultSpec) -> bool:
+        """True when the run reached the fault's onset (a fault acts from ``t >= onset``)."""
+        last = self.simulated_s - self.schedule.dt_s  # the last sample simulated
+        return fault.time_s is not None and fault.time_s <= last + 1e-9
 
     def summary(self) -> dict[str, Any]:
         """The JSON summary of ``tumourmimic run --json``."""
@@ -233,6 +266,8 @@ class RunResult:
                               if ev.get("action") in ("rollback", "frozen", "bound")]
         out["reference_guard"] = self.guard_events
         out["fault"] = self.fault_summary()
+        out["complete"] = self.complete
+        out["stopped"] = self.stop
         return out
 
 
@@ -258,6 +293,35 @@ def feasibility_limits(rig: RigParams) -> FeasibilityLimits:
         velocity_mm_s=tuple(v * 1e3 for v in w.max_velocity_m_s),  # type: ignore[arg-type]
         acceleration_mm_s2=tuple(v * 1e3 for v in w.max_acceleration_m_s2),  # type: ignore[arg-type]
     )
+
+
+def check_faults_can_act(faults: Sequence[FaultSpec], schedule: Schedule) -> None:
+    """Refuse a fault whose onset comes at or after the last scored sample of the run.
+
+    Such a fault falls in the unscored lead-out (periodic motion), the unscored ramp-out
+    of the last replay, or after the end of the run, where it never fires: a QA run that
+    asks for it would report a fault test that did not happen.
+
+    Raises
+    ------
+    FaultSpecError
+        Naming the fault, its time and the scored span (``--allow-late-faults`` to mean it).
+    """
+    from tumourmimic.twin.faults import FaultSpecError
+
+    end_scored = schedule.lead_s + schedule.trials * schedule.trial_s
+    if not schedule.periodic:
+        end_scored -= REPLAY_RAMP_S
+    for f in faults:
+        if f.time_s is None or f.time_s < end_scored - 1e-9:
+            continue
+        where = ("after the end of the run: it would never be injected"
+                 if f.time_s >= schedule.simulated_s - 1e-9 else
+                 "in the unscored lead-out, after the last scored sample")
+        raise FaultSpecError(
+            f"{f.label()}: t = {f.time_s:g} s is {where} (the run lasts "
+            f"{schedule.simulated_s:g} s, scored up to {end_scored:g} s); give an earlier "
+            "time, more --trials, or --allow-late-faults if you mean it", source="--fault")
 
 
 def check_schedule_feasible(schedule: Schedule, rig: RigParams,
@@ -433,7 +497,9 @@ def _series_tripped(piece: Piece, res: ClosedLoopResult, t0: float, r_ref: np.nd
 
 
 def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
-                   progress: Callable[[str, int], None] | None = None) -> RunResult:
+                   progress: Callable[[str, int], None] | None = None,
+                   on_chunk: ChunkHook | None = None,
+                   chunk_s: float = DEFAULT_CHUNK_S) -> RunResult:
     """Run the closed loop on the digital twin for ``settings.trials`` trials.
 
     Parameters
@@ -445,6 +511,13 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     settings : RunSettings
     progress : callable, optional
         ``progress(stage, trials_done)`` after identification and every trial.
+    on_chunk : callable, optional
+        ``on_chunk(chunk) -> None | "continue" | "stop" | "estop"``, called between
+        chunks of the closed loop with a :class:`~tumourmimic.experiment.hooks.Chunk`
+        (see :mod:`tumourmimic.experiment.hooks`): live data out, stop or e-stop in.
+        Without it the loop runs each piece in one call.
+    chunk_s : float, s
+        Chunk length with ``on_chunk`` (the numbers do not depend on it).
 
     Returns
     -------
@@ -459,6 +532,9 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     lead, first_trial, lead_out = schedule.lead_in(), schedule.trial(1), schedule.lead_out()
     check_schedule_feasible(schedule, nominal,
                             [lead, first_trial] + ([lead_out] if lead_out is not None else []))
+    faults = tuple(f.at(schedule.lead_s + DEFAULT_DELAY_AFTER_LEAD_S) for f in settings.faults)
+    if not settings.allow_late_faults:
+        check_faults_can_act(faults, schedule)
 
     ident0 = time.perf_counter()
     valve_map = settings.valve_map
@@ -469,7 +545,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         progress("identified", 0)
 
     controller = make_controller(settings.controller, nominal, params, valve_map)
-    faults = tuple(f.at(schedule.lead_s + DEFAULT_DELAY_AFTER_LEAD_S) for f in settings.faults)
+
     loop = ClosedLoop(true_rig, controller, seed=settings.seed,
                       sensor_noise=settings.sensor_noise, nominal=nominal,
                       supervise=settings.supervise, faults=faults)
@@ -501,6 +577,34 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
 
     x_ref_cache: dict[str, np.ndarray] = {}
     limits = reference_limits(nominal)
+    chunk_samples = max(1, round(chunk_s / dt)) if on_chunk is not None else None
+    stop: dict[str, Any] | None = None
+
+    def hook_for(piece: Piece, t0: float) -> Callable[[int, int, dict[str, np.ndarray]], bool]:
+        r_ref_piece = piece.flag_mm[0] * 1e-3
+        geometry = true_rig.geometry
+
+        def hook(k0: int, k1: int, a: dict[str, np.ndarray]) -> bool:
+            nonlocal stop
+            assert on_chunk is not None
+            sensors = a["sensors"][k0:k1]
+            x_meas = kinematics.t1_inverse(sensors[:, :3].copy(), geometry)
+            x_meas[:, 2] = sensors[:, 2]
+            chunk = Chunk(piece=piece.kind, trial=piece.trial,
+                          t_s=t0 + np.arange(k0, k1) * dt, r_ref=r_ref_piece[k0:k1].copy(),
+                          x_d=a["x_d"][k0:k1].copy(), x_meas=x_meas,
+                          p_meas=sensors[:, 3:].copy(), u=a["u"][k0:k1].copy(),
+                          x_true=a["x_true"][k0:k1].copy(), p_true=a["p_true"][k0:k1].copy(),
+                          safe_state=loop.tripped, geometry=geometry)
+            action = check_action(on_chunk(chunk))
+            if action in (STOP, ESTOP) and (stop is None or
+                                            (action == ESTOP and stop["action"] == STOP)):
+                stop = {"action": action, "t_s": round(t0 + k1 * dt, 6), "piece": piece.kind,
+                        "trial": piece.trial or None, "trials_done": len(trials),
+                        "trials_requested": schedule.trials, "reason": None}
+            return action == ESTOP and not loop.tripped
+
+        return hook
 
     def run_piece(piece: Piece, delta: np.ndarray | None) -> tuple[ClosedLoopResult,
                                                                     np.ndarray, np.ndarray]:
@@ -517,7 +621,8 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         x_d, ev = guard_reference(x_d, nominal, t0_s=loop.time_s, dt_s=dt, where=where,
                                   limits=limits)
         guard_events.extend(ev)
-        res = loop.run(x_d)
+        res = loop.run(x_d, chunk_samples=chunk_samples,
+                       on_chunk=None if on_chunk is None else hook_for(piece, loop.time_s))
         if loop.tripped and not loop.hold_done:
             # the piece ended before the safe state was held long enough: hold on
             hold = loop.run(np.zeros((4, round(DEFAULT_HOLD_S / dt) + 1, 3)))
@@ -555,7 +660,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
 
     first_trial.flag_mm.setflags(write=False)  # shared by every trial
     for j in range(1, schedule.trials + 1):
-        if loop.tripped:
+        if loop.tripped or stop is not None:
             break
         # a trial's reference does not depend on j (same period, or the same replay)
         piece = first_trial if j == 1 else replace(first_trial, trial=j)
@@ -581,7 +686,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
             w = smooth_window(np.arange(n) * dt, schedule.trial_s)
             w = -w
             w[0] += 1.0
-            delta = leibniz(w[:, :, None], correction(schedule.trials))
+            delta = leibniz(w[:, :, None], correction(len(trials)))
         t0 = loop.time_s
         res, x_ref, x_d = run_piece(lead_out, delta)
         if loop.tripped:
@@ -593,13 +698,20 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     # the learner counts trials from 0; the summary from 1, like the trial list
     events = ([{**ev.as_dict(), "trial": ev.trial + 1} for ev in learner.events]
               if learner is not None else [])
+    trip = loop.trip_report()
+    if trip is not None and trip["name"] == "operator-stop":
+        trip = None  # an e-stop the hook asked for, not a detected fault: see ``stop``
+    if stop is not None and stop["action"] == ESTOP and interrupted is None:
+        stop = {**stop, "action_taken": "none: the run had ended"}
+    elif stop is not None:
+        stop = {**stop, "safe_state": SAFE_STATE if stop["action"] == ESTOP else None}
     return RunResult(
         settings=settings, schedule=schedule, nominal=nominal, true_rig=true_rig,
         trials=trials, unscored=unscored,
         ilc_summary=learner.summary() if learner is not None else None, events=events,
         simulated_s=loop.time_s, wall_s=time.perf_counter() - wall0,
-        identification_s=ident_s, learner=learner, faults=faults, trip=loop.trip_report(),
-        interrupted=interrupted,
+        identification_s=ident_s, learner=learner, faults=faults, trip=trip,
+        interrupted=interrupted, stop=stop,
         stop_hit_speed_m_s=(float(loop.stop_contact[1].max())
                             if loop.stop_contact[1].max() >= 0.0 else None),
         guard_events=guard_events,

@@ -40,16 +40,18 @@ Public API
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import csv
 import io
 import json
 import math
 import multiprocessing
 import os
+import signal
 import socket
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -66,7 +68,7 @@ from tumourmimic.experiment.runner import (
     run_experiment,
 )
 from tumourmimic.experiment.schedule import Schedule
-from tumourmimic.io.atomic import atomic_path, write_text_atomic
+from tumourmimic.io.atomic import atomic_directory, atomic_path, write_text_atomic
 from tumourmimic.motion import Motion
 from tumourmimic.rig.mismatch import ParameterMismatch
 from tumourmimic.rig.params import RigParams
@@ -446,6 +448,42 @@ def _pool(workers: int) -> cf.Executor:
                                   mp_context=multiprocessing.get_context("spawn"))
 
 
+@contextlib.contextmanager
+def _workers_ignore_sigint(own: bool) -> Iterator[None]:
+    """Start the pool's worker processes with SIGINT ignored (and blocked).
+
+    A Ctrl-C at a terminal goes to every process of the foreground group: without this,
+    each worker would print its own KeyboardInterrupt traceback (even while it is still
+    importing, before any initializer could run). An ignored signal stays ignored in a
+    spawned child, and Python then installs no handler for it there. This process
+    blocks SIGINT meanwhile, so that one arriving here is delivered, not lost, once the
+    workers are started. The parent stops the workers itself (:func:`_terminate_workers`).
+    """
+    if not own or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _terminate_workers(pool: cf.Executor) -> None:
+    """Stop the worker processes of our own pool now (SIGTERM), not after their sample."""
+    processes = getattr(pool, "_processes", None) or {}
+    for process in list(processes.values()):
+        with contextlib.suppress(Exception):
+            process.terminate()
+    for process in list(processes.values()):
+        with contextlib.suppress(Exception):
+            process.join(timeout=5.0)
+
+
 def run_study(motion: Motion, nominal: RigParams, settings: StudySettings, *,
               workers: int = 1, executor: cf.Executor | None = None,
               progress: Callable[[SampleResult, int, int], None] | None = None) -> StudyResult:
@@ -507,7 +545,8 @@ def run_study(motion: Motion, nominal: RigParams, settings: StudySettings, *,
                 else f"{type(pool).__module__}.{type(pool).__qualname__}")
         futures: list[cf.Future[SampleResult]] = []
         try:
-            futures = [pool.submit(_run_sample, task) for task in tasks]
+            with _workers_ignore_sigint(own):
+                futures = [pool.submit(_run_sample, task) for task in tasks]
             for future in cf.as_completed(futures):
                 results.append(future.result())
                 if progress:
@@ -517,6 +556,7 @@ def run_study(motion: Motion, nominal: RigParams, settings: StudySettings, *,
                 future.cancel()
             if own:
                 pool.shutdown(wait=False, cancel_futures=True)
+                _terminate_workers(pool)
             raise
         if own:
             pool.shutdown(wait=True)
@@ -581,22 +621,23 @@ def plot_histogram(result: StudyResult, path: str | Path) -> None:
         fig.savefig(tmp, dpi=110, format="png")
 
 
-def write_study_outputs(result: StudyResult, out_dir: str | Path) -> list[Path]:
-    """Write ``study.json``, ``samples.csv`` and ``histogram.png`` into ``out_dir``.
+def write_study_outputs(result: StudyResult, out_dir: str | Path, *,
+                        force: bool = False) -> list[Path]:
+    """Write ``study.json``, ``samples.csv`` and ``histogram.png`` as the folder ``out_dir``.
 
-    Every file is written atomically; the directory is created if needed.
+    The folder appears complete or not at all (:func:`~tumourmimic.io.atomic.atomic_directory`);
+    an existing ``out_dir`` is refused unless ``force``, which replaces it as a whole.
 
     Returns
     -------
     list of Path
-        The files written.
+        The files written (their final names).
     """
-    from tumourmimic.experiment.outputs import prepare_out_dir
-
-    out = prepare_out_dir(out_dir)
-    paths = [out / "study.json", out / "samples.csv", out / "histogram.png"]
-    text = json.dumps(jsonable(result.as_dict()), indent=1, allow_nan=False)
-    write_text_atomic(paths[0], text + "\n")
-    write_text_atomic(paths[1], _csv_text(result))
-    plot_histogram(result, paths[2])
-    return paths
+    names = ("study.json", "samples.csv", "histogram.png")
+    final = Path(out_dir)
+    with atomic_directory(final, force=force) as out:
+        text = json.dumps(jsonable(result.as_dict()), indent=1, allow_nan=False)
+        write_text_atomic(out / names[0], text + "\n")
+        write_text_atomic(out / names[1], _csv_text(result))
+        plot_histogram(result, out / names[2])
+    return [final / name for name in names]

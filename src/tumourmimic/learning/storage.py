@@ -162,6 +162,10 @@ def save_correction(path: str | Path, flag: ArrayLike, metadata: CorrectionMetad
         raise LearnedCorrectionError(f"cannot write learned correction: {exc.strerror}",
                                      source=str(path)) from exc
     try:
+        # mkstemp creates the file 0600: give it the permissions every other output has
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp_name, 0o666 & ~umask)
         with os.fdopen(fd, "wb") as fh:
             np.savez_compressed(fh, flag=flag, metadata=np.array(text))
             fh.flush()
