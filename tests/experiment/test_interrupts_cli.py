@@ -129,7 +129,7 @@ def test_signal_in_the_compiled_loop_writes_a_marked_interrupted_result(tmp_path
     stop = summary["stopped"]
     assert stop["action"] == "estop" and stop["reason"] == name
     assert stop["trials_requested"] == 400 and 2 <= len(summary["trials"]) < 400
-    assert summary["fault"]["detected"] is None  # an operator stop, not a detected fault
+    assert summary["fault"] is None  # an operator stop, not a detected fault
     assert (out / "INTERRUPTED.txt").read_text().startswith(f"INTERRUPTED by {name}")
     with h5py.File(out / "results.h5", "r") as f:
         assert bool(f.attrs["complete"]) is False
