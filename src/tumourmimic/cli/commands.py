@@ -11,6 +11,7 @@ import click
 from tumourmimic.cli.bench_cmd import bench
 from tumourmimic.cli.identify_cmd import identify
 from tumourmimic.cli.motion_cmd import motion
+from tumourmimic.cli.report_cmd import report
 from tumourmimic.cli.run_cmd import run
 from tumourmimic.cli.study_cmd import study
 from tumourmimic.cli.twin_cmd import twin
@@ -19,7 +20,8 @@ from tumourmimic.cli.twin_cmd import twin
 TWIN_SUBCOMMANDS: list[click.Command] = []
 
 #: Top-level commands, in the order ``tumourmimic --help`` lists them.
-ALL: list[click.Command] = [motion, twin, run, study, bench, identify]
+ALL: list[click.Command] = [motion, twin, run, study, bench, identify,
+                            report]
 
 for _sub in TWIN_SUBCOMMANDS:
     twin.add_command(_sub)
