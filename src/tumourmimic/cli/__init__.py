@@ -2,7 +2,8 @@
 
 Each command lives in its own module of this package and is registered on :data:`main`.
 A :class:`~tumourmimic.errors.TumourMimicError` raised anywhere below becomes one line on
-stderr and exit status 2; any other exception is a bug and keeps its traceback.
+stderr and exit status 2; SIGINT and SIGTERM become one line and exit status 130 or 143
+(:mod:`tumourmimic.cli.interrupts`); any other exception is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -50,13 +51,21 @@ class _Group(click.Group):
         sys.exit(rv if isinstance(rv, int) and not isinstance(rv, bool) else 0)
 
     def invoke(self, ctx: click.Context) -> Any:
+        from tumourmimic.cli.interrupts import Interrupted, guarded
+
         args = remaining_args(ctx)
         try:
-            return super().invoke(ctx)
+            with guarded():
+                return super().invoke(ctx)
         except TumourMimicError as err:
             # name the option the user typed, not the library's parameter
-            err.for_user = renamed_for_user(err, typed_options(self, ctx, args))  # type: ignore[attr-defined]
+            err.for_user = renamed_for_user(  # type: ignore[attr-defined]
+                err, typed_options(self, ctx, args))
             raise
+        except Interrupted as stop:
+            # SIGINT / SIGTERM: one line, 130 / 143 (see cli.interrupts)
+            click.echo(f"tumourmimic: {stop}", err=True)
+            sys.exit(stop.exit_status)
 
 
 @click.group(cls=_Group)

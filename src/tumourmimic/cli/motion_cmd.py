@@ -46,7 +46,9 @@ def _per_axis(values: Any) -> dict[str, float]:
 @click.option("--ramp", metavar="S", type=Number(0, MAX_RAMP_S, unit="s"), default=0.0,
               help="Smooth ramp-in and ramp-out length, s.")
 @click.option("--plot", "plot_path", metavar="FILE.png", help="Write an overview plot.")
-@click.option("--export", "export_path", metavar="FILE.csv", help="Write the samples as CSV.")
+@click.option("--export", "export_path", metavar="FILE.csv",
+              help="Write the samples as CSV (never onto SOURCE itself).")
+@click.option("--force", is_flag=True, help="Replace an existing --export file.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def motion(
     source: str,
@@ -56,6 +58,7 @@ def motion(
     ramp: float,
     plot_path: str | None,
     export_path: str | None,
+    force: bool,
     as_json: bool,
     **motion_opts: Any,
 ) -> None:
@@ -68,6 +71,10 @@ def motion(
     """
     plot_file = output_path(plot_path, "--plot", (".png", ".pdf", ".svg"))
     export_file = output_path(export_path, "--export", (".csv",))
+    if export_file is not None:
+        from tumourmimic.io.atomic import check_output_path
+
+        check_output_path(export_file, "--export", force=force, inputs=(source,))
     duration_s, rate_hz, ramp_s, seed_n = duration, rate, ramp, seed
 
     from tumourmimic.motion import check_feasibility, prepare_run, write_samples_csv

@@ -67,13 +67,15 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
               help="Run on a dask.distributed scheduler (e.g. tcp://host:8786) instead of a "
               "local pool; needs the 'study' extra, and tumourmimic on the workers.")
 @click.option("--out", "out_dir", metavar="DIR",
-              help="Write study.json, samples.csv and histogram.png here.")
+              help="Write study.json, samples.csv and histogram.png as this new folder (it "
+              "appears only when complete).")
+@click.option("--force", is_flag=True, help="Replace an existing --out folder as a whole.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print one JSON object: percentiles and worst cases.")
 def study(source: str, duration: float | None, controller: str, ilc: str, samples: int,
           trials: int, workers: int | None, seed: int, worst: int,
-          rig_path: str | None, scheduler: str | None, out_dir: str | None, as_json: bool,
-          **motion_opts: Any) -> None:
+          rig_path: str | None, scheduler: str | None, out_dir: str | None, force: bool,
+          as_json: bool, **motion_opts: Any) -> None:
     """Monte Carlo study over rig-parameter mismatch.
 
     Each sample draws a true rig from the nominal one (masses and friction +-50 %, valve
@@ -97,20 +99,24 @@ def study(source: str, duration: float | None, controller: str, ilc: str, sample
                              trials=n_trials, seed=seed_n, worst=n_worst,
                              start_s=choice.start_s, duration_s=duration_s)
     if out_dir is not None:
-        from tumourmimic.experiment.outputs import prepare_out_dir
+        from tumourmimic.io.atomic import check_output_path
 
-        prepare_out_dir(out_dir)
+        check_output_path(out_dir, "--out", force=force, directory=True)
 
     client, executor = _dask_executor(scheduler) if scheduler else (None, None)
     bar = None
-    if not as_json:
-        bar = click.progressbar(length=n_samples, label="study", file=sys.stderr,
-                                show_pos=True, show_eta=True)
-        bar.__enter__()
 
     def progress(sample: Any, done: int, total: int) -> None:
-        if bar is not None:
-            bar.update(1)
+        # the bar appears with the first finished sample: an error found while the study
+        # is set up is the only line printed
+        nonlocal bar
+        if as_json:
+            return
+        if bar is None:
+            bar = click.progressbar(length=n_samples, label="study", file=sys.stderr,
+                                    show_pos=True, show_eta=True)
+            bar.__enter__()
+        bar.update(1)
 
     try:
         result = run_study(choice.motion, nominal, settings, workers=n_workers,
@@ -121,7 +127,15 @@ def study(source: str, duration: float | None, controller: str, ilc: str, sample
         if client is not None:
             client.close()
 
-    written = write_study_outputs(result, out_dir) if out_dir is not None else []
+    from tumourmimic.cli import interrupts
+
+    guard = interrupts.active()
+    if guard is not None:
+        guard.check()  # a signal a finaliser swallowed: nothing is written
+    written = (write_study_outputs(result, out_dir, force=force) if out_dir is not None
+               else [])
+    if guard is not None:
+        guard.check(f"the complete study was written to {out_dir}")
     if as_json:
         click.echo(strict_json.dumps(result.summary()))
         return
