@@ -31,7 +31,7 @@ def click_error_line(err: click.ClickException) -> str:
         where = err.param_hint if isinstance(err.param_hint, str) else None
         if where is None and param is not None:
             opts = [o for o in getattr(param, "opts", []) if o.startswith("--")]
-            where = opts[0] if opts else (param.human_readable_name or "").lower()
+            where = opts[0] if opts else param.human_readable_name
         if isinstance(err, click.MissingParameter):
             kind = "option" if isinstance(param, click.Option) else "argument"
             what = f"this {kind} is required"

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
 
+from tumourmimic.cli.types import Number
 from tumourmimic.errors import ResultsFileError
+from tumourmimic.io import strict_json
 from tumourmimic.report.qa import (
     DEFAULT_MIN_PASS_RATE,
     DEFAULT_TOLERANCE_MM,
@@ -17,13 +18,13 @@ from tumourmimic.report.qa import (
 
 @click.command("report")
 @click.argument("results_dir", metavar="RESULTS_DIR")
-@click.option("--tolerance-mm", type=click.FloatRange(min=0.0, min_open=True),
+@click.option("--tolerance-mm", type=Number(0.0, None, min_open=True, unit="mm"),
               default=DEFAULT_TOLERANCE_MM, show_default=True,
               help="Distance tolerance of the gamma-style test, mm.")
-@click.option("--tolerance-ms", type=click.FloatRange(min=0.0),
+@click.option("--tolerance-ms", type=Number(0.0, None, unit="ms"),
               default=DEFAULT_TOLERANCE_MS, show_default=True,
               help="Time tolerance of the gamma-style test, ms.")
-@click.option("--min-pass-rate", type=click.FloatRange(min=0.0, max=100.0),
+@click.option("--min-pass-rate", type=Number(0.0, 100.0, unit="%"),
               default=DEFAULT_MIN_PASS_RATE, show_default=True,
               help="3D gamma pass rate needed for PASS, percent.")
 @click.option("--out", "out_path", metavar="report.pdf|report.html",
@@ -50,7 +51,7 @@ def report(results_dir: str, tolerance_mm: float, tolerance_ms: float, min_pass_
                     tolerance_ms=tolerance_ms, min_pass_rate=min_pass_rate)
     write_report(qa, out)
     if as_json:
-        click.echo(json.dumps({**qa.as_dict(), "written": str(out)}))
+        click.echo(strict_json.dumps({**qa.as_dict(), "written": str(out)}))
         return
     rate = "-" if qa.pass_rate_percent is None else f"{qa.pass_rate_percent:.2f} %"
     click.echo(f"{qa.verdict}: gamma pass rate {rate} ({tolerance_mm:g} mm, "

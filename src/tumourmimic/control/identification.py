@@ -495,4 +495,5 @@ def nominal_valve_map(nominal: RigParams, settings: IdentificationSettings | Non
     eps = 1e-6 * float(np.max(np.abs(flow)))
     flow += eps * u_grid[None, None, :]
     return ValveMap(u_grid, p_grid, flow, {"method": "nominal datasheet values",
-                                           "nominal_rig": nominal.name})
+                                           "nominal_rig": nominal.name,
+                                           "rig_identity": rig_identity(nominal)})
