@@ -1,0 +1,619 @@
+r"""Calibration: fit the twin's physical parameters to the commissioning records.
+
+Each group of parameters is fitted by :func:`scipy.optimize.least_squares` to the
+experiments that see it, in the order the experiments were designed for:
+
+1. supply pressure: the plateau of the ``supply`` record;
+2. sensor zero offsets: the readings at rest against the A-side stops (``zero``), minus
+   the stop's yield under the pushing force; the scale from the distance between the stops;
+3. valves and dead volumes (``blocked``): per chamber the sonic conductance ``C``, the
+   critical pressure ratio ``b`` and the dead volume ``V_0``. Every charge and discharge
+   is simulated with the twin's own compiled kernels (pistons clamped; the state starts at
+   the measured pressures with the spool open, 20 ms after the switch, so the spool
+   model does not enter), and the residuals are the simulated minus the measured
+   pressures. The three held positions separate ``C / V`` into ``C`` and ``V_0``;
+4. friction and load (``sweep``): in the windows of constant speed the pneumatic force
+   from the measured pressures, :math:`F = A_A p_A - A_B p_B - p_0 (A_A - A_B)`, balances
+   the LuGre steady-state friction plus the gravity load,
+
+   .. math::
+
+       F = \mathrm{sgn}(v)\,\big(F_C + (F_S - F_C) e^{-(v/v_s)^2}\big) + \sigma_2 v
+           + m_p\, w_i(x),
+
+   with :math:`w_i(x)` the load per kilogram of payload from the kinematics; per cylinder
+   ``F_C`` and ``sigma_2``, one payload mass ``m_p`` for all (both directions separate
+   friction from load);
+5. mass, static friction and Stribeck velocity (``breakaway``, ``step``): the piston's
+   motion is simulated under the MEASURED pneumatic force with the LuGre model
+   (:func:`_mechanics`), per cylinder ``m``, ``F_S``, ``v_s`` fitted to the measured
+   positions. ``sigma_0`` and ``sigma_1`` keep their nominal values: the encoders of
+   cylinders 1 and 2 resolve about 19 um of piston travel, coarser than the pre-sliding
+   deflection ``F_S / sigma_0`` (about 50 um), so the records cannot see them.
+
+Confidence intervals (95 %) come from the Jacobian at the solution,
+:math:`\mathrm{cov} = s^2 (J^T J)^{-1}`, :math:`s^2 = \|r\|^2 / (m - n)`; parameters
+fitted on a log scale get relative intervals.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numba
+import numpy as np
+from scipy.optimize import least_squares
+
+from tumourmimic.commission.experiments import (
+    Record,
+    pneumatic_force,
+    positions_from_sensors,
+    zero_offsets,
+)
+from tumourmimic.rig.params import N_CYLINDERS, N_VALVES, VALVE_NAMES, RigParams
+from tumourmimic.rig.ports import SENSOR_PRESSURE0
+from tumourmimic.twin import _kernels as tk
+from tumourmimic.twin.model import load_forces
+
+#: Samples after a valve switch that the valve fit leaves out (spool still moving), s.
+SPOOL_SKIP_S = 0.02
+#: Tolerances of the acceptance check: relative, or absolute (m) for the offsets.
+TOLERANCES = {"reduced_mass_kg": 0.10, "coulomb_force_n": 0.15, "static_force_n": 0.15,
+              "sonic_conductance_max_m3_s_pa": 0.05, "dead_volume_a_m3": 0.20,
+              "dead_volume_b_m3": 0.20, "sensor_offset_m": 20e-6}
+
+
+@dataclass
+class Fitted:
+    """One fitted parameter: value, 95 % interval half-width, unit, the experiment it came from."""
+
+    value: float
+    ci95: float
+    unit: str
+    source: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"value": self.value, "ci95": self.ci95, "unit": self.unit,
+                "source": self.source}
+
+
+@dataclass
+class Calibration:
+    """The calibrated rig and the report of how it was found."""
+
+    rig: RigParams
+    parameters: dict[str, Fitted]
+    residuals: dict[str, float]
+    sensor_offsets_m: np.ndarray
+    sensor_scale: np.ndarray
+    figures_data: dict[str, Any] = field(default_factory=dict)
+
+
+def _ci(res: Any) -> np.ndarray:
+    j = res.jac
+    m, n = j.shape
+    dof = max(1, m - n)
+    s2 = 2.0 * res.cost / dof
+    if hasattr(j, "toarray"):
+        j = j.toarray()
+    try:
+        cov = np.linalg.pinv(j.T @ j) * s2
+    except np.linalg.LinAlgError:
+        return np.full(n, np.inf)
+    return 1.96 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
+def _by_kind(records: list[Record], kind: str) -> list[Record]:
+    return [r for r in records if r.kind == kind]
+
+
+# ----------------------------------------------------------------------------- valves
+
+
+def _valve_windows(records: list[Record], dt: float) -> list[tuple[np.ndarray, float, int, int]]:
+    """(sensors at the window, u, first, last) of every charge and discharge."""
+    skip = round(SPOOL_SKIP_S / dt)
+    out = []
+    for rec in _by_kind(records, "blocked"):
+        switch = int(rec.meta["switch_sample"])
+        n = rec.u.shape[0]
+        out.append((rec.sensors, float(rec.u[0, 0]), skip, switch))
+        out.append((rec.sensors, float(rec.u[switch, 0]), switch + skip, n))
+    return out
+
+
+def fit_valves(records: list[Record], nominal: RigParams, offsets: np.ndarray,
+               supply_pa: float, dt: float) -> tuple[RigParams, dict[str, Fitted], float,
+                                                    dict[str, Any]]:
+    """Fit ``C``, ``b`` per valve and ``V_0`` per chamber to the blocked-piston records."""
+    windows = _valve_windows(records, dt)
+    if not windows:
+        return nominal, {}, math.nan, {}
+    pn = nominal.pneumatics
+    rt = pn.gas_constant_j_kg_k * pn.supply_temperature_k
+    base = replace(nominal, pneumatics=replace(pn, supply_pressure_pa=supply_pa))
+    substeps = max(1, round(dt / 1e-4))
+    # Per window: the measured pressures and positions at its first sample.
+    data = []
+    for sensors, u, first, last in windows:
+        x = positions_from_sensors(sensors[first], nominal, offsets)[0]
+        data.append((x, sensors[first, SENSOR_PRESSURE0:], u, last - first,
+                     sensors[first + 1:last + 1, SENSOR_PRESSURE0:]))
+    p_scale = max(nominal.sensors.pressure_noise_pa, 50.0)
+
+    def rig_of(theta: np.ndarray) -> RigParams:
+        c = np.exp(theta[0:6]) * np.array([v.sonic_conductance_max_m3_s_pa
+                                           for v in nominal.valves])
+        b = theta[6:12]
+        v0 = np.exp(theta[12:18]) * np.array(
+            [[cy.dead_volume_a_m3, cy.dead_volume_b_m3] for cy in nominal.cylinders]).ravel()
+        valves = tuple(replace(v, sonic_conductance_max_m3_s_pa=float(c[k]),
+                               critical_pressure_ratio=float(b[k]))
+                       for k, v in enumerate(base.valves))
+        cyls = tuple(replace(cy, dead_volume_a_m3=float(v0[2 * i]),
+                             dead_volume_b_m3=float(v0[2 * i + 1]))
+                     for i, cy in enumerate(base.cylinders))
+        return replace(base, valves=valves, cylinders=cyls)  # type: ignore[arg-type]
+
+    def simulate(rig: RigParams) -> list[np.ndarray]:
+        packed = tk.pack_params(rig)
+        for i in range(N_CYLINDERS):
+            packed[tk.cylinder_offset(i) + tk.C_CLAMPED] = 1.0
+        out = []
+        for x, p_start, u, n, _ in data:
+            state = np.zeros((N_CYLINDERS, tk.NSTATE))
+            for i, cy in enumerate(rig.cylinders):
+                state[i, tk.X] = x[i]
+                state[i, tk.P_A], state[i, tk.P_B] = p_start[2 * i], p_start[2 * i + 1]
+                va = cy.dead_volume_a_m3 + cy.area_a_m2 * x[i]
+                vb = cy.dead_volume_b_m3 + cy.area_b_m2 * (cy.stroke_m - x[i])
+                state[i, tk.M_A] = p_start[2 * i] * va / rt
+                state[i, tk.M_B] = p_start[2 * i + 1] * vb / rt
+                state[i, tk.SPOOL_A] = state[i, tk.SPOOL_B] = u
+            u_seq = np.full((n, 6), u)
+            states = np.empty((n + 1, N_CYLINDERS, tk.NSTATE))
+            sensors = np.empty((n + 1, 9))
+            tk.simulate(state, u_seq, packed, dt, substeps, np.zeros((n + 1, 7)), states,
+                        sensors)
+            out.append(states[1:, :, [tk.P_A, tk.P_B]].reshape(n, 6))
+        return out
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        sims = simulate(rig_of(theta))
+        return np.concatenate([((sim - d[4]) / p_scale).ravel(order="F")
+                               for sim, d in zip(sims, data, strict=True)])
+
+    theta0 = np.concatenate((np.zeros(6), [v.critical_pressure_ratio for v in nominal.valves],
+                             np.zeros(6)))
+    lo = np.concatenate((np.full(6, -1.5), np.full(6, 0.05), np.full(6, -2.5)))
+    hi = np.concatenate((np.full(6, 1.5), np.full(6, 0.9), np.full(6, 2.5)))
+    # Chamber k depends only on C_k, b_k, V0_k: a sparse Jacobian (3 groups of columns).
+    n_rows = sum(d[3] for d in data) * 6
+    sparsity = np.zeros((n_rows, 18), dtype=bool)
+    row = 0
+    for d in data:
+        n = d[3]
+        for k in range(6):
+            sparsity[row + k * n:row + (k + 1) * n, [k, 6 + k, 12 + k]] = True
+        row += 6 * n
+    res = least_squares(residual, theta0, bounds=(lo, hi), jac_sparsity=sparsity,
+                        x_scale="jac", xtol=1e-10, ftol=1e-10, max_nfev=200)
+    ci = _ci(res)
+    rig = rig_of(res.x)
+    fitted: dict[str, Fitted] = {}
+    for k, name in enumerate(VALVE_NAMES):
+        c = rig.valves[k].sonic_conductance_max_m3_s_pa
+        fitted[f"valve_{name}.sonic_conductance_max_m3_s_pa"] = Fitted(
+            c, c * (math.exp(ci[k]) - 1.0), "m^3/(s Pa)", "blocked")
+        fitted[f"valve_{name}.critical_pressure_ratio"] = Fitted(
+            rig.valves[k].critical_pressure_ratio, float(ci[6 + k]), "1", "blocked")
+        i, side = divmod(k, 2)
+        v0 = rig.cylinders[i].dead_volume_a_m3 if side == 0 else rig.cylinders[i].dead_volume_b_m3
+        fitted[f"cylinder_{i + 1}.dead_volume_{'ab'[side]}_m3"] = Fitted(
+            v0, v0 * (math.exp(ci[12 + k]) - 1.0), "m^3", "blocked")
+    rms_pa = float(np.sqrt(np.mean(res.fun**2))) * p_scale
+    sims = simulate(rig)
+    figure = {"measured": [d[4] for d in data], "simulated": sims}
+    return rig, fitted, rms_pa, figure
+
+
+# ----------------------------------------------------------------------------- friction
+
+
+def _load_per_kg(x: np.ndarray, rig: RigParams) -> np.ndarray:
+    unit = replace(rig, load=replace(rig.load, payload_mass_kg=1.0))
+    return np.array([load_forces(xi, unit) for xi in x])
+
+
+def sweep_points(records: list[Record], nominal: RigParams, offsets: np.ndarray,
+                 dt: float, window_s: float = 0.05) -> dict[int, np.ndarray]:
+    """Per cylinder: rows ``(v, F, x1, x2, x3)`` of the constant-speed windows of the sweeps."""
+    w = max(4, round(window_s / dt))
+    out: dict[int, list[np.ndarray]] = {i: [] for i in range(N_CYLINDERS)}
+    tt = np.arange(w) * dt
+    tc = tt - tt.mean()
+    for rec in _by_kind(records, "sweep"):
+        i = int(rec.meta["cylinder"])
+        x = positions_from_sensors(rec.sensors, nominal, offsets)
+        f = pneumatic_force(rec.sensors[:, SENSOR_PRESSURE0:], nominal)[:, i]
+        m = x.shape[0] // w
+        if m < 4:
+            continue
+        xx = x[:m * w, i].reshape(m, w)
+        v = (xx - xx.mean(axis=1, keepdims=True)) @ tc / (tc @ tc)
+        fm = f[:m * w].reshape(m, w).mean(axis=1)
+        xm = x[:m * w].reshape(m, w, 3).mean(axis=1)
+        for k in range(2, m - 1):
+            steady = (abs(v[k]) > 2e-3 and abs(v[k - 1] - v[k]) < 0.02 * abs(v[k])
+                      and abs(v[k + 1] - v[k]) < 0.02 * abs(v[k])
+                      and abs(fm[k + 1] - fm[k - 1]) < 0.05 * abs(fm[k]) + 0.05)
+            if steady:
+                out[i].append(np.concatenate(([v[k], fm[k]], xm[k])))
+    return {i: np.array(rows).reshape(-1, 5) for i, rows in out.items()}
+
+
+def fit_friction_static(points: dict[int, np.ndarray], nominal: RigParams
+                        ) -> tuple[dict[int, tuple[float, float]], float, np.ndarray, float,
+                                   dict[str, Fitted]]:
+    """``F_C``, ``sigma_2`` per cylinder and the payload mass from the steady sweep windows.
+
+    The Stribeck term is left out here (the windows are far above ``v_s``, where it is
+    below 1e-3 of ``F_S - F_C``) and fitted with the breakaway and step records.
+    """
+    cyls = [i for i in range(N_CYLINDERS) if points[i].shape[0] >= 4]
+    if not cyls:
+        return {}, nominal.load.payload_mass_kg, np.zeros(0), math.nan, {}
+    loads = {i: _load_per_kg(points[i][:, 2:5], nominal)[:, i] for i in cyls}
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        mp = theta[-1]
+        out = []
+        for j, i in enumerate(cyls):
+            v, f = points[i][:, 0], points[i][:, 1]
+            fc, s2 = theta[2 * j], theta[2 * j + 1]
+            out.append(np.sign(v) * fc + s2 * v + mp * loads[i] - f)
+        return np.concatenate(out)
+
+    theta0 = []
+    for i in cyls:
+        c = nominal.cylinders[i]
+        theta0 += [c.coulomb_force_n, c.lugre_sigma2_n_s_m]
+    theta0.append(nominal.load.payload_mass_kg)
+    res = least_squares(residual, np.array(theta0), x_scale="jac")
+    ci = _ci(res)
+    out = {i: (float(res.x[2 * j]), float(res.x[2 * j + 1])) for j, i in enumerate(cyls)}
+    fitted = {}
+    for j, i in enumerate(cyls):
+        fitted[f"cylinder_{i + 1}.coulomb_force_n"] = Fitted(res.x[2 * j], ci[2 * j], "N",
+                                                             "sweep")
+        fitted[f"cylinder_{i + 1}.lugre_sigma2_n_s_m"] = Fitted(res.x[2 * j + 1],
+                                                                ci[2 * j + 1], "N s/m", "sweep")
+    fitted["load.payload_mass_kg"] = Fitted(res.x[-1], ci[-1], "kg", "sweep")
+    rms = float(np.sqrt(np.mean(res.fun**2)))
+    return out, float(res.x[-1]), ci, rms, fitted
+
+
+# ----------------------------------------------------------------------------- mechanics
+
+
+@numba.njit(cache=True)
+def _mech_rhs(x: float, v: float, z: float, f: float, m: float, fc: float, fs: float,
+              vs: float, s0: float, s1: float, s2: float) -> tuple[float, float, float]:
+    g = fc + (fs - fc) * math.exp(-(v / vs) ** 2)
+    zd = v - s0 * abs(v) * z / g
+    return v, (f - (s0 * z + s1 * zd + s2 * v)) / m, zd
+
+
+@numba.njit(cache=True)
+def _mechanics(force: np.ndarray, load: np.ndarray, x0: float, v0: float, z0: float, m: float,
+               fc: float, fs: float, vs: float, s0: float, s1: float, s2: float,
+               dt: float, substeps: int, out: np.ndarray) -> None:
+    """Piston position under a given pneumatic force: RK4 of the LuGre mechanics.
+
+    ``m x'' = F(t) - F_load(t) - (sigma_0 z + sigma_1 z' + sigma_2 v)``,
+    ``z' = v - sigma_0 |v| z / g(v)`` (the twin's equations without the end stops),
+    force minus load linear between samples. ``out[k]``: position at sample ``k``.
+    """
+    x, v, z = x0, v0, z0
+    h = dt / substeps
+    out[0] = x
+    for k in range(force.shape[0] - 1):
+        f0 = force[k] - load[k]
+        df = (force[k + 1] - load[k + 1]) - f0
+        for j in range(substeps):
+            fa = f0 + df * j / substeps
+            fm = f0 + df * (j + 0.5) / substeps
+            fb = f0 + df * (j + 1.0) / substeps
+            a1, b1, c1 = _mech_rhs(x, v, z, fa, m, fc, fs, vs, s0, s1, s2)
+            a2, b2, c2 = _mech_rhs(x + 0.5 * h * a1, v + 0.5 * h * b1, z + 0.5 * h * c1, fm,
+                                   m, fc, fs, vs, s0, s1, s2)
+            a3, b3, c3 = _mech_rhs(x + 0.5 * h * a2, v + 0.5 * h * b2, z + 0.5 * h * c2, fm,
+                                   m, fc, fs, vs, s0, s1, s2)
+            a4, b4, c4 = _mech_rhs(x + h * a3, v + h * b3, z + h * c3, fb,
+                                   m, fc, fs, vs, s0, s1, s2)
+            x += h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+            v += h / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4)
+            z += h / 6.0 * (c1 + 2 * c2 + 2 * c3 + c4)
+        out[k + 1] = x
+
+
+def _position_quantum(nominal: RigParams, i: int) -> float:
+    # m: one encoder count in piston travel (cylinders 1, 2), the sensor's noise (3)
+    if i < 2:
+        return (2 * math.pi / nominal.sensors.encoder_counts_per_rev
+                * nominal.geometry.lever_arm_m[i])
+    return max(nominal.sensors.position_noise_m, nominal.sensors.position_resolution_m)
+
+
+def _force_and_load(rec: Record, nominal: RigParams, offsets: np.ndarray, payload_kg: float,
+                    i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rig_load = replace(nominal, load=replace(nominal.load, payload_mass_kg=payload_kg))
+    x = positions_from_sensors(rec.sensors, nominal, offsets)
+    f = pneumatic_force(rec.sensors[:, SENSOR_PRESSURE0:], nominal)[:, i]
+    idx = np.arange(0, x.shape[0], 10)
+    ld = np.interp(np.arange(x.shape[0]), idx,
+                   np.array([load_forces(x[k], rig_load)[i] for k in idx]))
+    return x[:, i], f, ld
+
+
+def fit_mass(records: list[Record], nominal: RigParams, offsets: np.ndarray,
+             statics: dict[int, tuple[float, float]], payload_kg: float, dt: float
+             ) -> tuple[dict[int, float], dict[str, Fitted], dict[int, float], dict[str, Any]]:
+    """Per cylinder the moving mass ``m`` from the pressure steps while sliding.
+
+    From 50 ms before the step on, the piston is simulated under the measured pneumatic
+    force (:func:`_mechanics`; start: measured position and speed, bristles at their
+    steady deflection), with the friction of the sweeps; ``m`` minimises the position
+    residual. Viscous friction damps the simulation, so a small force error gives a small
+    speed error, not a drift.
+    """
+    masses: dict[int, float] = {}
+    fitted: dict[str, Fitted] = {}
+    rms: dict[int, float] = {}
+    figure: dict[str, Any] = {}
+    for i in range(N_CYLINDERS):
+        if i not in statics:
+            continue
+        c = nominal.cylinders[i]
+        fc, s2 = statics[i]
+        q = _position_quantum(nominal, i)
+        data = []
+        for r in records:
+            if r.kind != "step" or int(r.meta["cylinder"]) != i:
+                continue
+            x, f, ld = _force_and_load(r, nominal, offsets, payload_kg, i)
+            k0 = int(r.meta["step_sample"]) - round(0.05 / dt)
+            w = round(0.02 / dt)
+            if k0 - w < 0:
+                continue
+            tt = np.arange(w) * dt
+            v0 = float(np.polyfit(tt, x[k0 - w // 2:k0 - w // 2 + w], 1)[0])
+            if abs(v0) < 3e-3:
+                continue  # not sliding before the step: no clean start
+            z0 = math.copysign(fc / c.lugre_sigma0_n_m, v0)
+            data.append((x[k0:], f[k0:], ld[k0:], v0, z0, r.name))
+        if not data:
+            continue
+
+        def simulate(theta: np.ndarray, data: list = data, fc: float = fc, s2: float = s2,
+                     c: Any = c) -> list[np.ndarray]:
+            m = c.reduced_mass_kg * math.exp(theta[0])
+            sims = []
+            for x, f, ld, v0, z0, _ in data:
+                sim = np.empty(x.shape[0])
+                _mechanics(f, ld, float(x[0]), v0, z0, m, fc, max(fc, c.static_force_n), c.stribeck_velocity_m_s,
+                           c.lugre_sigma0_n_m, c.lugre_sigma1_n_s_m, s2, dt, 10, sim)
+                sims.append(sim)
+            return sims
+
+        def residual(theta: np.ndarray, data: list = data, q: float = q,
+                     simulate: Any = simulate) -> np.ndarray:
+            return np.concatenate([(sim - d[0]) / q
+                                   for sim, d in zip(simulate(theta), data, strict=True)])
+
+        res = least_squares(residual, np.zeros(1), bounds=([-1.6], [1.6]), diff_step=1e-3)
+        ci = _ci(res)
+        m = c.reduced_mass_kg * math.exp(res.x[0])
+        masses[i] = m
+        fitted[f"cylinder_{i + 1}.reduced_mass_kg"] = Fitted(m, m * (math.exp(ci[0]) - 1),
+                                                             "kg", "step")
+        rms[i] = float(np.sqrt(np.mean(res.fun**2))) * q
+        figure[f"cylinder_{i + 1}"] = {"measured": [d[0] for d in data],
+                                       "simulated": simulate(res.x),
+                                       "names": [d[5] for d in data]}
+    return masses, fitted, rms, figure
+
+
+def breakaway_force(x: np.ndarray, f: np.ndarray, ld: np.ndarray, move_m: float
+                    ) -> tuple[int, float]:
+    """Sample and net force ``F - F_load`` at which ``|x - x_0|`` first reaches ``move_m``."""
+    moved = np.flatnonzero(np.abs(x - x[0]) >= move_m)
+    if moved.size == 0:
+        return -1, math.nan
+    k = int(moved[0])
+    return k, float(f[k] - ld[k])
+
+
+def fit_static_force(records: list[Record], nominal: RigParams, offsets: np.ndarray,
+                     statics: dict[int, tuple[float, float]], masses: dict[int, float],
+                     payload_kg: float, dt: float, move_m: float = 3e-4
+                     ) -> tuple[dict[int, float], dict[str, Fitted]]:
+    """Per cylinder ``F_S`` from the breakaway records.
+
+    The LuGre piston breaks away a little below ``F_S`` under a slow force ramp (its
+    bristles creep), so ``F_S`` is the value for which the model, driven by the measured
+    force ramp, breaks away (moves ``move_m``) at the measured net force: a root of
+    :math:`F_{b,sim}(F_S) - F_{b,meas}` per record (:func:`scipy.optimize.brentq`),
+    averaged over the two directions.
+    """
+    from scipy.optimize import brentq
+
+    out: dict[int, float] = {}
+    fitted: dict[str, Fitted] = {}
+    for i in range(N_CYLINDERS):
+        if i not in statics:
+            continue
+        c = nominal.cylinders[i]
+        fc, s2 = statics[i]
+        m = masses.get(i, c.reduced_mass_kg)
+        roots = []
+        for r in records:
+            if r.kind != "breakaway" or int(r.meta["cylinder"]) != i:
+                continue
+            x, f, ld = _force_and_load(r, nominal, offsets, payload_kg, i)
+            k, fb = breakaway_force(x, f, ld, move_m)
+            if k < 0:
+                continue
+            n = min(x.shape[0], k + round(0.2 / dt))
+            fn, ldn = f[:n], ld[:n]
+            z0 = (fn[0] - ldn[0]) / c.lugre_sigma0_n_m
+
+            def gap(fs: float, fn: np.ndarray = fn, ldn: np.ndarray = ldn, x0: float = x[0],
+                    z0: float = z0, fb: float = fb, m: float = m, fc: float = fc,
+                    s2: float = s2, c: Any = c) -> float:
+                sim = np.empty(fn.shape[0])
+                zc = max(-fs / c.lugre_sigma0_n_m, min(fs / c.lugre_sigma0_n_m, z0))
+                _mechanics(fn, ldn, x0, 0.0, zc, m, fc, fs, c.stribeck_velocity_m_s,
+                           c.lugre_sigma0_n_m, c.lugre_sigma1_n_s_m, s2, dt, 10, sim)
+                ks, fbs = breakaway_force(sim, fn, ldn, move_m)
+                if ks < 0:
+                    return 1.0  # no breakaway within the record: F_S too high
+                return abs(fbs) - abs(fb)
+
+            lo, hi = fc * 1.0001, max(3.0 * abs(fb), fc * 3.0)
+            try:
+                if gap(lo) < 0 < gap(hi):
+                    roots.append(brentq(gap, lo, hi, xtol=1e-4))
+            except ValueError:
+                continue
+        if roots:
+            fs = float(np.mean(roots))
+            half = (1.96 * float(np.std(roots, ddof=1)) / math.sqrt(len(roots))
+                    if len(roots) > 1 else math.inf)
+            out[i] = fs
+            fitted[f"cylinder_{i + 1}.static_force_n"] = Fitted(fs, half, "N", "breakaway")
+    return out, fitted
+
+
+# ----------------------------------------------------------------------------- whole
+
+
+def calibrate(records: list[Record], nominal: RigParams, dt: float = 1e-3) -> Calibration:
+    """Fit every parameter group the records allow; the rest keep their nominal values."""
+    params: dict[str, Fitted] = {}
+    residuals: dict[str, float] = {}
+    figures: dict[str, Any] = {}
+    rig = nominal
+    # 1. supply
+    supply = _by_kind(records, "supply")
+    supply_pa = nominal.pneumatics.supply_pressure_pa
+    if supply:
+        tail = supply[0].sensors[-50:, SENSOR_PRESSURE0:]
+        supply_pa = float(np.mean(tail))
+        params["pneumatics.supply_pressure_pa"] = Fitted(
+            supply_pa, 1.96 * float(np.std(tail.mean(axis=0))) / math.sqrt(6) + 1e-9, "Pa",
+            "supply")
+        rig = replace(rig, pneumatics=replace(rig.pneumatics, supply_pressure_pa=supply_pa))
+    # 2. offsets and scale
+    offsets = zero_offsets(records, nominal)
+    scale = np.ones(N_CYLINDERS)
+    for i in range(N_CYLINDERS):
+        a = [r for r in records if r.kind == "zero" and r.meta["cylinder"] == i
+             and r.meta["stop"] == "a"]
+        b = [r for r in records if r.kind == "zero" and r.meta["cylinder"] == i
+             and r.meta["stop"] == "b"]
+        if a:
+            params[f"sensor_{i + 1}.zero_offset_m"] = Fitted(float(offsets[i]), 5e-6, "m",
+                                                             "zero")
+        if a and b:
+            xa = positions_from_sensors(a[0].sensors[-100:], nominal)[:, i].mean()
+            xb = positions_from_sensors(b[0].sensors[-100:], nominal)[:, i].mean()
+            scale[i] = (xb - xa) / nominal.cylinders[i].stroke_m
+            params[f"sensor_{i + 1}.scale"] = Fitted(float(scale[i]), 1e-4, "1", "zero")
+    # 3. valves and dead volumes
+    rig_v, fitted_v, rms_pa, fig_v = fit_valves(records, rig, offsets, supply_pa, dt)
+    if fitted_v:
+        rig = rig_v
+        params.update(fitted_v)
+        residuals["blocked_pressure_rms_pa"] = rms_pa
+        figures["blocked"] = fig_v
+    # 4. friction (steady) and payload
+    points = sweep_points(records, rig, offsets, dt)
+    statics, payload, _, rms_f, fitted_f = fit_friction_static(points, rig)
+    if statics:
+        params.update(fitted_f)
+        residuals["sweep_force_rms_n"] = rms_f
+        figures["sweep"] = points
+    # 5. mass (steps), then F_S (breakaway)
+    masses, fitted_m, rms_m, fig_m = fit_mass(records, rig, offsets, statics, payload, dt)
+    params.update(fitted_m)
+    for i, r in rms_m.items():
+        residuals[f"cylinder_{i + 1}_step_position_rms_m"] = r
+    figures["step"] = fig_m
+    f_static, fitted_s = fit_static_force(records, rig, offsets, statics, masses, payload, dt)
+    params.update(fitted_s)
+    cyls = list(rig.cylinders)
+    for i in range(N_CYLINDERS):
+        ch: dict[str, float] = {}
+        if i in statics:
+            ch["coulomb_force_n"], ch["lugre_sigma2_n_s_m"] = statics[i]
+        if i in masses:
+            ch["reduced_mass_kg"] = masses[i]
+        if i in f_static:
+            ch["static_force_n"] = f_static[i]
+        if ch:
+            fc = ch.get("coulomb_force_n", cyls[i].coulomb_force_n)
+            if ch.get("static_force_n", cyls[i].static_force_n) < fc:
+                ch["static_force_n"] = fc
+            cyls[i] = replace(cyls[i], **ch)
+    rig = replace(rig, cylinders=tuple(cyls),  # type: ignore[arg-type]
+                  load=replace(rig.load, payload_mass_kg=payload),
+                  name=f"{nominal.name} [calibrated]")
+    return Calibration(rig, params, residuals, offsets, scale, figures)
+
+
+# ----------------------------------------------------------------------------- truth
+
+
+def compare_with_truth(cal: Calibration, truth: RigParams, truth_offsets_m: np.ndarray
+                       ) -> tuple[dict[str, float], dict[str, bool], bool]:
+    """Relative errors (absolute in m for the offsets) and whether each is within tolerance."""
+    errors: dict[str, float] = {}
+    ok: dict[str, bool] = {}
+
+    def rel(name: str, fit: float, true: float, tol_key: str) -> None:
+        e = (fit - true) / true if true != 0 else math.inf
+        errors[name] = float(e)
+        ok[name] = bool(abs(e) <= TOLERANCES[tol_key])
+
+    for i in range(N_CYLINDERS):
+        c, t = cal.rig.cylinders[i], truth.cylinders[i]
+        for key in ("reduced_mass_kg", "coulomb_force_n", "static_force_n",
+                    "dead_volume_a_m3", "dead_volume_b_m3"):
+            if f"cylinder_{i + 1}.{key}" in cal.parameters:
+                rel(f"cylinder_{i + 1}.{key}", getattr(c, key), getattr(t, key), key)
+        for key in ("stribeck_velocity_m_s", "lugre_sigma2_n_s_m"):
+            if f"cylinder_{i + 1}.{key}" in cal.parameters:
+                errors[f"cylinder_{i + 1}.{key}"] = float(
+                    (getattr(c, key) - getattr(t, key)) / getattr(t, key))
+        if f"sensor_{i + 1}.zero_offset_m" in cal.parameters:
+            e = float(cal.sensor_offsets_m[i] - truth_offsets_m[i])
+            errors[f"sensor_{i + 1}.zero_offset_m"] = e
+            ok[f"sensor_{i + 1}.zero_offset_m"] = abs(e) <= TOLERANCES["sensor_offset_m"]
+    for k, name in enumerate(VALVE_NAMES[:N_VALVES]):
+        key = f"valve_{name}.sonic_conductance_max_m3_s_pa"
+        if key in cal.parameters:
+            rel(key, cal.rig.valves[k].sonic_conductance_max_m3_s_pa,
+                truth.valves[k].sonic_conductance_max_m3_s_pa,
+                "sonic_conductance_max_m3_s_pa")
+            key_b = f"valve_{name}.critical_pressure_ratio"
+            errors[key_b] = float((cal.rig.valves[k].critical_pressure_ratio
+                                   - truth.valves[k].critical_pressure_ratio)
+                                  / truth.valves[k].critical_pressure_ratio)
+    if "load.payload_mass_kg" in cal.parameters:
+        errors["load.payload_mass_kg"] = float(
+            (cal.rig.load.payload_mass_kg - truth.load.payload_mass_kg)
+            / truth.load.payload_mass_kg)
+    return errors, ok, bool(all(ok.values())) if ok else False
