@@ -9,6 +9,8 @@ from __future__ import annotations
 import click
 
 from tumourmimic.cli.bench_cmd import bench
+from tumourmimic.cli.calibrate_cmd import calibrate
+from tumourmimic.cli.commission_cmd import commission
 from tumourmimic.cli.identify_cmd import identify
 from tumourmimic.cli.motion_cmd import motion
 from tumourmimic.cli.run_cmd import run
@@ -20,6 +22,7 @@ TWIN_SUBCOMMANDS: list[click.Command] = []
 
 #: Top-level commands, in the order ``tumourmimic --help`` lists them.
 ALL: list[click.Command] = [motion, twin, run, study, bench, identify]
+ALL += [commission, calibrate]
 
 for _sub in TWIN_SUBCOMMANDS:
     twin.add_command(_sub)

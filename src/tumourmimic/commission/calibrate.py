@@ -358,71 +358,115 @@ def _force_and_load(rec: Record, nominal: RigParams, offsets: np.ndarray, payloa
     return x[:, i], f, ld
 
 
-def fit_mass(records: list[Record], nominal: RigParams, offsets: np.ndarray,
+def fit_mass(records: list[Record], rig: RigParams, offsets: np.ndarray,
              statics: dict[int, tuple[float, float]], payload_kg: float, dt: float
              ) -> tuple[dict[int, float], dict[str, Fitted], dict[int, float], dict[str, Any]]:
     """Per cylinder the moving mass ``m`` from the pressure steps while sliding.
 
-    From 50 ms before the step on, the piston is simulated under the measured pneumatic
-    force (:func:`_mechanics`; start: measured position and speed, bristles at their
-    steady deflection), with the friction of the sweeps; ``m`` minimises the position
-    residual. Viscous friction damps the simulation, so a small force error gives a small
-    speed error, not a drift.
+    From 50 ms before the step on, the whole record is simulated with the twin's own
+    compiled kernels (:func:`tumourmimic.twin._kernels.simulate`) on the rig calibrated so
+    far (valves, volumes, friction, payload), driven by the recorded valve inputs; the
+    start is the measured state (positions, pressures, the speed from a line fit, the
+    bristles at their steady deflection, the spools at the inputs held while sliding).
+    ``m`` minimises the residual of the position (in units of its resolution) and the
+    cylinder's two pressures (in units of their noise).
     """
     masses: dict[int, float] = {}
     fitted: dict[str, Fitted] = {}
     rms: dict[int, float] = {}
     figure: dict[str, Any] = {}
+    pn = rig.pneumatics
+    rt = pn.gas_constant_j_kg_k * pn.supply_temperature_k
+    substeps = max(1, round(dt / 1e-4))
+    p_scale = max(rig.sensors.pressure_noise_pa, 50.0)
+    base = replace(rig, load=replace(rig.load, payload_mass_kg=payload_kg))
+    if statics:
+        cy = list(base.cylinders)
+        for i, (fc, s2) in statics.items():
+            scale = fc / cy[i].coulomb_force_n
+            cy[i] = replace(cy[i], coulomb_force_n=fc, lugre_sigma2_n_s_m=s2,
+                            static_force_n=max(fc, cy[i].static_force_n * scale))
+        base = replace(base, cylinders=tuple(cy))  # type: ignore[arg-type]
     for i in range(N_CYLINDERS):
         if i not in statics:
             continue
-        c = nominal.cylinders[i]
-        fc, s2 = statics[i]
-        q = _position_quantum(nominal, i)
+        q = _position_quantum(rig, i)
         data = []
         for r in records:
             if r.kind != "step" or int(r.meta["cylinder"]) != i:
                 continue
-            x, f, ld = _force_and_load(r, nominal, offsets, payload_kg, i)
+            x_all = positions_from_sensors(r.sensors, rig, offsets)
             k0 = int(r.meta["step_sample"]) - round(0.05 / dt)
             w = round(0.02 / dt)
             if k0 - w < 0:
                 continue
             tt = np.arange(w) * dt
-            v0 = float(np.polyfit(tt, x[k0 - w // 2:k0 - w // 2 + w], 1)[0])
+            v0 = float(np.polyfit(tt, x_all[k0 - w // 2:k0 - w // 2 + w, i], 1)[0])
             if abs(v0) < 3e-3:
                 continue  # not sliding before the step: no clean start
-            z0 = math.copysign(fc / c.lugre_sigma0_n_m, v0)
-            data.append((x[k0:], f[k0:], ld[k0:], v0, z0, r.name))
+            data.append((r, k0, v0, x_all[k0:, i], r.sensors[k0:, SENSOR_PRESSURE0:],
+                         x_all[k0]))
         if not data:
             continue
+        c0 = base.cylinders[i]
 
-        def simulate(theta: np.ndarray, data: list = data, fc: float = fc, s2: float = s2,
-                     c: Any = c) -> list[np.ndarray]:
-            m = c.reduced_mass_kg * math.exp(theta[0])
-            sims = []
-            for x, f, ld, v0, z0, _ in data:
-                sim = np.empty(x.shape[0])
-                _mechanics(f, ld, float(x[0]), v0, z0, m, fc, max(fc, c.static_force_n), c.stribeck_velocity_m_s,
-                           c.lugre_sigma0_n_m, c.lugre_sigma1_n_s_m, s2, dt, 10, sim)
-                sims.append(sim)
-            return sims
+        def simulate(theta: np.ndarray, data: list = data, i: int = i, c0: Any = c0
+                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+            cy = list(base.cylinders)
+            cy[i] = replace(c0, reduced_mass_kg=c0.reduced_mass_kg * math.exp(theta[0]))
+            trial = replace(base, cylinders=tuple(cy))  # type: ignore[arg-type]
+            packed = tk.pack_params(trial)
+            out = []
+            for n_rec, (r, k0, v0, _, p_meas, x0) in enumerate(data):
+                v0 = v0 + 1e-3 * theta[1 + n_rec]  # nuisance: the start speed, mm/s
+                state = np.zeros((N_CYLINDERS, tk.NSTATE))
+                p0 = p_meas[0]
+                for j, cj in enumerate(trial.cylinders):
+                    state[j, tk.X] = x0[j]
+                    state[j, tk.P_A], state[j, tk.P_B] = p0[2 * j], p0[2 * j + 1]
+                    va = cj.dead_volume_a_m3 + cj.area_a_m2 * x0[j]
+                    vb = cj.dead_volume_b_m3 + cj.area_b_m2 * (cj.stroke_m - x0[j])
+                    state[j, tk.M_A] = p0[2 * j] * va / rt
+                    state[j, tk.M_B] = p0[2 * j + 1] * vb / rt
+                    state[j, tk.SPOOL_A] = r.u[k0, 2 * j]
+                    state[j, tk.SPOOL_B] = r.u[k0, 2 * j + 1]
+                state[i, tk.V] = v0
+                state[i, tk.Z] = math.copysign(trial.cylinders[i].coulomb_force_n
+                                               / trial.cylinders[i].lugre_sigma0_n_m, v0)
+                u_seq = np.ascontiguousarray(r.u[k0:])
+                n = u_seq.shape[0]
+                states = np.empty((n + 1, N_CYLINDERS, tk.NSTATE))
+                sensors = np.empty((n + 1, 9))
+                tk.simulate(state, u_seq, packed, dt, substeps, np.zeros((n + 1, 7)),
+                            states, sensors)
+                out.append((states[:, i, tk.X], states[:, i, [tk.P_A, tk.P_B]]))
+            return out
 
-        def residual(theta: np.ndarray, data: list = data, q: float = q,
+        def residual(theta: np.ndarray, data: list = data, q: float = q, i: int = i,
                      simulate: Any = simulate) -> np.ndarray:
-            return np.concatenate([(sim - d[0]) / q
-                                   for sim, d in zip(simulate(theta), data, strict=True)])
+            parts = []
+            for (xs, ps), d in zip(simulate(theta), data, strict=True):
+                parts.append((xs - d[3]) / q)
+                parts.append(((ps - d[4][:, 2 * i:2 * i + 2]) / p_scale).ravel())
+            return np.concatenate(parts)
 
-        res = least_squares(residual, np.zeros(1), bounds=([-1.6], [1.6]), diff_step=1e-3)
+        # theta: log mass factor, then one start-speed correction (mm/s) per record: the
+        # line fit's speed error would otherwise drift the simulated position.
+        n_par = 1 + len(data)
+        res = least_squares(residual, np.zeros(n_par),
+                            bounds=([-1.6] + [-5.0] * len(data), [1.6] + [5.0] * len(data)),
+                            x_scale=[0.1] + [0.5] * len(data), diff_step=1e-3)
         ci = _ci(res)
-        m = c.reduced_mass_kg * math.exp(res.x[0])
+        m = c0.reduced_mass_kg * math.exp(res.x[0])
         masses[i] = m
         fitted[f"cylinder_{i + 1}.reduced_mass_kg"] = Fitted(m, m * (math.exp(ci[0]) - 1),
                                                              "kg", "step")
-        rms[i] = float(np.sqrt(np.mean(res.fun**2))) * q
-        figure[f"cylinder_{i + 1}"] = {"measured": [d[0] for d in data],
-                                       "simulated": simulate(res.x),
-                                       "names": [d[5] for d in data]}
+        sims = simulate(res.x)
+        rms[i] = float(np.sqrt(np.mean(np.concatenate(
+            [(sx - d[3]) ** 2 for (sx, _), d in zip(sims, data, strict=True)]))))
+        figure[f"cylinder_{i + 1}"] = {"measured": [d[3] for d in data],
+                                       "simulated": [sx for sx, _ in sims],
+                                       "names": [d[0].name for d in data]}
     return masses, fitted, rms, figure
 
 
@@ -616,4 +660,12 @@ def compare_with_truth(cal: Calibration, truth: RigParams, truth_offsets_m: np.n
         errors["load.payload_mass_kg"] = float(
             (cal.rig.load.payload_mass_kg - truth.load.payload_mass_kg)
             / truth.load.payload_mass_kg)
-    return errors, ok, bool(all(ok.values())) if ok else False
+    # Every parameter with a tolerance must have been fitted: a missing one fails.
+    for i in range(N_CYLINDERS):
+        for key in ("reduced_mass_kg", "coulomb_force_n", "static_force_n",
+                    "dead_volume_a_m3", "dead_volume_b_m3"):
+            ok.setdefault(f"cylinder_{i + 1}.{key}", False)
+        ok.setdefault(f"sensor_{i + 1}.zero_offset_m", False)
+    for name in VALVE_NAMES:
+        ok.setdefault(f"valve_{name}.sonic_conductance_max_m3_s_pa", False)
+    return errors, ok, bool(all(ok.values()))

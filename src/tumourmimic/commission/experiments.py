@@ -61,9 +61,11 @@ class CommissioningError(TumourMimicError):
     """Commissioning stopped: a broken rig, a tripped limit. ``records`` holds what was measured."""
 
     def __init__(self, message: str, *, source: str | None = None,
-                 records: list[Record] | None = None):
+                 records: list[Record] | None = None, check: str = ""):
         super().__init__(message, source=source)
         self.records: list[Record] = records if records is not None else []
+        #: which supervisor check tripped ("pressure", "window", "speed"), "" otherwise
+        self.check = check
 
 
 @dataclass(frozen=True)
@@ -100,7 +102,7 @@ class CommissionSettings:
     sweep_max_s: float = 6.0
     breakaway_input: float = 0.065
     breakaway_move_m: float = 1.0e-4
-    step_vent_input: float = 0.075
+    step_vent_input: float = 0.09
     step_input: float = 0.4
     step_lead_s: float = 0.7
     step_on_s: float = 0.015
@@ -152,14 +154,15 @@ class Watchdog:
             raise CommissioningError(
                 f"pressure reading {p[k, j] / 1e5:.3f} bar of chamber {j // 2 + 1}"
                 f"{'AB'[j % 2]} outside [{self.p_low / 1e5:.2f}, {self.p_high / 1e5:.2f}] bar "
-                "(sensor or supply fault); valves closed", source=where)
+                "(sensor or supply fault); valves closed", source=where, check="pressure")
         low, high = window
         out = (x < low) | (x > high) | ~np.isfinite(x)
         if np.any(out):
             k, i = np.argwhere(out)[0]
             raise CommissioningError(
                 f"cylinder {i + 1} at {x[k, i] * 1e3:.2f} mm left the experiment's window "
-                f"[{low[i] * 1e3:.1f}, {high[i] * 1e3:.1f}] mm; valves closed", source=where)
+                f"[{low[i] * 1e3:.1f}, {high[i] * 1e3:.1f}] mm; valves closed", source=where,
+                check="window")
         if x.shape[0] >= 2:
             dt = self.settings.dt_s * (x.shape[0] - 1)
             speed = np.abs(x[-1] - x[0]) / dt
@@ -168,14 +171,14 @@ class Watchdog:
                 raise CommissioningError(
                     f"cylinder {i + 1} moved at {speed[i] * 1e3:.0f} mm/s, above the limit "
                     f"{self.settings.max_speed_m_s * 1e3:.0f} mm/s; valves closed",
-                    source=where)
+                    source=where, check="speed")
 
 
 def pneumatic_force(p6: np.ndarray, nominal: RigParams) -> np.ndarray:
     r"""Pneumatic piston forces ``F = A_A p_A - A_B p_B - p_0 (A_A - A_B)``, N, shape (..., 3)."""
     p = np.asarray(p6, dtype=float)
     p0 = nominal.pneumatics.ambient_pressure_pa
-    out = np.empty(p.shape[:-1] + (N_CYLINDERS,))
+    out = np.empty((*p.shape[:-1], N_CYLINDERS))
     for i, c in enumerate(nominal.cylinders):
         aa, ab = c.area_a_m2, c.area_b_m2
         out[..., i] = aa * p[..., 2 * i] - ab * p[..., 2 * i + 1] - p0 * (aa - ab)
@@ -462,8 +465,8 @@ def exp_zero(s: Session) -> None:
                     if feed == 0.0 and still >= 0.15:
                         break
                     if t > 1.5 and abs(s.x()[i] - x0) < 3e-4 and (
-                            direction < 0 and x0 > 2e-3 or direction > 0
-                            and x0 < s.stroke[i] - 2e-3):
+                            (direction < 0 and x0 > 2e-3) or (direction > 0
+                            and x0 < s.stroke[i] - 2e-3)):
                         s.safe_state()
                         raise CommissioningError(
                             f"cylinder {i + 1} does not move: driven towards its "
@@ -525,10 +528,20 @@ def exp_sweep(s: Session) -> None:
                 def past(rows: np.ndarray, i: int = i, end: float = end,
                          direction: int = direction) -> bool:
                     return bool(direction * (s.x(rows[-1])[i] - end) >= 0.0)
-                s.record(f"sweep_c{i + 1}_{'p' if direction > 0 else 'n'}{k}", "sweep",
-                         [(s.valves_for(i, 1.0, vent, direction), st.sweep_max_s)],
-                         where=where, until=past,
-                         meta={"cylinder": i, "direction": direction, "vent_input": vent})
+                try:
+                    s.record(f"sweep_c{i + 1}_{'p' if direction > 0 else 'n'}{k}", "sweep",
+                             [(s.valves_for(i, 1.0, vent, direction), st.sweep_max_s)],
+                             where=where, until=past,
+                             meta={"cylinder": i, "direction": direction,
+                                   "vent_input": vent})
+                except CommissioningError as err:
+                    if err.check != "speed":
+                        raise
+                    # A slow sweep that stick-slips can slip faster than the limit: the
+                    # supervisor closed the valves; that speed is dropped, the record
+                    # (kept, marked) is not used for the fit beyond its steady windows.
+                    s.records[-1].meta["tripped"] = str(err)
+                    s.say(f"{where}: {err.message}; sweep dropped")
                 s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)
 
 
@@ -573,14 +586,33 @@ def exp_step(s: Session) -> None:
             s.say(where)
             start = lo + 3e-3 if direction > 0 else hi - 3e-3
             s.move_to(np.where(np.arange(N_CYLINDERS) == i, start, s.x()), where=where)
-            s.balance_chambers(i, where=where)
-            base = s.valves_for(i, 1.0, st.step_vent_input, direction)
-            pulse = s.valves_for(i, 1.0, st.step_input, direction)
-            s.record(f"step_c{i + 1}_{'p' if direction > 0 else 'n'}", "step",
-                     [(base, st.step_lead_s), (pulse, st.step_on_s),
-                      (base, st.step_record_s)],
-                     where=where, meta={"cylinder": i, "direction": direction,
-                                        "step_sample": round(st.step_lead_s / st.dt_s)})
+            pulse_input = st.step_input
+            for attempt in range(3):
+                if attempt:
+                    s.move_to(np.where(np.arange(N_CYLINDERS) == i, start, s.x()),
+                              where=where)
+                s.balance_chambers(i, where=where)
+                base = s.valves_for(i, 1.0, st.step_vent_input, direction)
+                pulse = s.valves_for(i, 1.0, pulse_input, direction)
+                try:
+                    s.record(f"step_c{i + 1}_{'p' if direction > 0 else 'n'}", "step",
+                             [(base, st.step_lead_s), (pulse, st.step_on_s),
+                              (base, st.step_record_s)],
+                             where=where, meta={"cylinder": i, "direction": direction,
+                                                "vent_input": pulse_input,
+                                                "step_sample": round(st.step_lead_s
+                                                                     / st.dt_s)})
+                    break
+                except CommissioningError as err:
+                    if err.check != "speed" or attempt == 2:
+                        raise
+                    # Too fast for the limit (a light or free-running piston): the
+                    # supervisor closed the valves; the step is repeated smaller.
+                    s.records[-1].meta["tripped"] = str(err)
+                    s.records[-1].kind = "step_tripped"
+                    pulse_input = st.step_vent_input + 0.5 * (pulse_input - st.step_vent_input)
+                    s.say(f"{where}: {err.message}; repeated with vent input "
+                          f"{pulse_input:.3f}")
             s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)
 
 
@@ -641,6 +673,16 @@ def zero_offsets(records: list[Record], nominal: RigParams) -> np.ndarray:
     return out
 
 
-__all__ = ["CommissionSettings", "CommissioningError", "EXPERIMENTS", "Record", "Session",
-           "Watchdog", "cylinder_positions_from_sensors", "pneumatic_force",
-           "positions_from_sensors", "run_commissioning", "zero_offsets"]
+__all__ = [
+    "EXPERIMENTS",
+    "CommissionSettings",
+    "CommissioningError",
+    "Record",
+    "Session",
+    "Watchdog",
+    "cylinder_positions_from_sensors",
+    "pneumatic_force",
+    "positions_from_sensors",
+    "run_commissioning",
+    "zero_offsets",
+]

@@ -56,6 +56,32 @@ class ParameterMismatch:
                     source=f"mismatch.{name}",
                 )
 
+    def scaled(self, factor: float) -> ParameterMismatch:
+        """Every range times ``factor`` (``--mismatch-scale``): ``(lo K, hi K)``.
+
+        Raises :class:`~tumourmimic.errors.RigParameterError` (source ``--mismatch-scale``)
+        when a range would reach 0.95 or the factor is negative or not finite.
+        """
+        k = float(factor)
+        if not (k >= 0.0 and k < float("inf")):
+            raise RigParameterError(f"must be a finite number >= 0, got {factor!r}",
+                                    source="--mismatch-scale")
+        ranges = {}
+        for name in ("mass", "friction", "conductance", "dead_volume", "supply_pressure",
+                     "sensor_noise"):
+            lo, hi = getattr(self, name)
+            if hi * k >= 0.95:
+                limit = min(0.95 / h for h in (self.mass[1], self.friction[1],
+                                               self.conductance[1], self.dead_volume[1],
+                                               self.supply_pressure[1], self.sensor_noise[1])
+                            if h > 0)
+                raise RigParameterError(
+                    f"{k:g} makes the {name} range ({lo * k:g}, {hi * k:g}); every range "
+                    f"must stay below 0.95, so the scale must be < {limit:.3g}",
+                    source="--mismatch-scale")
+            ranges[name] = (lo * k, hi * k)
+        return ParameterMismatch(**ranges)
+
     @classmethod
     def none(cls) -> ParameterMismatch:
         """No mismatch: the twin is exactly the nominal rig."""

@@ -1,0 +1,107 @@
+"""``tumourmimic commission``: run the commissioning experiments, record them to a folder.
+
+Listed in :data:`tumourmimic.cli.commands.ALL`. Exit status 0 when every experiment ran,
+3 when commissioning stopped on a broken rig or a tripped limit (the folder keeps what
+was measured), 2 for a user mistake.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import click
+
+#: Exit status of a commissioning that stopped (broken rig, tripped limit).
+EXIT_STOPPED = 3
+
+
+@click.command()
+@click.option("--out", "out_dir", metavar="DIR", required=True,
+              help="Commissioning folder: commission.h5, report.json (and truth.toml on "
+              "the twin).")
+@click.option("--io", "io_url", metavar="udp://HOST:PORT",
+              help="Commission a remote rig through the UDP I/O path (not available yet).")
+@click.option("--rig", "rig_path", metavar="FILE",
+              help="Nominal rig TOML (default: the shipped rig); on the twin, the true rig "
+              "is drawn from it as in 'run'.")
+@click.option("--seed", metavar="N", help="Twin: seed of the hidden true rig and the noise "
+              "(default 0, as 'run --seed').")
+@click.option("--mismatch-scale", "mismatch_scale", metavar="K",
+              help="Twin: the default mismatch ranges times K (default 1).")
+@click.option("--no-noise", is_flag=True, help="Twin: switch the sensor noise off.")
+@click.option("--experiments", metavar="LIST",
+              help="Comma-separated subset of supply,zero,blocked,sweep,breakaway,step "
+              "(default: all, in that order).")
+@click.option("--broken", type=click.Choice(["stuck-piston:1", "stuck-piston:2",
+                                             "stuck-piston:3", "supply-off"]),
+              help="Twin: break the rig (to check that commissioning stops cleanly).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: str | None,
+               mismatch_scale: str | None, no_noise: bool, experiments: str | None,
+               broken: str | None, as_json: bool) -> None:
+    """Run the commissioning experiments on the rig (the digital twin by default).
+
+    Blocked-piston charge/discharge (valves, dead volumes), constant-speed sweeps both
+    ways (friction), breakaway and pressure steps (static friction, mass), zero and scale
+    checks against the end stops (sensor offsets), each limited in force, speed and
+    stroke and watched by the commissioning supervisor. Fit the result with
+    'tumourmimic calibrate DIR --out rig.toml'.
+    """
+    from dataclasses import replace
+
+    from tumourmimic.cli.motion_options import parse_count, parse_number
+    from tumourmimic.commission.experiments import (
+        EXPERIMENTS,
+        CommissioningError,
+        CommissionSettings,
+    )
+    from tumourmimic.commission.session import commission_on_twin
+    from tumourmimic.errors import TumourMimicError
+    from tumourmimic.experiment.outputs import prepare_out_dir
+    from tumourmimic.rig import load_rig
+    from tumourmimic.rig.mismatch import ParameterMismatch
+
+    if io_url is not None:
+        raise TumourMimicError("commissioning a remote rig needs the real-time UDP runner, "
+                               "which this version does not have; run on the twin (no --io)",
+                               source="--io")
+    seed_n = parse_count(seed, "--seed") if seed is not None else 0
+    scale = (parse_number(mismatch_scale, "--mismatch-scale", nonneg=True)
+             if mismatch_scale is not None else 1.0)
+    mismatch = ParameterMismatch().scaled(scale)
+    settings = CommissionSettings()
+    if experiments is not None:
+        chosen = tuple(e.strip() for e in experiments.split(",") if e.strip())
+        bad = [e for e in chosen if e not in EXPERIMENTS]
+        if bad or not chosen:
+            raise TumourMimicError(f"unknown experiment(s) {', '.join(bad) or '(none)'}; "
+                                   f"allowed: {', '.join(EXPERIMENTS)}", source="--experiments")
+        settings = replace(settings, experiments=chosen)
+    nominal = load_rig(rig_path)
+    out = prepare_out_dir(out_dir)
+
+    def progress(text: str) -> None:
+        if not as_json:
+            click.echo(text, err=True)
+
+    try:
+        report = commission_on_twin(out, nominal, seed=seed_n, mismatch=mismatch,
+                                    sensor_noise=not no_noise, broken=broken,
+                                    settings=settings, progress=progress)
+    except CommissioningError as err:
+        report = json.loads((out / "report.json").read_text())
+        if as_json:
+            click.echo(json.dumps(report))
+        click.echo(f"tumourmimic: commissioning stopped: {err}", err=True)
+        click.echo(f"tumourmimic: the {len(report['records'])} records taken before the "
+                   f"stop are in {out}", err=True)
+        sys.exit(EXIT_STOPPED)
+    if as_json:
+        click.echo(json.dumps(report))
+        return
+    click.echo(f"commissioning complete: {len(report['records'])} records, "
+               f"{report['simulated_s']:.1f} s of rig time in {report['wall_s']:.1f} s")
+    click.echo(f"  wrote {out / 'commission.h5'}, {out / 'report.json'}, "
+               f"{out / 'truth.toml'} (evaluation only)")
+    click.echo(f"next: tumourmimic calibrate {out} --out rig.toml")
