@@ -13,6 +13,7 @@ from tumourmimic.cli.calibrate_cmd import calibrate
 from tumourmimic.cli.commission_cmd import commission
 from tumourmimic.cli.identify_cmd import identify
 from tumourmimic.cli.motion_cmd import motion
+from tumourmimic.cli.report_cmd import report
 from tumourmimic.cli.run_cmd import run
 from tumourmimic.cli.study_cmd import study
 from tumourmimic.cli.twin_cmd import twin
@@ -21,7 +22,8 @@ from tumourmimic.cli.twin_cmd import twin
 TWIN_SUBCOMMANDS: list[click.Command] = []
 
 #: Top-level commands, in the order ``tumourmimic --help`` lists them.
-ALL: list[click.Command] = [motion, twin, run, study, bench, identify]
+ALL: list[click.Command] = [motion, twin, run, study, bench, identify,
+                            report]
 ALL += [commission, calibrate]
 
 for _sub in TWIN_SUBCOMMANDS:
