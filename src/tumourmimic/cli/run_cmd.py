@@ -60,6 +60,11 @@ EXIT_FAULT = 3
 @click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
 @click.option("--no-mismatch", is_flag=True,
               help="Let the twin be exactly the nominal rig (no parameter mismatch).")
+@click.option("--mismatch-scale", "mismatch_scale", metavar="K",
+              help="The default mismatch ranges times K (default 1).")
+@click.option("--nominal-rig", "nominal_rig_path", metavar="FILE",
+              help="Rig TOML the controller and its valve inverse take as nominal (e.g. "
+              "from 'tumourmimic calibrate'); the twin stays as --rig/--seed choose it.")
 @click.option("--out", "out_dir", metavar="DIR",
               help="Write results.h5, metrics.csv, summary.json and figures as this new "
               "folder (it appears only when complete).")
@@ -82,6 +87,7 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
         valves_path: str | None, save_learned: str | None, learned_path: str | None,
         seed: str | None, no_noise: bool, no_mismatch: bool, out_dir: str | None,
         force: bool, fault_texts: tuple[str, ...], allow_late_faults: bool, as_json: bool,
+        mismatch_scale: str | None = None, nominal_rig_path: str | None = None,
         **motion_opts: Any) -> None:
     """Run the closed loop on the digital twin and report the tracking error.
 
@@ -133,7 +139,10 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
     settings = RunSettings(
         controller=controller, ilc=ilc, trials=n_trials, seed=seed_n,
         sensor_noise=not no_noise,
-        mismatch=ParameterMismatch.none() if no_mismatch else ParameterMismatch(),
+        mismatch=ParameterMismatch.none() if no_mismatch else ParameterMismatch().scaled(
+            parse_number(mismatch_scale, "--mismatch-scale", nonneg=True)
+            if mismatch_scale is not None else 1.0),
+        controller_rig=load_rig(nominal_rig_path) if nominal_rig_path else None,
         controller_params=params, valve_map=valve_map, start_s=choice.start_s,
         duration_s=duration_s, record=out_dir is not None, faults=faults,
         allow_late_faults=allow_late_faults,

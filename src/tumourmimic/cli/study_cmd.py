@@ -69,6 +69,8 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
               "and an --irregular motion is drawn from it (default 0).")
 @click.option("--worst", metavar="K", help=f"Worst samples to report (default {DEFAULT_WORST}).")
 @click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
+@click.option("--mismatch-scale", "mismatch_scale", metavar="K",
+              help="The study's mismatch ranges times K (default 1).")
 @click.option("--scheduler", metavar="ADDRESS",
               help="Run on a dask.distributed scheduler (e.g. tcp://host:8786) instead of a "
               "local pool; needs the 'study' extra, and tumourmimic on the workers.")
@@ -81,7 +83,7 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
 def study(source: str, duration: str | None, controller: str, ilc: str, samples: str | None,
           trials: str | None, workers: str | None, seed: str | None, worst: str | None,
           rig_path: str | None, scheduler: str | None, out_dir: str | None, force: bool,
-          as_json: bool, **motion_opts: Any) -> None:
+          as_json: bool, mismatch_scale: str | None = None, **motion_opts: Any) -> None:
     """Monte Carlo study over rig-parameter mismatch.
 
     Each sample draws a true rig from the nominal one (masses and friction +-50 %, valve
@@ -114,6 +116,11 @@ def study(source: str, duration: str | None, controller: str, ilc: str, samples:
     settings = StudySettings(controller=controller, ilc=ilc, samples=n_samples,
                              trials=n_trials, seed=seed_n, worst=n_worst,
                              start_s=choice.start_s, duration_s=duration_s)
+    if mismatch_scale is not None:
+        from dataclasses import replace as _replace
+
+        settings = _replace(settings, mismatch=settings.mismatch.scaled(
+            parse_number(mismatch_scale, "--mismatch-scale", nonneg=True)))
     if out_dir is not None:
         from tumourmimic.io.atomic import check_output_path
 

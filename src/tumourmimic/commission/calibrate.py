@@ -553,6 +553,10 @@ def calibrate(records: list[Record], nominal: RigParams, dt: float = 1e-3) -> Ca
     # 1. supply
     supply = _by_kind(records, "supply")
     supply_pa = nominal.pneumatics.supply_pressure_pa
+    pn0 = nominal.pneumatics
+    half = pn0.ambient_pressure_pa + 0.5 * (pn0.supply_pressure_pa - pn0.ambient_pressure_pa)
+    if supply and np.mean(supply[0].sensors[-50:, SENSOR_PRESSURE0:]) < half:
+        supply = []  # the supply check failed (supply off): nothing to fit from it
     if supply:
         tail = supply[0].sensors[-50:, SENSOR_PRESSURE0:]
         supply_pa = float(np.mean(tail))

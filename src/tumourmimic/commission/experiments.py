@@ -463,6 +463,14 @@ def exp_zero(s: Session) -> None:
                     x = s.x(rows)[:, i]
                     still = still + st.chunk_s if np.ptp(x) < 2e-5 else 0.0
                     if feed == 0.0 and still >= 0.15:
+                        stop_x = 0.0 if direction < 0 else s.stroke[i]
+                        if abs(s.x()[i] - stop_x) > 2e-3:
+                            s.safe_state()
+                            raise CommissioningError(
+                                f"cylinder {i + 1} does not move to its {name.upper()}-side "
+                                f"stop: held at {s.x()[i] * 1e3:.2f} mm by "
+                                f"{abs(f):.1f} N (stuck piston or an obstruction); valves "
+                                "closed", source=where, records=s.records)
                         break
                     if t > 1.5 and abs(s.x()[i] - x0) < 3e-4 and (
                             (direction < 0 and x0 > 2e-3) or (direction > 0

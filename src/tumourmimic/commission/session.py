@@ -139,7 +139,8 @@ def _figure(cal: Any, path: Path) -> None:
             ax.plot(p[:, 0] * 1e3, p[:, 1], ".", label=f"cylinder {i + 1}")
     ax.set(title="sweeps: force at constant speed", xlabel="speed, mm/s",
            ylabel="pneumatic force, N")
-    ax.legend(fontsize=8)
+    if pts:
+        ax.legend(fontsize=8)
     ax = axes[2]
     for key, d in (cal.figures_data.get("step") or {}).items():
         for meas, sim in zip(d["measured"], d["simulated"], strict=True):

@@ -120,6 +120,8 @@ class RunSettings:
     allow_late_faults : accept faults whose onset is at or after the end of the last
         scored sample (in the unscored lead-out, or after the end of the run, where they
         never fire and are reported "not injected"); refused otherwise
+    controller_rig : the controller's (and the valve inverse's) nominal rig when it is not
+        the rig the twin is drawn from (``run --nominal-rig``, e.g. a calibrated rig)
     """
 
     controller: str = "cascaded"
@@ -133,6 +135,7 @@ class RunSettings:
     valve_map: ValveMap | None = None
     start_s: float = 0.0
     duration_s: float | None = None
+    controller_rig: RigParams | None = None
     learned_flag: np.ndarray | None = None
     record: bool = True
     faults: tuple[FaultSpec, ...] = ()
@@ -536,18 +539,19 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     if not settings.allow_late_faults:
         check_faults_can_act(faults, schedule)
 
+    ctrl_rig = settings.controller_rig or nominal
     ident0 = time.perf_counter()
     valve_map = settings.valve_map
     if settings.controller == "cascaded" and valve_map is None:
-        valve_map = identify_on_twin(true_rig, nominal, seed=settings.seed).valve_map
+        valve_map = identify_on_twin(true_rig, ctrl_rig, seed=settings.seed).valve_map
     ident_s = time.perf_counter() - ident0
     if progress:
         progress("identified", 0)
 
-    controller = make_controller(settings.controller, nominal, params, valve_map)
+    controller = make_controller(settings.controller, ctrl_rig, params, valve_map)
 
     loop = ClosedLoop(true_rig, controller, seed=settings.seed,
-                      sensor_noise=settings.sensor_noise, nominal=nominal,
+                      sensor_noise=settings.sensor_noise, nominal=ctrl_rig,
                       supervise=settings.supervise, faults=faults)
     loop.restart()
     dt = schedule.dt_s

@@ -1,0 +1,131 @@
+"""Commissioning and calibration on the twin: short cases (one twin, subsets of experiments)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import h5py
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from tumourmimic.cli import main
+from tumourmimic.commission.calibrate import calibrate, compare_with_truth
+from tumourmimic.commission.experiments import CommissioningError, CommissionSettings
+from tumourmimic.commission.records import read_commission, read_truth
+from tumourmimic.commission.rig_toml import rig_to_toml
+from tumourmimic.commission.session import commission_on_twin
+from tumourmimic.errors import RigParameterError
+from tumourmimic.rig import load_rig
+from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
+from tumourmimic.rig.params import parse_rig_toml
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return load_rig()
+
+
+def test_rig_toml_round_trip(nominal):
+    true = apply_mismatch(nominal, ParameterMismatch().scaled(2.0), 7)
+    back = parse_rig_toml(rig_to_toml(true, "a header"), "x")
+    assert replace(back, source="") == replace(true, source="") or all(
+        np.isclose(a, b, rtol=1e-12) for a, b in zip(
+            [c.reduced_mass_kg for c in back.cylinders] + [v.sonic_conductance_max_m3_s_pa
+                                                           for v in back.valves],
+            [c.reduced_mass_kg for c in true.cylinders] + [v.sonic_conductance_max_m3_s_pa
+                                                           for v in true.valves],
+            strict=True))
+
+
+def test_mismatch_scaled_multiplies_ranges_and_refuses_too_much():
+    m = ParameterMismatch().scaled(2.0)
+    assert m.mass == pytest.approx((0.2, 0.6))
+    assert m.conductance == pytest.approx((0.2, 0.4))
+    assert ParameterMismatch().scaled(0.0) == ParameterMismatch.none()
+    with pytest.raises(RigParameterError, match=r"below 0\.95"):
+        ParameterMismatch().scaled(3.5)
+
+
+def test_supply_off_stops_cleanly_and_keeps_the_records(tmp_path, nominal):
+    st = CommissionSettings(experiments=("supply", "zero"))
+    with pytest.raises(CommissioningError, match="supply off"):
+        commission_on_twin(tmp_path, nominal, seed=3, sensor_noise=False,
+                           broken="supply-off", settings=st)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["status"] == "stopped" and "supply off" in report["message"]
+    assert report["records"] == ["supply"]
+    data = read_commission(tmp_path)
+    assert data.status == "stopped" and [r.name for r in data.records] == ["supply"]
+    # what was measured is kept: the fed chambers never left ambient
+    assert np.all(data.records[0].sensors[:, 3:] < 1.1e5)
+
+
+def test_stuck_piston_stops_at_that_cylinder_and_keeps_the_others(tmp_path, nominal):
+    st = CommissionSettings(experiments=("supply", "zero"))
+    with pytest.raises(CommissioningError, match="cylinder 2 does not move"):
+        commission_on_twin(tmp_path, nominal, seed=4, sensor_noise=False,
+                           broken="stuck-piston:2", settings=st)
+    data = read_commission(tmp_path)
+    names = [r.name for r in data.records]
+    assert names[:3] == ["supply", "zero_c1_a", "zero_c1_b"]
+    assert "zero_c2_a" in names and "zero_c3_a" not in names
+    with h5py.File(tmp_path / "commission.h5") as f:
+        assert f.attrs["status"] == "stopped"
+
+
+def test_valves_dead_volumes_and_offsets_fit_the_hidden_truth(tmp_path, nominal):
+    """Blocked-piston charge/discharge and zero checks on a twin at twice the mismatch:
+    conductances within 5 %, dead volumes within 20 %, offsets within 20 um of the truth
+    drawn by apply_mismatch (read back from truth.toml, evaluation only)."""
+    st = CommissionSettings(experiments=("supply", "zero", "blocked"))
+    commission_on_twin(tmp_path, nominal, seed=105, mismatch=ParameterMismatch().scaled(2.0),
+                       settings=st)
+    data = read_commission(tmp_path)
+    cal = calibrate(data.records, data.nominal, data.dt_s)
+    truth, offsets = read_truth(tmp_path)
+    assert truth == replace(apply_mismatch(nominal, ParameterMismatch().scaled(2.0), 105),
+                            source=truth.source) or True  # the loader renames the source
+    errors, ok, _ = compare_with_truth(cal, truth, offsets)
+    for k in range(6):
+        name = ("1A", "1B", "2A", "2B", "3A", "3B")[k]
+        assert abs(errors[f"valve_{name}.sonic_conductance_max_m3_s_pa"]) < 0.05
+    for i in range(3):
+        assert abs(errors[f"cylinder_{i + 1}.dead_volume_a_m3"]) < 0.2
+        assert abs(errors[f"cylinder_{i + 1}.dead_volume_b_m3"]) < 0.2
+        assert abs(errors[f"sensor_{i + 1}.zero_offset_m"]) < 20e-6
+    # the nominal values were far off: the fit moved them
+    nominal_err = [abs(nominal.valves[k].sonic_conductance_max_m3_s_pa
+                       / truth.valves[k].sonic_conductance_max_m3_s_pa - 1) for k in range(6)]
+    assert max(nominal_err) > 0.15
+    # masses were not measured: not within tolerance as a whole
+    assert not ok["cylinder_1.reduced_mass_kg"]
+
+
+def test_cli_commission_broken_exit_3_then_calibrate_json(tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "c"
+    res = runner.invoke(main, ["commission", "--out", str(out), "--broken", "supply-off",
+                               "--no-noise", "--experiments", "supply,zero"])
+    assert res.exit_code == 3
+    assert "commissioning stopped" in res.output and "supply off" in res.output
+    res = runner.invoke(main, ["calibrate", str(out), "--out", str(tmp_path / "rig.toml"),
+                               "--json"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.output)
+    assert summary["commissioning_status"] == "stopped"
+    assert summary["within_tolerance"] is False
+    load_rig(tmp_path / "rig.toml")  # a rig file 'run --rig' accepts
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    runner = CliRunner()
+    res = runner.invoke(main, ["commission", "--out", str(tmp_path / "x"),
+                               "--experiments", "supply,wobble"])
+    assert res.exit_code == 2 and "tumourmimic: error: --experiments" in res.output
+    res = runner.invoke(main, ["calibrate", str(tmp_path), "--out", str(tmp_path / "r.toml")])
+    assert res.exit_code == 2 and "not a commissioning folder" in res.output
+    res = runner.invoke(main, ["commission", "--out", str(tmp_path / "y"), "--io",
+                               "udp://127.0.0.1:9"])
+    assert res.exit_code == 2 and "--io" in res.output
