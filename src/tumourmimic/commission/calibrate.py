@@ -24,12 +24,19 @@ experiments that see it, in the order the experiments were designed for:
    with :math:`w_i(x)` the load per kilogram of payload from the kinematics; per cylinder
    ``F_C`` and ``sigma_2``, one payload mass ``m_p`` for all (both directions separate
    friction from load);
-5. mass, static friction and Stribeck velocity (``breakaway``, ``step``): the piston's
-   motion is simulated under the MEASURED pneumatic force with the LuGre model
-   (:func:`_mechanics`), per cylinder ``m``, ``F_S``, ``v_s`` fitted to the measured
-   positions. ``sigma_0`` and ``sigma_1`` keep their nominal values: the encoders of
-   cylinders 1 and 2 resolve about 19 um of piston travel, coarser than the pre-sliding
-   deflection ``F_S / sigma_0`` (about 50 um), so the records cannot see them.
+5. mass (``step``): the pressure steps while sliding are simulated with the twin's own
+   kernels on the rig calibrated so far, from the measured state, driven by the recorded
+   valve inputs; ``m`` (and one start-speed correction per record) fitted to the measured
+   position and chamber pressures (:func:`fit_mass`);
+6. static friction (``breakaway``): the piston's motion under the MEASURED pneumatic force
+   ramp is simulated with the LuGre model (:func:`_mechanics`); ``F_S`` is the value for
+   which it breaks away at the measured force (:func:`fit_static_force`).
+
+Not identified, kept nominal (and said so in the report): ``sigma_0`` (the encoders of
+cylinders 1 and 2 resolve about 19 um of piston travel, coarser than the pre-sliding
+deflection ``F_S / sigma_0`` of about 50 um), ``sigma_1`` (nothing excites the bristle
+damping) and ``v_s`` (the constant-speed windows are above 10 mm/s, far above ``v_s``;
+slower open-loop sweeps stick-slip).
 
 Confidence intervals (95 %) come from the Jacobian at the solution,
 :math:`\mathrm{cov} = s^2 (J^T J)^{-1}`, :math:`s^2 = \|r\|^2 / (m - n)`; parameters

@@ -102,7 +102,7 @@ class CommissionSettings:
     sweep_max_s: float = 6.0
     breakaway_input: float = 0.065
     breakaway_move_m: float = 1.0e-4
-    step_vent_input: float = 0.09
+    step_vent_input: float = 0.08
     step_input: float = 0.4
     step_lead_s: float = 0.7
     step_on_s: float = 0.015
@@ -324,6 +324,7 @@ class Session:
         targets = np.asarray(targets, dtype=float)
         x_start = self.x().copy()
         driven = np.zeros(N_CYLINDERS)
+        push = np.zeros(N_CYLINDERS)  # largest force towards the target so far, N
         t = 0.0
         calm = 0
         while t < max_s:
@@ -342,14 +343,18 @@ class Session:
                 calm = 0
             self.hold(u, self.settings.chunk_s, where=where, window=self.full_window)
             moved = np.abs(self.x() - x_start)
+            f = pneumatic_force(self.sensors[SENSOR_PRESSURE0:], self.nominal)
+            push = np.maximum(push, np.sign(targets - x_start) * f)
             for i in range(N_CYLINDERS):
-                if driven[i] > 1.5 and moved[i] < 3e-4 and abs(targets[i] - self.x()[i]) > 2e-3:
+                # stuck: pushed hard (the stop force) towards a far target, and not moving
+                if (driven[i] > 1.5 and moved[i] < 3e-4 and abs(targets[i] - self.x()[i]) > 2e-3
+                        and push[i] >= self.settings.stop_force_n):
                     self.safe_state()
                     raise CommissioningError(
                         f"cylinder {i + 1} does not move: driven towards "
                         f"{targets[i] * 1e3:.1f} mm for {driven[i]:.1f} s, moved "
-                        f"{moved[i] * 1e3:.2f} mm (stuck piston, blocked rod or no air); "
-                        "valves closed", source=where, records=self.records)
+                        f"{moved[i] * 1e3:.2f} mm under {push[i]:.1f} N (stuck piston or "
+                        "blocked rod); valves closed", source=where, records=self.records)
             t += self.settings.chunk_s
         self.hold(np.zeros(N_VALVE_INPUTS), 0.1, where=where, window=self.full_window)
 
@@ -551,6 +556,9 @@ def exp_sweep(s: Session) -> None:
                     s.records[-1].meta["tripped"] = str(err)
                     s.say(f"{where}: {err.message}; sweep dropped")
                 s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)
+        # back to mid-stroke, so that an idle cylinder never creeps out of the window
+        s.move_to(np.where(np.arange(N_CYLINDERS) == i, 0.5 * s.stroke[i], s.x()),
+                  where=f"commission: friction sweep, cylinder {i + 1}")
 
 
 def exp_breakaway(s: Session) -> None:
@@ -612,8 +620,15 @@ def exp_step(s: Session) -> None:
                                                                      / st.dt_s)})
                     break
                 except CommissioningError as err:
-                    if err.check != "speed" or attempt == 2:
+                    if err.check != "speed":
                         raise
+                    if attempt == 2:
+                        # Still too fast: this direction gives no step; the record stays
+                        # (marked) and the mass is fitted from the other direction.
+                        s.records[-1].meta["tripped"] = str(err)
+                        s.records[-1].kind = "step_tripped"
+                        s.say(f"{where}: {err.message}; step dropped")
+                        break
                     # Too fast for the limit (a light or free-running piston): the
                     # supervisor closed the valves; the step is repeated smaller.
                     s.records[-1].meta["tripped"] = str(err)
@@ -622,6 +637,8 @@ def exp_step(s: Session) -> None:
                     s.say(f"{where}: {err.message}; repeated with vent input "
                           f"{pulse_input:.3f}")
             s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)
+        s.move_to(np.where(np.arange(N_CYLINDERS) == i, 0.5 * s.stroke[i], s.x()),
+                  where=f"commission: pressure step, cylinder {i + 1}")
 
 
 _EXPERIMENT_FUNCS = {"supply": exp_supply, "zero": exp_zero, "blocked": exp_blocked,
