@@ -449,37 +449,38 @@ def _pool(workers: int) -> cf.Executor:
 
 
 @contextlib.contextmanager
-def _workers_ignore_sigint(own: bool) -> Iterator[None]:
-    """Start the pool's worker processes with SIGINT ignored (and blocked).
+def _workers_block_sigint(own: bool) -> Iterator[None]:
+    """Start the pool's worker processes (and its threads) with SIGINT blocked.
 
     A Ctrl-C at a terminal goes to every process of the foreground group: without this,
     each worker would print its own KeyboardInterrupt traceback (even while it is still
-    importing, before any initializer could run). An ignored signal stays ignored in a
-    spawned child, and Python then installs no handler for it there. This process
-    blocks SIGINT meanwhile, so that one arriving here is delivered, not lost, once the
-    workers are started. The parent stops the workers itself (:func:`_terminate_workers`).
+    importing, before any initializer could run). A spawned child inherits the signal
+    mask of the thread that started it, so SIGINT never reaches a worker; the pool's
+    threads inherit it too, so the signal is always handled by this main thread. One
+    arriving meanwhile stays pending and is handled when the block ends: none is lost.
+    The parent stops the workers itself (:func:`_terminate_workers`).
     """
     if not own or threading.current_thread() is not threading.main_thread():
         yield
         return
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        try:
-            yield
-        finally:
-            signal.signal(signal.SIGINT, previous)
+        yield
     finally:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
-def _terminate_workers(pool: cf.Executor) -> None:
-    """Stop the worker processes of our own pool now (SIGTERM), not after their sample."""
-    processes = getattr(pool, "_processes", None) or {}
-    for process in list(processes.values()):
+def _worker_processes(pool: cf.Executor) -> list[Any]:
+    # ProcessPoolExecutor keeps its processes in ``_processes`` (dropped by shutdown())
+    return list((getattr(pool, "_processes", None) or {}).values())
+
+
+def _terminate_workers(processes: list[Any]) -> None:
+    """Stop worker processes now (SIGTERM), not after the sample they are running."""
+    for process in processes:
         with contextlib.suppress(Exception):
             process.terminate()
-    for process in list(processes.values()):
+    for process in processes:
         with contextlib.suppress(Exception):
             process.join(timeout=5.0)
 
@@ -545,7 +546,7 @@ def run_study(motion: Motion, nominal: RigParams, settings: StudySettings, *,
                 else f"{type(pool).__module__}.{type(pool).__qualname__}")
         futures: list[cf.Future[SampleResult]] = []
         try:
-            with _workers_ignore_sigint(own):
+            with _workers_block_sigint(own):
                 futures = [pool.submit(_run_sample, task) for task in tasks]
             for future in cf.as_completed(futures):
                 results.append(future.result())
@@ -555,8 +556,9 @@ def run_study(motion: Motion, nominal: RigParams, settings: StudySettings, *,
             for future in futures:
                 future.cancel()
             if own:
+                processes = _worker_processes(pool)
                 pool.shutdown(wait=False, cancel_futures=True)
-                _terminate_workers(pool)
+                _terminate_workers(processes)
             raise
         if own:
             pool.shutdown(wait=True)
