@@ -56,13 +56,18 @@ class Chunk:
     r_ref : (M, 3), m, reference end effector (LR, AP, CC) from home
     x_d : (M, 3), m, cylinder positions sent to the controller (reference + ILC,
         after the reference guard; as planned, before a trip froze it)
-    x_meas : (M, 3), m, measured cylinder positions
-    p_meas : (M, 6), Pa abs, measured chamber pressures (1A, 1B, 2A, 2B, 3A, 3B)
-    u : (M, 6), valve commands in [-1, 1]
+    sensors : (M, 9), the readings (layout of :mod:`tumourmimic.rig.ports`: alpha,
+        beta rad, x_C3 m, six chamber pressures Pa abs)
+    u : (M, 6), valve commands in [-1, 1] (1A, 1B, 2A, 2B, 3A, 3B)
     x_true : (M, 3), m, true cylinder positions; None on a real rig
     p_true : (M, 6), Pa abs, true chamber pressures; None on a real rig
     safe_state : True once the safe state is latched (a supervisor trip or an e-stop)
-    geometry : the geometry the end-effector positions are mapped with
+    geometry : the geometry measured angles and end-effector positions are mapped with
+
+    The arrays are read-only views of the run's own buffers (those rows never change
+    again, so a consumer may keep them); :attr:`x_meas`, :attr:`p_meas`, :attr:`r_meas`
+    and :attr:`r_true` are computed on first use, so a hook that only looks at the time
+    costs next to nothing.
     """
 
     piece: str
@@ -70,13 +75,25 @@ class Chunk:
     t_s: np.ndarray
     r_ref: np.ndarray
     x_d: np.ndarray
-    x_meas: np.ndarray
-    p_meas: np.ndarray
+    sensors: np.ndarray
     u: np.ndarray
     x_true: np.ndarray | None = None
     p_true: np.ndarray | None = None
     safe_state: bool = False
     geometry: Geometry | None = field(default=None, repr=False)
+
+    @functools.cached_property
+    def x_meas(self) -> np.ndarray:
+        """(M, 3), m: measured cylinder positions (``T1^-1`` of the encoder angles, the
+        position sensor), as in the recorded series."""
+        x = kinematics.t1_inverse(self.sensors[:, :3].copy(), self._geometry())
+        x[:, 2] = self.sensors[:, 2]
+        return x
+
+    @property
+    def p_meas(self) -> np.ndarray:
+        """(M, 6), Pa abs: measured chamber pressures (1A, 1B, 2A, 2B, 3A, 3B)."""
+        return self.sensors[:, 3:]
 
     @functools.cached_property
     def r_meas(self) -> np.ndarray:

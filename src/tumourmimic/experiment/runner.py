@@ -436,6 +436,13 @@ def guard_reference(x_d: np.ndarray, rig: RigParams, *, t0_s: float = 0.0,
     return out, events
 
 
+def _view(a: np.ndarray, k0: int, k1: int) -> np.ndarray:
+    """Rows ``k0:k1`` of ``a`` as a read-only view."""
+    v = a[k0:k1]
+    v.flags.writeable = False
+    return v
+
+
 def _bounded_guard(guard: GuardSettings) -> GuardSettings:
     """The learner's guard with its correction bounds set and at most the run's bounds."""
     abs_m = ILC_MAX_ABS_M if guard.max_abs_m is None else min(guard.max_abs_m, ILC_MAX_ABS_M)
@@ -587,15 +594,12 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         def hook(k0: int, k1: int, a: dict[str, np.ndarray]) -> bool:
             nonlocal stop
             assert on_chunk is not None
-            sensors = a["sensors"][k0:k1]
-            x_meas = kinematics.t1_inverse(sensors[:, :3].copy(), geometry)
-            x_meas[:, 2] = sensors[:, 2]
             chunk = Chunk(piece=piece.kind, trial=piece.trial,
-                          t_s=t0 + np.arange(k0, k1) * dt, r_ref=r_ref_piece[k0:k1].copy(),
-                          x_d=a["x_d"][k0:k1].copy(), x_meas=x_meas,
-                          p_meas=sensors[:, 3:].copy(), u=a["u"][k0:k1].copy(),
-                          x_true=a["x_true"][k0:k1].copy(), p_true=a["p_true"][k0:k1].copy(),
-                          safe_state=loop.tripped, geometry=geometry)
+                          t_s=t0 + np.arange(k0, k1) * dt, r_ref=_view(r_ref_piece, k0, k1),
+                          x_d=_view(a["x_d"], k0, k1), sensors=_view(a["sensors"], k0, k1),
+                          u=_view(a["u"], k0, k1), x_true=_view(a["x_true"], k0, k1),
+                          p_true=_view(a["p_true"], k0, k1), safe_state=loop.tripped,
+                          geometry=geometry)
             action = check_action(on_chunk(chunk))
             if action in (STOP, ESTOP) and (stop is None or
                                             (action == ESTOP and stop["action"] == STOP)):
