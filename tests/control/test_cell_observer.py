@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tumourmimic.control import _kernels as ck
-from tumourmimic.control.cascaded import CascadedController, pack_cascaded_params, pack_cranks
+from tumourmimic.control.cascaded import CascadedController, pack_cascaded_params
 from tumourmimic.control.identification import nominal_valve_map
 from tumourmimic.control.observer import (
     cell_filter_noise,
@@ -20,28 +20,31 @@ from tumourmimic.control.observer import (
 )
 from tumourmimic.control.parameters import load_controller_params, parse_controller_toml
 from tumourmimic.errors import ControllerParameterError
+from tumourmimic.rig import _kinematics_kernels as kk
+from tumourmimic.rig._kinematics_kernels import pack_kinematics
 
 MASS, DT = 0.25, 1e-3
+CRANK1 = ck.CP_KIN + kk.KN_CRANK  # the slider-crank of cylinder 1
 AREA_A, AREA_B = 2.01e-4, 1.73e-4
 
 
 def _setup(nominal, force_noise: float = 3.0):
     params = np.zeros(ck.NPARAM)
-    pack_cranks(nominal.geometry, params, ck.GEO0)
+    pack_kinematics(nominal.geometry, params, ck.CP_KIN)
     quantum = 2.0 * math.pi / nominal.sensors.encoder_counts_per_rev
     q_x = cell_quantum_m(nominal.geometry, 0, quantum)
     noise = cell_filter_noise(MASS, DT, AREA_A, AREA_B, nominal.sensors.pressure_noise_pa,
                               force_noise, 1e-6, q_x, 1000.0)
-    o = ck.CYL0
-    params[o + ck.C_KF_QV:o + ck.C_KF_QV + 6] = noise
+    o = ck.CP_CYL
+    params[o + ck.CC_KF_QV:o + ck.CC_KF_QV + 6] = noise
     return params, quantum, q_x, noise
 
 
 def _angle(params, x: float) -> float:
     # exact inverse of the slider-crank x_C(theta) of cylinder 1 (the kernels' T1^-1)
-    a, r = params[ck.GEO0 + ck.K_A], params[ck.GEO0 + ck.K_R]
-    s = x - params[ck.GEO0 + ck.K_X_HOME] + params[ck.GEO0 + ck.K_S_HOME]
-    return math.acos((a * a + r * r - s * s) / (2.0 * a * r)) - params[ck.GEO0 + ck.K_GAMMA0]
+    a, r = params[CRANK1 + kk.CR_A], params[CRANK1 + kk.CR_R]
+    s = x - params[CRANK1 + kk.CR_X_HOME] + params[CRANK1 + kk.CR_S_HOME]
+    return math.acos((a * a + r * r - s * s) / (2.0 * a * r)) - params[CRANK1 + kk.CR_GAMMA0]
 
 
 def _track(nominal, motion, load, n=6000, force_noise=3.0):
@@ -49,10 +52,10 @@ def _track(nominal, motion, load, n=6000, force_noise=3.0):
     the linear 145 Hz observer and the plain reading; errors after the first second."""
     params, quantum, q_x, noise = _setup(nominal, force_noise)
     st = np.zeros(ck.NSTATE)
-    j, c = ck.SC0 + ck.X_HAT, ck.SC0 + ck.P_XX
+    j, c = ck.CT_CYL + ck.CS_X_HAT, ck.CT_CYL + ck.CS_P_XX
     lin = np.zeros(3)
     gain = observer_gain(MASS, DT, 145.0)
-    x0 = params[ck.GEO0 + ck.K_X_HOME]
+    x0 = params[CRANK1 + kk.CR_X_HOME]
     rows = []
     theta_prev = None
     for k in range(n):
@@ -60,7 +63,7 @@ def _track(nominal, motion, load, n=6000, force_noise=3.0):
         v, _ = motion(k * DT, d=True)
         acc_prev = motion((k - 1) * DT, dd=True)
         theta = quantum * math.floor(_angle(params, x0 + x) / quantum + 0.5)
-        y = ck.crank_position(params, ck.GEO0, theta)
+        y = kk.crank_position(params, CRANK1, theta)
         force_prev = MASS * acc_prev + load
         if theta_prev is None:
             st[j:j + 3] = (y, 0.0, 0.0)
@@ -68,11 +71,11 @@ def _track(nominal, motion, load, n=6000, force_noise=3.0):
             st[c + 5] = noise[4]
             lin[:] = (y, 0.0, 0.0)
         else:
-            ck.cell_kalman_update(st, j, c, theta, theta_prev, params, ck.GEO0, quantum,
-                                  force_prev, DT, 1.0 / MASS, ck.CYL0)
+            ck.cell_kalman_update(st, j, c, theta, theta_prev, params, CRANK1, quantum,
+                                  force_prev, DT, 1.0 / MASS, ck.CP_CYL)
             ck.observer_update(lin, 0, y, force_prev, DT, 1.0 / MASS, *gain)
-        lo = ck.crank_position(params, ck.GEO0, theta - 0.5 * quantum)
-        hi = ck.crank_position(params, ck.GEO0, theta + 0.5 * quantum)
+        lo = kk.crank_position(params, CRANK1, theta - 0.5 * quantum)
+        hi = kk.crank_position(params, CRANK1, theta + 0.5 * quantum)
         theta_prev = theta
         rows.append((st[j] - x0 - x, st[j + 1] - v, st[j + 2] - load, lin[0] - x0 - x,
                      lin[1] - v, y - x0 - x, st[j] - lo, hi - st[j]))
@@ -145,8 +148,8 @@ def test_kernel_matches_the_numpy_reference(nominal):
     params, quantum, _, noise = _setup(nominal, 30.0)
     rng = np.random.default_rng(3)
     st = np.zeros(ck.NSTATE)
-    j, c = ck.SC0 + ck.X_HAT, ck.SC0 + ck.P_XX
-    x0 = params[ck.GEO0 + ck.K_X_HOME]
+    j, c = ck.CT_CYL + ck.CS_X_HAT, ck.CT_CYL + ck.CS_P_XX
+    x0 = params[CRANK1 + kk.CR_X_HOME]
     st[j:j + 3] = (x0, 0.0, 0.0)
     st[c], st[c + 5] = noise[3], noise[4]
     est, cov = st[j:j + 3].copy(), np.diag([noise[3], 0.0, noise[4]])
@@ -155,13 +158,13 @@ def test_kernel_matches_the_numpy_reference(nominal):
     for n in counts:
         theta = n * quantum
         force = rng.normal(0.0, 0.5)
-        lo = ck.crank_position(params, ck.GEO0, theta - 0.5 * quantum)
-        hi = ck.crank_position(params, ck.GEO0, theta + 0.5 * quantum)
+        lo = kk.crank_position(params, CRANK1, theta - 0.5 * quantum)
+        hi = kk.crank_position(params, CRANK1, theta + 0.5 * quantum)
         edge = None if theta == theta_prev else (lo if theta > theta_prev else hi)
         est, cov = cell_kalman_reference(est, cov, (lo, hi), edge, force, MASS, DT, noise[0],
                                          noise[1], noise[2], noise[5])
-        ck.cell_kalman_update(st, j, c, theta, theta_prev, params, ck.GEO0, quantum, force,
-                              DT, 1.0 / MASS, ck.CYL0)
+        ck.cell_kalman_update(st, j, c, theta, theta_prev, params, CRANK1, quantum, force,
+                              DT, 1.0 / MASS, ck.CP_CYL)
         theta_prev = theta
         np.testing.assert_allclose(st[j:j + 3], est, rtol=1e-9, atol=1e-12)
         packed = st[c:c + 6]
@@ -174,10 +177,10 @@ def test_setting_selects_the_cell_filter_for_the_encoder_cylinders_only(nominal)
     cell = linear.with_cascaded(encoder_observer="cell", friction_observer="off")
     p_lin = pack_cascaded_params(nominal, linear)
     p_cell = pack_cascaded_params(nominal, cell)
-    flags = [p_cell[ck.CYL0 + ck.NCYL_PAR * i + ck.C_QUANTISED] for i in range(3)]
+    flags = [p_cell[ck.CP_CYL + ck.N_CC * i + ck.CC_QUANTISED] for i in range(3)]
     assert flags == [1.0, 1.0, 0.0]
-    assert all(p_lin[ck.CYL0 + ck.NCYL_PAR * i + ck.C_QUANTISED] == 0.0 for i in range(3))
-    assert p_cell[ck.P_ENC_QUANTUM] == pytest.approx(2 * math.pi / 40000)
+    assert all(p_lin[ck.CP_CYL + ck.N_CC * i + ck.CC_QUANTISED] == 0.0 for i in range(3))
+    assert p_cell[ck.CP_ENC_QUANTUM] == pytest.approx(2 * math.pi / 40000)
     # the controller runs with it: at rest on the reference it holds still
     ctrl = CascadedController(nominal, nominal_valve_map(nominal), cell)
     x = np.asarray(nominal.geometry.home_cylinder_position_m)

@@ -26,14 +26,14 @@ S0, S1, S2, FC, FS, VS = 1e5, 300.0, 30.0, 3.0, 5.0, 5e-3
 
 def _params(s0=S0, s1=S1, s2=S2, fc=FC, fs=FS, vs=VS) -> np.ndarray:
     p = np.zeros(k.NPARAM)
-    o = k.CYL0
-    p[o + k.C_LG_ON] = 1.0
-    p[o + k.C_LG_SIGMA0] = s0
-    p[o + k.C_LG_SIGMA1] = s1
-    p[o + k.C_LG_SIGMA2] = s2
-    p[o + k.C_LG_FC] = fc
-    p[o + k.C_LG_FSC] = fs - fc
-    p[o + k.C_INV_VS2] = 1.0 / vs**2
+    o = k.CP_CYL
+    p[o + k.CC_LG_ON] = 1.0
+    p[o + k.CC_LG_SIGMA0] = s0
+    p[o + k.CC_LG_SIGMA1] = s1
+    p[o + k.CC_LG_SIGMA2] = s2
+    p[o + k.CC_LG_FC] = fc
+    p[o + k.CC_LG_FSC] = fs - fc
+    p[o + k.CC_INV_VS2] = 1.0 / vs**2
     return p
 
 
@@ -52,7 +52,7 @@ def test_kernel_step_matches_the_expm_reference(v):
     state[:3] = est
     state[6] = z
     fric = k.lugre_observer_update(state, 0, 6, 0.012 + v * DT + 3e-6, 2.4, DT, 1.0 / MASS,
-                                   *gain, p, k.CYL0)
+                                   *gain, p, k.CP_CYL)
     ref, z_ref, fric_ref = lugre_observer_reference(est, z, 0.012 + v * DT + 3e-6, 2.4, MASS,
                                                     DT, gain, S0, S1, S2, FC, FS, VS)
     for got, want, atol in zip(state[:3], ref, (1e-15, 1e-12, 1e-9), strict=True):
@@ -65,11 +65,11 @@ def test_bristle_step_is_the_exact_solution():
     """z(h) of z' = v - a z at a held velocity against solve_ivp (a h = 6: stiff)."""
     p = _params()
     v, z0, h = 0.018, -1e-5, 1e-2
-    a = k.lugre_rate(v, p, k.CYL0)
+    a = k.lugre_rate(v, p, k.CP_CYL)
     assert a * h > 5.0
     sol = solve_ivp(lambda t, z: v - a * z, (0.0, h), [z0], method="Radau", rtol=1e-11,
                     atol=1e-16)
-    assert k.lugre_bristle_step(z0, v, h, p, k.CYL0) == pytest.approx(sol.y[0, -1], rel=1e-8)
+    assert k.lugre_bristle_step(z0, v, h, p, k.CP_CYL) == pytest.approx(sol.y[0, -1], rel=1e-8)
 
 
 @pytest.mark.parametrize("design", ["presliding", "mass"])
@@ -159,7 +159,7 @@ def test_friction_estimate_converges_and_load_has_no_offset(scale):
     for i in range(1, n):
         y = round(xs[i] / 1e-6) * 1e-6
         f_hat[i] = k.lugre_observer_update(st, 0, 6, y, force[i - 1], DT, 1.0 / MASS, *gain,
-                                           p, k.CYL0)
+                                           p, k.CP_CYL)
         f_u[i] = st[2]
         observer_update(lump, 0, y, force[i - 1], DT, 1.0 / MASS, *lumped_gain)
         tot_lump[i] = lump[2]
@@ -183,15 +183,15 @@ def test_settings_and_packing_use_the_nominal_model(nominal):
                                 friction_cylinders=(0, 1))
     p = pack_cascaded_params(nominal, params)
     for i, cyl in enumerate(nominal.cylinders):
-        o = k.CYL0 + k.NCYL_PAR * i
+        o = k.CP_CYL + k.N_CC * i
         on = i < 2
-        assert p[o + k.C_LG_ON] == (1.0 if on else 0.0)
+        assert p[o + k.CC_LG_ON] == (1.0 if on else 0.0)
         if on:
-            assert p[o + k.C_LG_SIGMA0] == pytest.approx(0.5 * cyl.lugre_sigma0_n_m)
-            assert p[o + k.C_LG_FSC] == pytest.approx(
+            assert p[o + k.CC_LG_SIGMA0] == pytest.approx(0.5 * cyl.lugre_sigma0_n_m)
+            assert p[o + k.CC_LG_FSC] == pytest.approx(
                 0.5 * (cyl.static_force_n - cyl.coulomb_force_n))
             np.testing.assert_allclose(
-                [p[o + k.C_LX], p[o + k.C_LV], p[o + k.C_LF]],
+                [p[o + k.CC_LX], p[o + k.CC_LV], p[o + k.CC_LF]],
                 lugre_observer_gain(cyl.reduced_mass_kg, params.rates.dt_s,
                                     params.cascaded.observer_bandwidth_hz,
                                     0.5 * cyl.lugre_sigma0_n_m, 0.5 * cyl.lugre_sigma1_n_s_m,

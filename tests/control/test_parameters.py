@@ -111,20 +111,20 @@ def test_per_cylinder_settings_reach_only_their_cylinder(nominal):
 
     base = pack_cascaded_params(nominal, load_controller_params())
     per = pack_cascaded_params(nominal, parse_controller_toml(_per_cylinder_text(), "c.toml"))
-    cyl = [slice(k.CYL0 + k.NCYL_PAR * i, k.CYL0 + k.NCYL_PAR * (i + 1)) for i in range(3)]
-    valves = [slice(k.VALVE0 + k.NVALVE_PAR * 2 * i, k.VALVE0 + k.NVALVE_PAR * 2 * (i + 1))
+    cyl = [slice(k.CP_CYL + k.N_CC * i, k.CP_CYL + k.N_CC * (i + 1)) for i in range(3)]
+    valves = [slice(k.CP_VALVE + k.N_CV * 2 * i, k.CP_VALVE + k.N_CV * 2 * (i + 1))
               for i in range(3)]
     for i in (0, 1):   # cylinders 1 and 2 keep the scalar settings exactly
         assert (per[cyl[i]] == base[cyl[i]]).all()
         assert (per[valves[i]] == base[valves[i]]).all()
-    o = k.CYL0 + 2 * k.NCYL_PAR
+    o = k.CP_CYL + 2 * k.N_CC
     # slower outer loop: k0 = w^2 scales with (30 / 41)^2
-    assert per[o + k.C_K0] == pytest.approx(base[o + k.C_K0] * (30.0 / 41.0) ** 2)
+    assert per[o + k.CC_K0] == pytest.approx(base[o + k.CC_K0] * (30.0 / 41.0) ** 2)
     # level condition S = (A_A + A_B) p_level (absolute): higher with 1.5 bar gauge
-    assert per[o + k.C_LEVEL_SUM] > base[o + k.C_LEVEL_SUM]
+    assert per[o + k.CC_LEVEL_SUM] > base[o + k.CC_LEVEL_SUM]
     # slower pressure loop: smaller pressure gain on both valves of cylinder 3
-    assert (per[valves[2]][k.V_KP::k.NVALVE_PAR] < base[valves[2]][k.V_KP::k.NVALVE_PAR]).all()
-    assert (per[: k.GEO0] == base[: k.GEO0]).all()
+    assert (per[valves[2]][k.CV_KP::k.N_CV] < base[valves[2]][k.CV_KP::k.N_CV]).all()
+    assert (per[: k.CP_KIN] == base[: k.CP_KIN]).all()
 
 
 def test_per_cylinder_friction_observer_gains(nominal):
@@ -147,15 +147,15 @@ def test_per_cylinder_friction_observer_gains(nominal):
     dt, f = params.rates.dt_s, c.observer_bandwidth_hz
     for i, scale in ((0, 0.5), (2, 0.3)):
         cyl = nominal.cylinders[i]
-        o = k.CYL0 + k.NCYL_PAR * i
-        gains = p[o + k.C_LX], p[o + k.C_LV], p[o + k.C_LF]
+        o = k.CP_CYL + k.N_CC * i
+        gains = p[o + k.CC_LX], p[o + k.CC_LV], p[o + k.CC_LF]
         want = (observer_gain(cyl.reduced_mass_kg, dt, f) if i == 2 else
                 lugre_observer_gain(cyl.reduced_mass_kg, dt, f, scale * cyl.lugre_sigma0_n_m,
                                     scale * cyl.lugre_sigma1_n_s_m,
                                     scale * cyl.lugre_sigma2_n_s_m))
         assert gains == pytest.approx(tuple(want), rel=1e-12)
-        assert p[o + k.C_LG_ON] == 1.0
-        assert p[o + k.C_LG_FC] == pytest.approx(scale * cyl.coulomb_force_n)
+        assert p[o + k.CC_LG_ON] == 1.0
+        assert p[o + k.CC_LG_FC] == pytest.approx(scale * cyl.coulomb_force_n)
     # the presliding and mass gains differ, so the test above can tell them apart
     cyl = nominal.cylinders[2]
     assert (lugre_observer_gain(cyl.reduced_mass_kg, dt, f, 0.3 * cyl.lugre_sigma0_n_m,

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tumourmimic.rig import _kinematics_kernels as kk
 from tumourmimic.rig import kinematics
 from tumourmimic.twin import NSTATE, equilibrium_state, load_forces, pack_params, state_derivative
 from tumourmimic.twin import _kernels as k
@@ -37,7 +38,7 @@ def test_kernel_rhs_equals_numpy_model(rig):
         clamped = tuple(bool(b) for b in rng.random(3) < 0.2)
         pc = p.copy()
         for i in range(3):
-            pc[k.cylinder_offset(i) + k.C_CLAMPED] = float(clamped[i])
+            pc[k.cylinder_offset(i) + k.TC_CLAMPED] = float(clamped[i])
         k.rhs(s, u, pc, out)
         ref = state_derivative(s, u, rig, clamped=clamped)
         scale = np.maximum(np.abs(ref), 1e-300)
@@ -60,8 +61,8 @@ def test_gravity_load_is_minus_jacobian_transpose_weight(rig, x1, x2, x3):
 def test_kernel_slider_crank_is_the_rig_t1(rig, x):
     p = pack_params(rig)
     phi = kinematics.t1(np.array([x, x, x]), rig.geometry)
-    for i, base in enumerate((k.G_CRANK_A0, k.G_CRANK_A1)):
-        c, s, dphi = k.crank_angle(x, *p[base:base + 6])
+    for i in range(2):
+        c, s, dphi = kk.crank_angle_at(p, k.G_KIN + kk.KN_CRANK + kk.N_CR * i, x)
         np.testing.assert_allclose(np.arctan2(s, c), phi[i], atol=1e-13)
         np.testing.assert_allclose(dphi, kinematics.t1_jacobian(np.array([x, x, x]),
                                                                 rig.geometry)[i, i], rtol=1e-10)

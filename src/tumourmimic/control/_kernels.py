@@ -1,9 +1,11 @@
 r"""Compiled kernels of the controllers: array layouts, valve map, loops, step functions.
 
-Everything the compiled controller step touches lives in this one module, and it imports
-no other compiled code, so that numba's on-disk cache (keyed on this file alone) can never
-hold a kernel compiled against an older version of a function it calls. The equations are
-documented where the Python side of each part lives:
+Everything the compiled controller step touches lives in this module, except the
+slider-crank kinematics shared with the twin and the supervisor
+(:mod:`tumourmimic.rig._kinematics_kernels`) and the port layout
+(:mod:`tumourmimic.rig.ports`); :func:`tumourmimic._kernel_cache.guard_kernel_cache` drops
+the cached kernels when one of those changes. The equations are documented where the
+Python side of each part lives:
 
 - valve map lookup and inverse: :mod:`tumourmimic.control.valve_map`;
 - force allocation: :mod:`tumourmimic.control.force_allocation`;
@@ -12,13 +14,14 @@ documented where the Python side of each part lives:
 - pressure loop: :mod:`tumourmimic.control.pressure_loop`;
 - the cascaded step: :mod:`tumourmimic.control.cascaded`; the PID: :mod:`tumourmimic.control.pid`.
 
-Layouts (named once, here)
---------------------------
-Cascaded ``param_vector``: globals ``P_*``, the two slider-cranks at ``GEO0`` (``K_*``
-offsets, ``NCRANK_PAR`` each), per cylinder a block of ``NCYL_PAR`` at
-``CYL0 + NCYL_PAR i`` (``C_*``), per valve ``NVALVE_PAR`` at ``VALVE0 + NVALVE_PAR k``
-(``V_*``). Cascaded ``state``: ``S_COUNT``, then per cylinder ``NCYL_STATE`` at
-``SC0 + NCYL_STATE i`` (``X_HAT`` ...). PID: ``PID_*`` names. Diagnostics (both
+Layouts (named once, here, with :class:`tumourmimic._layout.Slots`)
+--------------------------------------------------------------------
+Cascaded ``param_vector``: top-level entries ``CP_*``, the nominal mechanism at
+``CP_KIN`` (``KN_*``), per cylinder a block of ``N_CC`` at ``CP_CYL + N_CC i``
+(``CC_*``), per valve ``N_CV`` at ``CP_VALVE + N_CV k`` (``CV_*``). Cascaded ``state``:
+``CT_COUNT``, then per cylinder ``N_CS`` at ``CT_CYL + N_CS i`` (``CS_*``). PID
+``param_vector``: ``PP_*``, the mechanism at ``PP_KIN``, per cylinder ``PC_*`` at
+``PP_CYL + N_PC i``; PID ``state``: ``PS_*`` at ``N_PS i``. Diagnostics (both
 controllers, shape ``(N_DIAG,)``): ``D_*``.
 """
 
@@ -29,151 +32,160 @@ import math
 import numba as nb
 import numpy as np
 
-N_CYL = 3
+from tumourmimic._kernel_cache import guard_kernel_cache
+from tumourmimic._layout import Slots
+from tumourmimic.rig import _kinematics_kernels, ports
+from tumourmimic.rig import params as rig_params
+from tumourmimic.rig._kinematics_kernels import KN_CRANK, N_CR, N_KN, crank_position
+from tumourmimic.rig.params import N_CYLINDERS
+from tumourmimic.rig.ports import SENSOR_PRESSURE0, SENSOR_X3
+
+N_CYL = N_CYLINDERS
 
 # ====================================================================== shared layouts
 
-# Slider-crank block (cylinders 1 and 2): x_C = sqrt(a^2 + r^2 - 2 a r cos(theta + g0))
-#                                               - s_home + x_home
-K_A, K_R, K_GAMMA0, K_S_HOME, K_X_HOME = range(5)
-NCRANK_PAR = 5
-
-# Diagnostics vector
-D_F_U = 0            # (3,) N, estimated lumped disturbance F_U (incl. friction feed-forward)
-D_P_D = 3            # (6,) Pa, desired pressures, valve order (PID: the measured ones)
-D_FORCE_D = 9        # (3,) N, desired piston force
-D_X_HAT = 12         # (3,) m, position estimate (PID: measured)
-D_V_HAT = 15         # (3,) m/s, velocity estimate (PID: filtered difference)
-D_SAT = 18           # (3,) force allocation (PID: output) saturation flag
-N_DIAG = 21
+# Diagnostics vector (both controllers)
+_d = Slots("D_")
+D_F_U = _d(3)        # N, estimated lumped disturbance F_U (incl. friction feed-forward)
+D_P_D = _d(6)        # Pa, desired pressures, valve order (PID: the measured ones)
+D_FORCE_D = _d(3)    # N, desired piston force
+D_X_HAT = _d(3)      # m, position estimate (PID: measured)
+D_V_HAT = _d(3)      # m/s, velocity estimate (PID: filtered difference)
+D_SAT = _d(3)        # force allocation (PID: output) saturation flag
+N_DIAG = _d.size
 
 # ====================================================================== cascaded layout
-(
-    P_DT,            # s, control sample time T
-    P_DT_OUTER,      # s, outer sample time D T
-    P_DIVIDER,       # 1, D (control samples per outer sample)
-    P_P_AMB,         # Pa, p_0
-    P_N_POLY,        # 1, polytropic exponent n
-    P_RT,            # J/kg, R T
-    P_P_LO,          # Pa, lower bound of desired pressures
-    P_P_HI,          # Pa, upper bound
-    P_FORCE_FILTER,  # 1, first-order filter coefficient of the measured force (1: off)
-    P_FRIC_VEL,      # m/s, velocity scale of the friction feed-forward tanh(x_d' / v_f)
-    P_FAST_DOB,      # 1: the disturbance estimate enters the force at the control rate
-    P_PF_GAIN,       # 1, correction gain L_p of the pressure observer (1: measured pressure)
-    P_DZ_FRACTION,   # 1, linear band of the valve inverse, fraction eps of the full flow
-    P_ENC_QUANTUM,   # rad, nominal encoder quantum 2 pi / counts per rev (cylinders 1, 2)
-    P_FRIC_PREDICT,  # s, horizon tau of the friction prediction of the LuGre observer
-) = range(15)
-GEO0 = 15
-CYL0 = GEO0 + 2 * NCRANK_PAR
-(
-    C_MASS,          # kg, nominal reduced mass
-    C_INV_MASS,      # 1/kg
-    C_AREA_A,        # m^2
-    C_AREA_B,        # m^2
-    C_VA0,           # m^3, nominal dead volume A
-    C_VB0,           # m^3, nominal dead volume B
-    C_STROKE,        # m
-    C_AMB_FORCE,     # N, p_0 (A_A - A_B)
-    C_K0,            # 1/s^2
-    C_K1,            # 1/s
-    C_KI,            # 1/s^3
-    C_INT_LIMIT,     # m s, clamp of the error integral
-    C_LEVEL_SUM,     # N, S = A_A p_A + A_B p_B of the level condition
-    C_LX,            # 1, observer gains
-    C_LV,            # 1/s
-    C_LF,            # N/m
-    C_FRIC_FF,       # N, kappa F_C: Coulomb part of the friction feed-forward
-    C_FRIC_STRIBECK, # N, kappa (F_S - F_C): Stribeck part
-    C_FRIC_VISC,     # N s/m, kappa sigma_2: viscous part
-    C_INV_VS2,       # s^2/m^2, 1 / v_s^2 (nominal Stribeck velocity)
-    C_QUANTISED,     # 1: cell Kalman filter on the encoder reading (cylinders 1, 2), 0: linear
-    C_KF_QV,         # (m/s)^2, its process noise per sample on v (force noise T^2 s_F^2/m^2)
-    C_KF_QF,         # N^2, its process noise per sample on F_U (random walk s_U^2 T)
-    C_KF_R0,         # m^2, variance floor of the edge-crossing measurement
-    C_KF_CELL_VAR,   # m^2, q^2/12 of the cell at the home pose (bound of P_xx)
-    C_KF_P0F,        # N^2, initial variance of F_U
-    C_KF_BOUND,      # 1, beta^2: P_xx is kept below (beta q)^2, q the current cell's width
-    C_LG_ON,         # 1: the observer carries the nominal LuGre model, 0: lumped F_U only
-    C_LG_SIGMA0,     # N/m, kappa x nominal bristle stiffness sigma_0
-    C_LG_SIGMA1,     # N s/m, kappa x nominal bristle damping sigma_1
-    C_LG_SIGMA2,     # N s/m, kappa x nominal viscous coefficient sigma_2
-    C_LG_FC,         # N, kappa x nominal Coulomb force F_C
-    C_LG_FSC,        # N, nominal F_S - F_C (Stribeck part; uses C_INV_VS2)
-) = range(33)
-NCYL_PAR = 33
-VALVE0 = CYL0 + NCYL_PAR * N_CYL
-(
-    V_SPOOL_A,       # 1, exp(-T / tau_spool), nominal spool model
-    V_SPOOL_GAIN,    # 1, spool gain g of the pressure loop
-    V_KP,            # 1/s, pressure gain k_p of the pressure loop
-) = range(3)
-NVALVE_PAR = 3
-NPARAM = VALVE0 + NVALVE_PAR * 2 * N_CYL
+# per cylinder
+_cc = Slots("CC_")
+CC_MASS = _cc()          # kg, nominal reduced mass
+CC_INV_MASS = _cc()      # 1/kg
+CC_AREA_A = _cc()        # m^2
+CC_AREA_B = _cc()        # m^2
+CC_VA0 = _cc()           # m^3, nominal dead volume A
+CC_VB0 = _cc()           # m^3, nominal dead volume B
+CC_STROKE = _cc()        # m
+CC_AMB_FORCE = _cc()     # N, p_0 (A_A - A_B)
+CC_K0 = _cc()            # 1/s^2
+CC_K1 = _cc()            # 1/s
+CC_KI = _cc()            # 1/s^3
+CC_INT_LIMIT = _cc()     # m s, clamp of the error integral
+CC_LEVEL_SUM = _cc()     # N, S = A_A p_A + A_B p_B of the level condition
+CC_LX = _cc()            # 1, observer gains
+CC_LV = _cc()            # 1/s
+CC_LF = _cc()            # N/m
+CC_FRIC_FF = _cc()       # N, kappa F_C: Coulomb part of the friction feed-forward
+CC_FRIC_STRIBECK = _cc()  # N, kappa (F_S - F_C): Stribeck part
+CC_FRIC_VISC = _cc()     # N s/m, kappa sigma_2: viscous part
+CC_INV_VS2 = _cc()       # s^2/m^2, 1 / v_s^2 (nominal Stribeck velocity)
+CC_QUANTISED = _cc()     # 1: cell Kalman filter on the encoder reading (cylinders 1, 2)
+CC_KF_QV = _cc()         # (m/s)^2, its process noise per sample on v (T^2 s_F^2/m^2)
+CC_KF_QF = _cc()         # N^2, its process noise per sample on F_U (random walk s_U^2 T)
+CC_KF_R0 = _cc()         # m^2, variance floor of the edge-crossing measurement
+CC_KF_CELL_VAR = _cc()   # m^2, q^2/12 of the cell at the home pose (bound of P_xx)
+CC_KF_P0F = _cc()        # N^2, initial variance of F_U
+CC_KF_BOUND = _cc()      # 1, beta^2: P_xx is kept below (beta q)^2, q the cell's width
+CC_LG_ON = _cc()         # 1: the observer carries the nominal LuGre model, 0: F_U only
+CC_LG_SIGMA0 = _cc()     # N/m, kappa x nominal bristle stiffness sigma_0
+CC_LG_SIGMA1 = _cc()     # N s/m, kappa x nominal bristle damping sigma_1
+CC_LG_SIGMA2 = _cc()     # N s/m, kappa x nominal viscous coefficient sigma_2
+CC_LG_FC = _cc()         # N, kappa x nominal Coulomb force F_C
+CC_LG_FSC = _cc()        # N, nominal F_S - F_C (Stribeck part; uses CC_INV_VS2)
+N_CC = _cc.size
 
-S_COUNT = 0          # control samples since the last outer sample
-SC0 = 1
-(
-    X_HAT,           # m
-    V_HAT,           # m/s
-    F_HAT,           # N, estimated residual disturbance (F_U minus the friction feed-forward)
-    INTEGRAL,        # m s, integral of (x_hat - x_d)
-    FORCE_D,         # N
-    PA_D,            # Pa, desired pressures at the last outer sample
-    PB_D,
-    DPA_D,           # Pa/s, their rates
-    DPB_D,
-    SAT,             # force allocation saturation flag of the last outer sample
-    FORCE_PREV,      # N, (filtered) measured force of the previous sample
-    SPOOL_A_HAT,     # 1, spool model of valve A
-    SPOOL_B_HAT,     # 1, spool model of valve B
-    F_FF,            # N, friction feed-forward of the last outer sample
-    FORCE_RATE_D,    # N/s, desired force rate of the last outer sample
-    F_HAT_TICK,      # N, F_HAT at the last outer sample
-    PA_PRED,         # Pa, pressure observer: prediction of p_A for the next sample
-    PB_PRED,         # Pa, the same for p_B
-    THETA_PREV,      # rad, previous encoder reading (cell Kalman filter)
-    P_XX,            # its covariance of (x, v, F_U): m^2
-    P_XV,            # m^2/s
-    P_XF,            # m N
-    P_VV,            # m^2/s^2
-    P_VF,            # m N/s
-    P_FF,            # N^2
-    Z_HAT,           # m, LuGre observer: bristle deflection estimate
-    F_FRIC,          # N, LuGre observer: friction estimate used by the position law
-) = range(27)
-NCYL_STATE = 27
-NSTATE = SC0 + NCYL_STATE * N_CYL
+# per valve
+_cv = Slots("CV_")
+CV_SPOOL_A = _cv()       # 1, exp(-T / tau_spool), nominal spool model
+CV_SPOOL_GAIN = _cv()    # 1, spool gain g of the pressure loop
+CV_KP = _cv()            # 1/s, pressure gain k_p of the pressure loop
+N_CV = _cv.size
+
+# the parameter vector
+_cp = Slots("CP_")
+CP_DT = _cp()            # s, control sample time T
+CP_DT_OUTER = _cp()      # s, outer sample time D T
+CP_DIVIDER = _cp()       # 1, D (control samples per outer sample)
+CP_P_AMB = _cp()         # Pa, p_0
+CP_N_POLY = _cp()        # 1, polytropic exponent n
+CP_RT = _cp()            # J/kg, R T
+CP_P_LO = _cp()          # Pa, lower bound of desired pressures
+CP_P_HI = _cp()          # Pa, upper bound
+CP_FORCE_FILTER = _cp()  # 1, first-order filter coefficient of the measured force (1: off)
+CP_FRIC_VEL = _cp()      # m/s, velocity scale of the friction feed-forward tanh(x_d' / v_f)
+CP_FAST_DOB = _cp()      # 1: the disturbance estimate enters the force at the control rate
+CP_PF_GAIN = _cp()       # 1, correction gain L_p of the pressure observer (1: measured)
+CP_DZ_FRACTION = _cp()   # 1, linear band of the valve inverse, fraction eps of the full flow
+CP_ENC_QUANTUM = _cp()   # rad, nominal encoder quantum 2 pi / counts per rev
+CP_FRIC_PREDICT = _cp()  # s, horizon tau of the friction prediction of the LuGre observer
+CP_KIN = _cp(N_KN)       # the nominal mechanism (KN_* of rig._kinematics_kernels)
+CP_CYL = _cp(N_CC * N_CYL)          # cylinder i at CP_CYL + N_CC i (CC_*)
+CP_VALVE = _cp(N_CV * 2 * N_CYL)    # valve k at CP_VALVE + N_CV k (CV_*)
+NPARAM = _cp.size
+
+# state, per cylinder
+_cs = Slots("CS_")
+CS_X_HAT = _cs()         # m
+CS_V_HAT = _cs()         # m/s
+CS_F_HAT = _cs()         # N, estimated residual disturbance (F_U minus the feed-forward)
+CS_INTEGRAL = _cs()      # m s, integral of (x_hat - x_d)
+CS_FORCE_D = _cs()       # N
+CS_PA_D = _cs()          # Pa, desired pressures at the last outer sample
+CS_PB_D = _cs()
+CS_DPA_D = _cs()         # Pa/s, their rates
+CS_DPB_D = _cs()
+CS_SAT = _cs()           # force allocation saturation flag of the last outer sample
+CS_FORCE_PREV = _cs()    # N, (filtered) measured force of the previous sample
+CS_SPOOL_A_HAT = _cs()   # 1, spool model of valve A
+CS_SPOOL_B_HAT = _cs()   # 1, spool model of valve B
+CS_F_FF = _cs()          # N, friction feed-forward of the last outer sample
+CS_FORCE_RATE_D = _cs()  # N/s, desired force rate of the last outer sample
+CS_F_HAT_TICK = _cs()    # N, CS_F_HAT at the last outer sample
+CS_PA_PRED = _cs()       # Pa, pressure observer: prediction of p_A for the next sample
+CS_PB_PRED = _cs()       # Pa, the same for p_B
+CS_THETA_PREV = _cs()    # rad, previous encoder reading (cell Kalman filter)
+CS_P_XX = _cs()          # its covariance of (x, v, F_U): m^2
+CS_P_XV = _cs()          # m^2/s
+CS_P_XF = _cs()          # m N
+CS_P_VV = _cs()          # m^2/s^2
+CS_P_VF = _cs()          # m N/s
+CS_P_FF = _cs()          # N^2
+CS_Z_HAT = _cs()         # m, LuGre observer: bristle deflection estimate
+CS_F_FRIC = _cs()        # N, LuGre observer: friction estimate used by the position law
+N_CS = _cs.size
+
+# the state vector
+_ct = Slots("CT_")
+CT_COUNT = _ct()                # control samples since the last outer sample
+CT_CYL = _ct(N_CS * N_CYL)      # cylinder i at CT_CYL + N_CS i (CS_*)
+NSTATE = _ct.size
 
 # ====================================================================== PID layout
-PID_P_DT = 0             # s
-PID_P_D_FILTER = 1       # 1, filter coefficient 1 - exp(-T / T_D)
-PID_P_DB_WIDTH = 2       # 1, width w of the dead-band compensation's linear band (0: a step)
-PID_GEO0 = 3
-PID_CYL0 = PID_GEO0 + 2 * NCRANK_PAR
-(
-    PID_C_KP,            # 1/m
-    PID_C_KI,            # 1/(m s)
-    PID_C_KD,            # s/m
-    PID_C_KV,            # s/m
-    PID_C_DEADBAND,      # 1
-    PID_C_INT_LIMIT,     # m s, clamp of the error integral
-) = range(6)
-PID_NCYL_PAR = 6
-PID_NPARAM = PID_CYL0 + PID_NCYL_PAR * N_CYL
-(
-    PID_INTEGRAL,        # m s
-    PID_Y_PREV,          # m, previous measured position
-    PID_DY_FILT,         # m/s, filtered measured velocity
-    PID_U_PREV,          # 1, last output (for the anti-windup)
-) = range(4)
-PID_NCYL_STATE = 4
-PID_NSTATE = PID_NCYL_STATE * N_CYL
+# per cylinder
+_pc = Slots("PC_")
+PC_KP = _pc()            # 1/m
+PC_KI = _pc()            # 1/(m s)
+PC_KD = _pc()            # s/m
+PC_KV = _pc()            # s/m
+PC_DEADBAND = _pc()      # 1
+PC_INT_LIMIT = _pc()     # m s, clamp of the error integral
+N_PC = _pc.size
 
-# Sensor vector (tumourmimic.rig.ports): alpha, beta, x_C3, then six pressures
-_SENSOR_X3 = 2
-_SENSOR_P0 = 3
+# the parameter vector
+_pp = Slots("PP_")
+PP_DT = _pp()            # s
+PP_D_FILTER = _pp()      # 1, filter coefficient 1 - exp(-T / T_D)
+PP_DB_WIDTH = _pp()      # 1, width w of the dead-band compensation's linear band (0: step)
+PP_KIN = _pp(N_KN)       # the nominal mechanism
+PP_CYL = _pp(N_PC * N_CYL)      # cylinder i at PP_CYL + N_PC i (PC_*)
+PID_NPARAM = _pp.size
+
+# state, per cylinder (cylinder i at N_PS i)
+_ps = Slots("PS_")
+PS_INTEGRAL = _ps()      # m s
+PS_Y_PREV = _ps()        # m, previous measured position
+PS_DY_FILT = _ps()       # m/s, filtered measured velocity
+PS_U_PREV = _ps()        # 1, last output (for the anti-windup)
+N_PS = _ps.size
+PID_NSTATE = N_PS * N_CYL
 
 # ====================================================================== small kernels
 
@@ -183,18 +195,6 @@ _SENSOR_P0 = 3
 # 0.66 -> 0.39 us per 1 kHz step); a kernel that allocated would not compile.
 _noalloc = nb.njit(cache=True, _nrt=False)
 _noalloc_inline = nb.njit(cache=True, inline="always", _nrt=False)
-
-
-@_noalloc
-def crank_position(params: np.ndarray, base: int, theta: float) -> float:
-    """Cylinder position (m) of a slider-crank at rod angle ``theta`` (rad): ``T1^-1``.
-
-    The block at ``base`` holds ``(a, r, gamma0, s_home, x_home)`` (``K_*``).
-    """
-    a = params[base + K_A]
-    r = params[base + K_R]
-    s = math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(theta + params[base + K_GAMMA0]))
-    return s - params[base + K_S_HOME] + params[base + K_X_HOME]
 
 
 @_noalloc_inline
@@ -363,8 +363,8 @@ def lugre_rate(v: float, params: np.ndarray, o: int) -> float:
 
     ``g(v) = F_C + (F_S - F_C) exp(-v^2 / v_s^2)``.
     """
-    g = params[o + C_LG_FC] + params[o + C_LG_FSC] * math.exp(-v * v * params[o + C_INV_VS2])
-    return params[o + C_LG_SIGMA0] * abs(v) / g
+    g = params[o + CC_LG_FC] + params[o + CC_LG_FSC] * math.exp(-v * v * params[o + CC_INV_VS2])
+    return params[o + CC_LG_SIGMA0] * abs(v) / g
 
 
 @_noalloc
@@ -374,8 +374,8 @@ def lugre_force(v: float, z: float, params: np.ndarray, o: int) -> float:
     ``F = sigma_0 z + sigma_1 (v - a z) + sigma_2 v``, ``a`` of :func:`lugre_rate`.
     """
     zdot = v - lugre_rate(v, params, o) * z
-    return (params[o + C_LG_SIGMA0] * z + params[o + C_LG_SIGMA1] * zdot
-            + params[o + C_LG_SIGMA2] * v)
+    return (params[o + CC_LG_SIGMA0] * z + params[o + CC_LG_SIGMA1] * zdot
+            + params[o + CC_LG_SIGMA2] * v)
 
 
 @_noalloc
@@ -451,9 +451,9 @@ def lugre_observer_update(est: np.ndarray, j: int, jz: int, y: float, force_prev
     v = est[j + 1]
     f_u = est[j + 2]
     z = est[jz]
-    s0 = params[o + C_LG_SIGMA0]
-    s1 = params[o + C_LG_SIGMA1]
-    s2 = params[o + C_LG_SIGMA2]
+    s0 = params[o + CC_LG_SIGMA0]
+    s1 = params[o + CC_LG_SIGMA1]
+    s2 = params[o + CC_LG_SIGMA2]
     v_bar, z_bar, x_bar = _lugre_predict_sample(x, v, z, f_u, force_prev, dt, inv_mass,
                                                 lugre_rate(v, params, o), s0, s1, s2)
     # second pass: the bristle rate at the mean velocity of the sample
@@ -535,9 +535,9 @@ def cell_kalman_update(est: np.ndarray, j: int, c: int, theta: float, theta_prev
     est[c] = (pxx + dt * pxv - b * pxf) + dt * a01 - b * a02
     est[c + 1] = a01 - g * a02
     est[c + 2] = a02
-    est[c + 3] = (pvv - g * pvf) - g * a12 + params[o + C_KF_QV]
+    est[c + 3] = (pvv - g * pvf) - g * a12 + params[o + CC_KF_QV]
     est[c + 4] = a12
-    est[c + 5] = pff + params[o + C_KF_QF]
+    est[c + 5] = pff + params[o + CC_KF_QF]
     half = 0.5 * quantum
     e_minus = crank_position(params, crank, theta - half)
     e_plus = crank_position(params, crank, theta + half)
@@ -550,12 +550,12 @@ def cell_kalman_update(est: np.ndarray, j: int, c: int, theta: float, theta_prev
         into = 1.0 if crank_position(params, crank, theta) > x_edge else -1.0
         step = max(0.0, into * v_bar) * dt
         z = min(hi, max(lo, x_edge + into * 0.5 * step))
-        _kalman_correct(est, j, c, z - x_bar, params[o + C_KF_R0] + step * step / 12.0)
+        _kalman_correct(est, j, c, z - x_bar, params[o + CC_KF_R0] + step * step / 12.0)
     else:
         # No count change: the reading is the same measurement as before, so it corrects
         # nothing; only a P_xx grown beyond (beta q)^2 (a long standstill) is brought back
         # to it by a cell-centre update, which keeps the covariance finite.
-        var = params[o + C_KF_BOUND] * (hi - lo) * (hi - lo)
+        var = params[o + CC_KF_BOUND] * (hi - lo) * (hi - lo)
         pxx = est[c]
         if pxx > var * 1.000001:
             _kalman_correct(est, j, c, 0.5 * (lo + hi) - est[j], pxx * var / (pxx - var))
@@ -590,12 +590,12 @@ def friction_feedforward(v_ref: float, a_ref: float, params: np.ndarray, o: int,
     ``F_ff = (F_C + (F_S - F_C) exp(-v^2/v_s^2)) tanh(v/v_f) + sigma_2 v`` (each part
     scaled by kappa in the packed block at ``o``), ``F_ff' = dF_ff/dv * a_ref``.
     """
-    f_c = params[o + C_FRIC_FF]
+    f_c = params[o + CC_FRIC_FF]
     if f_c == 0.0:
         return 0.0, 0.0
-    f_s = params[o + C_FRIC_STRIBECK]
-    visc = params[o + C_FRIC_VISC]
-    ivs2 = params[o + C_INV_VS2]
+    f_s = params[o + CC_FRIC_STRIBECK]
+    visc = params[o + CC_FRIC_VISC]
+    ivs2 = params[o + CC_INV_VS2]
     th = math.tanh(v_ref / v_scale)
     ex = math.exp(-v_ref * v_ref * ivs2)
     g = f_c + f_s * ex
@@ -691,55 +691,55 @@ def chamber_command(table: np.ndarray, valve: int, p_d: float, dp_d: float, p: f
 
 
 @_noalloc
-def _measured_position(params: np.ndarray, geo0: int, sensors: np.ndarray, i: int) -> float:
+def _measured_position(params: np.ndarray, kin: int, sensors: np.ndarray, i: int) -> float:
     if i == 2:
-        return sensors[_SENSOR_X3]
-    return crank_position(params, geo0 + NCRANK_PAR * i, sensors[i])
+        return sensors[SENSOR_X3]
+    return crank_position(params, kin + KN_CRANK + N_CR * i, sensors[i])
 
 
 @_noalloc
 def _measured_force(params: np.ndarray, o: int, p_a: float, p_b: float) -> float:
-    return params[o + C_AREA_A] * p_a - params[o + C_AREA_B] * p_b - params[o + C_AMB_FORCE]
+    return params[o + CC_AREA_A] * p_a - params[o + CC_AREA_B] * p_b - params[o + CC_AMB_FORCE]
 
 
 @_noalloc
 def cascaded_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
                    sensors: np.ndarray) -> None:
     """Start the cascaded controller at rest at the measured state (``table`` unused)."""
-    state[S_COUNT] = 0.0
+    state[CT_COUNT] = 0.0
     for i in range(N_CYL):
-        o = CYL0 + NCYL_PAR * i
-        s = SC0 + NCYL_STATE * i
-        p_a = sensors[_SENSOR_P0 + 2 * i]
-        p_b = sensors[_SENSOR_P0 + 2 * i + 1]
+        o = CP_CYL + N_CC * i
+        s = CT_CYL + N_CS * i
+        p_a = sensors[SENSOR_PRESSURE0 + 2 * i]
+        p_b = sensors[SENSOR_PRESSURE0 + 2 * i + 1]
         force = _measured_force(params, o, p_a, p_b)
-        state[s + X_HAT] = _measured_position(params, GEO0, sensors, i)
-        state[s + V_HAT] = 0.0
-        state[s + F_HAT] = force
-        state[s + INTEGRAL] = 0.0
-        state[s + FORCE_D] = force
-        state[s + PA_D] = p_a
-        state[s + PB_D] = p_b
-        state[s + DPA_D] = 0.0
-        state[s + DPB_D] = 0.0
-        state[s + SAT] = 0.0
-        state[s + FORCE_PREV] = force
-        state[s + SPOOL_A_HAT] = 0.0
-        state[s + SPOOL_B_HAT] = 0.0
-        state[s + F_FF] = 0.0
-        state[s + FORCE_RATE_D] = 0.0
-        state[s + F_HAT_TICK] = force
-        state[s + PA_PRED] = p_a
-        state[s + PB_PRED] = p_b
-        state[s + THETA_PREV] = sensors[i] if i < 2 else 0.0
-        state[s + P_XX] = params[o + C_KF_CELL_VAR]
-        state[s + P_XV] = 0.0
-        state[s + P_XF] = 0.0
-        state[s + P_VV] = 0.0
-        state[s + P_VF] = 0.0
-        state[s + P_FF] = params[o + C_KF_P0F]
-        state[s + Z_HAT] = 0.0
-        state[s + F_FRIC] = 0.0
+        state[s + CS_X_HAT] = _measured_position(params, CP_KIN, sensors, i)
+        state[s + CS_V_HAT] = 0.0
+        state[s + CS_F_HAT] = force
+        state[s + CS_INTEGRAL] = 0.0
+        state[s + CS_FORCE_D] = force
+        state[s + CS_PA_D] = p_a
+        state[s + CS_PB_D] = p_b
+        state[s + CS_DPA_D] = 0.0
+        state[s + CS_DPB_D] = 0.0
+        state[s + CS_SAT] = 0.0
+        state[s + CS_FORCE_PREV] = force
+        state[s + CS_SPOOL_A_HAT] = 0.0
+        state[s + CS_SPOOL_B_HAT] = 0.0
+        state[s + CS_F_FF] = 0.0
+        state[s + CS_FORCE_RATE_D] = 0.0
+        state[s + CS_F_HAT_TICK] = force
+        state[s + CS_PA_PRED] = p_a
+        state[s + CS_PB_PRED] = p_b
+        state[s + CS_THETA_PREV] = sensors[i] if i < 2 else 0.0
+        state[s + CS_P_XX] = params[o + CC_KF_CELL_VAR]
+        state[s + CS_P_XV] = 0.0
+        state[s + CS_P_XF] = 0.0
+        state[s + CS_P_VV] = 0.0
+        state[s + CS_P_VF] = 0.0
+        state[s + CS_P_FF] = params[o + CC_KF_P0F]
+        state[s + CS_Z_HAT] = 0.0
+        state[s + CS_F_FRIC] = 0.0
 
 
 @_noalloc
@@ -749,16 +749,16 @@ def _chamber(params: np.ndarray, table: np.ndarray, state: np.ndarray, k: int, s
     # Pressure observer (correct the prediction with the reading), the chamber's loop on
     # the observed pressure, then the prediction for the next sample with the spool's mean
     # position over the sample.
-    v = VALVE0 + NVALVE_PAR * k
-    p_f = state[pred] + params[P_PF_GAIN] * (p_meas - state[pred])
+    v = CP_VALVE + N_CV * k
+    p_f = state[pred] + params[CP_PF_GAIN] * (p_meas - state[pred])
     s_old = state[s_hat]
     u, s_new = chamber_command(table, k, p_d, dp_d, p_f, volume, volume_rate,
-                               params[v + V_KP], params[v + V_SPOOL_GAIN], s_old,
-                               params[v + V_SPOOL_A], params[P_N_POLY], params[P_RT],
-                               params[P_DZ_FRACTION])
+                               params[v + CV_KP], params[v + CV_SPOOL_GAIN], s_old,
+                               params[v + CV_SPOOL_A], params[CP_N_POLY], params[CP_RT],
+                               params[CP_DZ_FRACTION])
     state[s_hat] = s_new
     state[pred] = pressure_predict(p_f, 0.5 * (s_old + s_new), table, k, volume, volume_rate,
-                                   params[P_DT], params[P_N_POLY], params[P_RT])
+                                   params[CP_DT], params[CP_N_POLY], params[CP_RT])
     return u
 
 
@@ -772,103 +772,103 @@ def cascaded_step(state: np.ndarray, params: np.ndarray, table: np.ndarray,
     ``state`` (NSTATE,), ``params`` (NPARAM,), ``table`` packed valve map, ``sensors``
     (9,), ``ref`` (4, 3) cylinder flag, ``u_out`` (6,), ``diag`` (N_DIAG,).
     """
-    dt = params[P_DT]
-    count = state[S_COUNT]
+    dt = params[CP_DT]
+    count = state[CT_COUNT]
     outer = count == 0.0
     t_hold = count * dt
-    p_lo = params[P_P_LO]
-    p_hi = params[P_P_HI]
-    c_f = params[P_FORCE_FILTER]
+    p_lo = params[CP_P_LO]
+    p_hi = params[CP_P_HI]
+    c_f = params[CP_FORCE_FILTER]
     for i in range(N_CYL):
-        o = CYL0 + NCYL_PAR * i
-        s = SC0 + NCYL_STATE * i
-        y = _measured_position(params, GEO0, sensors, i)
-        p_a = sensors[_SENSOR_P0 + 2 * i]
-        p_b = sensors[_SENSOR_P0 + 2 * i + 1]
-        # The observer sees the force minus the known friction feed-forward, so that F_HAT
+        o = CP_CYL + N_CC * i
+        s = CT_CYL + N_CS * i
+        y = _measured_position(params, CP_KIN, sensors, i)
+        p_a = sensors[SENSOR_PRESSURE0 + 2 * i]
+        p_b = sensors[SENSOR_PRESSURE0 + 2 * i + 1]
+        # The observer sees the force minus the known friction feed-forward, so that CS_F_HAT
         # is the residual disturbance (the whole F_U when the feed-forward is off).
-        force_obs = state[s + FORCE_PREV] - state[s + F_FF]
-        if i < 2 and params[o + C_QUANTISED] != 0.0:
-            cell_kalman_update(state, s + X_HAT, s + P_XX, sensors[i], state[s + THETA_PREV],
-                               params, GEO0 + NCRANK_PAR * i, params[P_ENC_QUANTUM],
-                               force_obs, dt, params[o + C_INV_MASS], o)
-            state[s + THETA_PREV] = sensors[i]
-        elif params[o + C_LG_ON] != 0.0:
-            f_fric = lugre_observer_update(state, s + X_HAT, s + Z_HAT, y, force_obs, dt,
-                                           params[o + C_INV_MASS], params[o + C_LX],
-                                           params[o + C_LV], params[o + C_LF], params, o)
-            tau = params[P_FRIC_PREDICT]
+        force_obs = state[s + CS_FORCE_PREV] - state[s + CS_F_FF]
+        if i < 2 and params[o + CC_QUANTISED] != 0.0:
+            cell_kalman_update(state, s + CS_X_HAT, s + CS_P_XX, sensors[i],
+                               state[s + CS_THETA_PREV], params, CP_KIN + KN_CRANK + N_CR * i,
+                               params[CP_ENC_QUANTUM], force_obs, dt, params[o + CC_INV_MASS], o)
+            state[s + CS_THETA_PREV] = sensors[i]
+        elif params[o + CC_LG_ON] != 0.0:
+            f_fric = lugre_observer_update(state, s + CS_X_HAT, s + CS_Z_HAT, y, force_obs, dt,
+                                           params[o + CC_INV_MASS], params[o + CC_LX],
+                                           params[o + CC_LV], params[o + CC_LF], params, o)
+            tau = params[CP_FRIC_PREDICT]
             if tau > 0.0:
-                f_fric = lugre_predict(state[s + V_HAT], state[s + Z_HAT], ref[2, i], tau,
+                f_fric = lugre_predict(state[s + CS_V_HAT], state[s + CS_Z_HAT], ref[2, i], tau,
                                        params, o)
-            state[s + F_FRIC] = f_fric
+            state[s + CS_F_FRIC] = f_fric
         else:
-            observer_update(state, s + X_HAT, y, force_obs, dt, params[o + C_INV_MASS],
-                            params[o + C_LX], params[o + C_LV], params[o + C_LF])
+            observer_update(state, s + CS_X_HAT, y, force_obs, dt, params[o + CC_INV_MASS],
+                            params[o + CC_LX], params[o + CC_LV], params[o + CC_LF])
         force = _measured_force(params, o, p_a, p_b)
-        state[s + FORCE_PREV] += c_f * (force - state[s + FORCE_PREV])
-        x_hat = state[s + X_HAT]
-        v_hat = state[s + V_HAT]
+        state[s + CS_FORCE_PREV] += c_f * (force - state[s + CS_FORCE_PREV])
+        x_hat = state[s + CS_X_HAT]
+        v_hat = state[s + CS_V_HAT]
         # Disturbance compensated by the position law: F_U_hat (+ the LuGre friction
-        # estimate when the observer carries the model; F_FRIC stays 0 otherwise).
-        f_dist = state[s + F_HAT] + state[s + F_FRIC]
+        # estimate when the observer carries the model; CS_F_FRIC stays 0 otherwise).
+        f_dist = state[s + CS_F_HAT] + state[s + CS_F_FRIC]
         if outer:
-            integral = integrate_error(state[s + INTEGRAL], x_hat - ref[0, i],
-                                       params[P_DT_OUTER], int(state[s + SAT]),
-                                       params[o + C_INT_LIMIT])
-            state[s + INTEGRAL] = integral
+            integral = integrate_error(state[s + CS_INTEGRAL], x_hat - ref[0, i],
+                                       params[CP_DT_OUTER], int(state[s + CS_SAT]),
+                                       params[o + CC_INT_LIMIT])
+            state[s + CS_INTEGRAL] = integral
             f_d, df_d = position_law(x_hat, v_hat, f_dist, ref, i, integral,
-                                     params[o + C_MASS], params[o + C_K0], params[o + C_K1],
-                                     params[o + C_KI])
+                                     params[o + CC_MASS], params[o + CC_K0], params[o + CC_K1],
+                                     params[o + CC_KI])
             f_ff, df_ff = friction_feedforward(ref[1, i], ref[2, i], params, o,
-                                               params[P_FRIC_VEL])
-            state[s + F_FF] = f_ff
+                                               params[CP_FRIC_VEL])
+            state[s + CS_F_FF] = f_ff
             f_d += f_ff
             df_d += df_ff
             pa0, pb0, dpa, dpb, sat = allocate(
-                f_d, df_d, params[o + C_AREA_A], params[o + C_AREA_B], params[P_P_AMB],
-                params[o + C_LEVEL_SUM], p_lo, p_hi)
-            state[s + FORCE_D] = f_d
-            state[s + FORCE_RATE_D] = df_d
-            state[s + F_HAT_TICK] = f_dist
-            state[s + PA_D] = pa0
-            state[s + PB_D] = pb0
-            state[s + DPA_D] = dpa
-            state[s + DPB_D] = dpb
-            state[s + SAT] = sat
-        dpa_d = state[s + DPA_D]
-        dpb_d = state[s + DPB_D]
-        if params[P_FAST_DOB] != 0.0 and not outer:
+                f_d, df_d, params[o + CC_AREA_A], params[o + CC_AREA_B], params[CP_P_AMB],
+                params[o + CC_LEVEL_SUM], p_lo, p_hi)
+            state[s + CS_FORCE_D] = f_d
+            state[s + CS_FORCE_RATE_D] = df_d
+            state[s + CS_F_HAT_TICK] = f_dist
+            state[s + CS_PA_D] = pa0
+            state[s + CS_PB_D] = pb0
+            state[s + CS_DPA_D] = dpa
+            state[s + CS_DPB_D] = dpb
+            state[s + CS_SAT] = sat
+        dpa_d = state[s + CS_DPA_D]
+        dpb_d = state[s + CS_DPB_D]
+        if params[CP_FAST_DOB] != 0.0 and not outer:
             # Between outer samples the force follows its rate and the observer's latest
             # disturbance estimate (available at the control rate).
-            f_now = (state[s + FORCE_D] + t_hold * state[s + FORCE_RATE_D]
-                     + f_dist - state[s + F_HAT_TICK])
+            f_now = (state[s + CS_FORCE_D] + t_hold * state[s + CS_FORCE_RATE_D]
+                     + f_dist - state[s + CS_F_HAT_TICK])
             pa_d, pb_d, dpa_d, dpb_d, _ = allocate(
-                f_now, state[s + FORCE_RATE_D], params[o + C_AREA_A], params[o + C_AREA_B],
-                params[P_P_AMB], params[o + C_LEVEL_SUM], p_lo, p_hi)
+                f_now, state[s + CS_FORCE_RATE_D], params[o + CC_AREA_A], params[o + CC_AREA_B],
+                params[CP_P_AMB], params[o + CC_LEVEL_SUM], p_lo, p_hi)
         else:
-            pa_d = min(p_hi, max(p_lo, state[s + PA_D] + t_hold * state[s + DPA_D]))
-            pb_d = min(p_hi, max(p_lo, state[s + PB_D] + t_hold * state[s + DPB_D]))
-        stroke = params[o + C_STROKE]
+            pa_d = min(p_hi, max(p_lo, state[s + CS_PA_D] + t_hold * state[s + CS_DPA_D]))
+            pb_d = min(p_hi, max(p_lo, state[s + CS_PB_D] + t_hold * state[s + CS_DPB_D]))
+        stroke = params[o + CC_STROKE]
         x_v = min(stroke, max(0.0, x_hat))
-        area_a = params[o + C_AREA_A]
-        area_b = params[o + C_AREA_B]
-        u_out[2 * i] = _chamber(params, table, state, 2 * i, s + SPOOL_A_HAT, s + PA_PRED,
-                                pa_d, dpa_d, p_a, params[o + C_VA0] + area_a * x_v,
+        area_a = params[o + CC_AREA_A]
+        area_b = params[o + CC_AREA_B]
+        u_out[2 * i] = _chamber(params, table, state, 2 * i, s + CS_SPOOL_A_HAT, s + CS_PA_PRED,
+                                pa_d, dpa_d, p_a, params[o + CC_VA0] + area_a * x_v,
                                 area_a * v_hat)
-        u_out[2 * i + 1] = _chamber(params, table, state, 2 * i + 1, s + SPOOL_B_HAT,
-                                    s + PB_PRED, pb_d, dpb_d, p_b,
-                                    params[o + C_VB0] + area_b * (stroke - x_v),
+        u_out[2 * i + 1] = _chamber(params, table, state, 2 * i + 1, s + CS_SPOOL_B_HAT,
+                                    s + CS_PB_PRED, pb_d, dpb_d, p_b,
+                                    params[o + CC_VB0] + area_b * (stroke - x_v),
                                     -area_b * v_hat)
-        diag[D_F_U + i] = f_dist + state[s + F_FF]
+        diag[D_F_U + i] = f_dist + state[s + CS_F_FF]
         diag[D_P_D + 2 * i] = pa_d
         diag[D_P_D + 2 * i + 1] = pb_d
-        diag[D_FORCE_D + i] = state[s + FORCE_D]
+        diag[D_FORCE_D + i] = state[s + CS_FORCE_D]
         diag[D_X_HAT + i] = x_hat
         diag[D_V_HAT + i] = v_hat
-        diag[D_SAT + i] = state[s + SAT]
+        diag[D_SAT + i] = state[s + CS_SAT]
     count += 1.0
-    state[S_COUNT] = 0.0 if count >= params[P_DIVIDER] else count
+    state[CT_COUNT] = 0.0 if count >= params[CP_DIVIDER] else count
 
 
 # ====================================================================== PID step
@@ -879,40 +879,40 @@ def pid_reset(state: np.ndarray, params: np.ndarray, table: np.ndarray,
               sensors: np.ndarray) -> None:
     """Zero integral and velocity, previous position = the measured one (``table`` unused)."""
     for i in range(N_CYL):
-        s = PID_NCYL_STATE * i
-        state[s + PID_INTEGRAL] = 0.0
-        state[s + PID_Y_PREV] = _measured_position(params, PID_GEO0, sensors, i)
-        state[s + PID_DY_FILT] = 0.0
-        state[s + PID_U_PREV] = 0.0
+        s = N_PS * i
+        state[s + PS_INTEGRAL] = 0.0
+        state[s + PS_Y_PREV] = _measured_position(params, PP_KIN, sensors, i)
+        state[s + PS_DY_FILT] = 0.0
+        state[s + PS_U_PREV] = 0.0
 
 
 @_noalloc
 def pid_step(state: np.ndarray, params: np.ndarray, table: np.ndarray, sensors: np.ndarray,
              ref: np.ndarray, u_out: np.ndarray, diag: np.ndarray) -> None:
     """One control sample of the PID baseline, in place (see :mod:`tumourmimic.control.pid`)."""
-    dt = params[PID_P_DT]
-    c_d = params[PID_P_D_FILTER]
+    dt = params[PP_DT]
+    c_d = params[PP_D_FILTER]
     for i in range(N_CYL):
-        o = PID_CYL0 + PID_NCYL_PAR * i
-        s = PID_NCYL_STATE * i
-        y = _measured_position(params, PID_GEO0, sensors, i)
-        dy = (y - state[s + PID_Y_PREV]) / dt
-        state[s + PID_Y_PREV] = y
-        state[s + PID_DY_FILT] += c_d * (dy - state[s + PID_DY_FILT])
+        o = PP_CYL + N_PC * i
+        s = N_PS * i
+        y = _measured_position(params, PP_KIN, sensors, i)
+        dy = (y - state[s + PS_Y_PREV]) / dt
+        state[s + PS_Y_PREV] = y
+        state[s + PS_DY_FILT] += c_d * (dy - state[s + PS_DY_FILT])
         e = ref[0, i] - y
-        u_last = state[s + PID_U_PREV]
+        u_last = state[s + PS_U_PREV]
         blocked = (u_last >= 1.0 and e > 0.0) or (u_last <= -1.0 and e < 0.0)
-        integral = state[s + PID_INTEGRAL]
+        integral = state[s + PS_INTEGRAL]
         if not blocked:
             integral += dt * e
-            lim = params[o + PID_C_INT_LIMIT]
+            lim = params[o + PC_INT_LIMIT]
             integral = min(lim, max(-lim, integral))
-            state[s + PID_INTEGRAL] = integral
-        u = (params[o + PID_C_KP] * e + params[o + PID_C_KI] * integral
-             + params[o + PID_C_KD] * (ref[1, i] - state[s + PID_DY_FILT])
-             + params[o + PID_C_KV] * ref[1, i])
-        db = params[o + PID_C_DEADBAND]
-        w = params[PID_P_DB_WIDTH]
+            state[s + PS_INTEGRAL] = integral
+        u = (params[o + PC_KP] * e + params[o + PC_KI] * integral
+             + params[o + PC_KD] * (ref[1, i] - state[s + PS_DY_FILT])
+             + params[o + PC_KV] * ref[1, i])
+        db = params[o + PC_DEADBAND]
+        w = params[PP_DB_WIDTH]
         if w > 0.0 and abs(u) < w:
             u += db * u / w
         elif u > 0.0:
@@ -926,13 +926,16 @@ def pid_step(state: np.ndarray, params: np.ndarray, table: np.ndarray, sensors: 
         elif u <= -1.0:
             u = -1.0
             sat = -1.0
-        state[s + PID_U_PREV] = u
+        state[s + PS_U_PREV] = u
         u_out[2 * i] = u
         u_out[2 * i + 1] = -u
         diag[D_F_U + i] = 0.0
         diag[D_FORCE_D + i] = 0.0
-        diag[D_P_D + 2 * i] = sensors[_SENSOR_P0 + 2 * i]
-        diag[D_P_D + 2 * i + 1] = sensors[_SENSOR_P0 + 2 * i + 1]
+        diag[D_P_D + 2 * i] = sensors[SENSOR_PRESSURE0 + 2 * i]
+        diag[D_P_D + 2 * i + 1] = sensors[SENSOR_PRESSURE0 + 2 * i + 1]
         diag[D_X_HAT + i] = y
-        diag[D_V_HAT + i] = state[s + PID_DY_FILT]
+        diag[D_V_HAT + i] = state[s + PS_DY_FILT]
         diag[D_SAT + i] = sat
+
+
+guard_kernel_cache(__name__, _kinematics_kernels, ports, rig_params)

@@ -35,26 +35,26 @@ import numpy as np
 
 from tumourmimic.control._kernels import (
     N_DIAG,
-    PID_C_DEADBAND,
-    PID_C_INT_LIMIT,
-    PID_C_KD,
-    PID_C_KI,
-    PID_C_KP,
-    PID_C_KV,
-    PID_CYL0,
-    PID_GEO0,
-    PID_NCYL_PAR,
+    N_PC,
+    PC_DEADBAND,
+    PC_INT_LIMIT,
+    PC_KD,
+    PC_KI,
+    PC_KP,
+    PC_KV,
     PID_NPARAM,
     PID_NSTATE,
-    PID_P_D_FILTER,
-    PID_P_DB_WIDTH,
-    PID_P_DT,
+    PP_CYL,
+    PP_D_FILTER,
+    PP_DB_WIDTH,
+    PP_DT,
+    PP_KIN,
     pid_reset,
     pid_step,
 )
-from tumourmimic.control.cascaded import pack_cranks
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
 from tumourmimic.control.stepping import KernelStepping
+from tumourmimic.rig._kinematics_kernels import pack_kinematics
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
 from tumourmimic.rig.ports import N_VALVE_INPUTS
 
@@ -66,20 +66,20 @@ def pack_pid_params(nominal: RigParams, settings: ControllerParams) -> np.ndarra
     pid = settings.pid
     dt = settings.rates.dt_s
     p = np.zeros(PID_NPARAM)
-    p[PID_P_DT] = dt
+    p[PP_DT] = dt
     tf = pid.derivative_filter_s
-    p[PID_P_D_FILTER] = 1.0 if tf <= 0.0 else 1.0 - math.exp(-dt / tf)
-    p[PID_P_DB_WIDTH] = pid.deadband_width
-    pack_cranks(nominal.geometry, p, PID_GEO0)
+    p[PP_D_FILTER] = 1.0 if tf <= 0.0 else 1.0 - math.exp(-dt / tf)
+    p[PP_DB_WIDTH] = pid.deadband_width
+    pack_kinematics(nominal.geometry, p, PP_KIN)
     for i in range(N_CYLINDERS):
-        o = PID_CYL0 + PID_NCYL_PAR * i
-        p[o + PID_C_KP] = pid.kp_per_m[i]
-        p[o + PID_C_KI] = pid.ki_per_m_s[i]
-        p[o + PID_C_KD] = pid.kd_s_per_m[i]
-        p[o + PID_C_KV] = pid.kv_s_per_m[i]
-        p[o + PID_C_DEADBAND] = pid.deadband_compensation[i]
+        o = PP_CYL + N_PC * i
+        p[o + PC_KP] = pid.kp_per_m[i]
+        p[o + PC_KI] = pid.ki_per_m_s[i]
+        p[o + PC_KD] = pid.kd_s_per_m[i]
+        p[o + PC_KV] = pid.kv_s_per_m[i]
+        p[o + PC_DEADBAND] = pid.deadband_compensation[i]
         ki = pid.ki_per_m_s[i]
-        p[o + PID_C_INT_LIMIT] = pid.integral_limit / ki if ki > 0.0 else 0.0
+        p[o + PC_INT_LIMIT] = pid.integral_limit / ki if ki > 0.0 else 0.0
     return p
 
 

@@ -60,7 +60,8 @@ closed chamber does leak (0.2 % of the valve conductance), so the hold lasts sec
 long enough for the rig to be switched off.
 
 Layouts: parameters ``SP_*``, state ``S_*`` (per chamber ``SPC_*`` at ``S_CH0 + NCH j``,
-per cylinder ``SCY_*`` at ``S_CY0 + NCY i``, ring buffers at ``S_RING``).
+per cylinder ``SCY_*`` at ``S_CY0 + NCY i``, ring buffer rows ``SR_*`` at
+``S_RING + NSR m``), all named with :class:`tumourmimic._layout.Slots`.
 """
 
 from __future__ import annotations
@@ -70,7 +71,18 @@ import math
 import numba as nb
 import numpy as np
 
+from tumourmimic._kernel_cache import guard_kernel_cache
+from tumourmimic._layout import Slots
+from tumourmimic.rig import _kinematics_kernels, ports
+from tumourmimic.rig._kinematics_kernels import (
+    KN_CRANK,
+    N_CR,
+    N_KN,
+    crank_position,
+    pack_kinematics,
+)
 from tumourmimic.rig.params import VALVE_NAMES, RigParams
+from tumourmimic.rig.ports import SENSOR_PRESSURE0, SENSOR_X3
 
 #: Hard drive of a valve, input units: beyond the 5 % dead zone by a wide margin.
 U_HARD = 0.6
@@ -103,56 +115,76 @@ SAFE_STATE = "valves closed"
 _RING = 32
 _N_CH = 6
 _N_CY = 3
-_SENSOR_P0 = 3
 
 # ------------------------------------------------------------------ parameters
-(
-    SP_DT,           # s, control period
-    SP_P_LO,         # Pa, lowest plausible reading
-    SP_P_HI,         # Pa, highest plausible reading
-    SP_P_VENT_MIN,   # Pa, the vented-rising check needs a reading above this
-    SP_U_HARD,       # 1
-    SP_U_FREEZE,     # 1
-    SP_WINDOW,       # samples
-    SP_DROP,         # Pa
-    SP_RESERVED,     # unused
-    SP_RANGE_N,      # samples
-    SP_FREEZE_N,     # samples
-    SP_TRACK_LIMIT,  # m
-    SP_TRACK_N,      # samples
-    SP_STROKE_MARGIN,  # m
-) = range(14)
-SP_CRANK0 = 14       # two slider-cranks (a, r, gamma0, s_home, x_home)
-SP_CYL0 = SP_CRANK0 + 10
-(SPY_STROKE, SPY_JUMP) = range(2)   # per cylinder: stroke m, second-difference limit m
-NSP_CYL = 2
-NSPARAM = SP_CYL0 + NSP_CYL * _N_CY
+# per cylinder
+_spy = Slots("SPY_")
+SPY_STROKE = _spy()      # m, stroke L
+SPY_JUMP = _spy()        # m, limit of the second difference of the measured position
+NSP_CYL = _spy.size
+
+# the parameter vector
+_sp = Slots("SP_")
+SP_DT = _sp()            # s, control period
+SP_P_LO = _sp()          # Pa, lowest plausible reading
+SP_P_HI = _sp()          # Pa, highest plausible reading
+SP_P_VENT_MIN = _sp()    # Pa, the vented-rising check needs a reading above this
+SP_U_HARD = _sp()        # 1
+SP_U_FREEZE = _sp()      # 1
+SP_WINDOW = _sp()        # samples
+SP_DROP = _sp()          # Pa
+SP_RANGE_N = _sp()       # samples
+SP_FREEZE_N = _sp()      # samples
+SP_TRACK_LIMIT = _sp()   # m
+SP_TRACK_N = _sp()       # samples
+SP_STROKE_MARGIN = _sp()  # m
+SP_KIN = _sp(N_KN)       # the nominal mechanism (KN_* of rig._kinematics_kernels)
+SP_CYL = _sp(NSP_CYL * _N_CY)   # cylinder i at SP_CYL + NSP_CYL i (SPY_*)
+NSPARAM = _sp.size
 
 # ------------------------------------------------------------------ state
-(
-    S_TRIPPED,       # 1.0 once tripped (latched)
-    S_CODE,          # CODE_*
-    S_CHANNEL,       # chamber 0..5 or cylinder 0..2 of the failed check (-1: none)
-    S_T_TRIP,        # s, time of the trip
-    S_VALUE,         # the offending value (Pa or m)
-    S_LIMIT,         # the limit it crossed (Pa or m)
-    S_K,             # samples seen since the reset
-    S_HEAD,          # ring index of sample k
-) = range(8)
-S_CH0 = 8
-(SPC_LAST, SPC_FREEZE, SPC_FEED, SPC_VENT, SPC_RANGE) = range(5)
-NCH = 5
-S_CY0 = S_CH0 + NCH * _N_CH
-(SCY_X1, SCY_X2, SCY_TRACK) = range(3)
-NCY = 3
-S_RING = S_CY0 + NCY * _N_CY          # (_RING, 7): six pressures and their sum
-NSSTATE = S_RING + _RING * (_N_CH + 1)
+# per chamber
+_spc = Slots("SPC_")
+SPC_LAST = _spc()        # Pa, previous reading
+SPC_FREEZE = _spc()      # samples the reading has not changed while driven
+SPC_FEED = _spc()        # samples the valve has been fed hard (u >= U_HARD)
+SPC_VENT = _spc()        # samples the valve has been vented hard (u <= -U_HARD)
+SPC_RANGE = _spc()       # samples the reading has been out of range
+NCH = _spc.size
+
+# per cylinder
+_scy = Slots("SCY_")
+SCY_X1 = _scy()          # m, measured position one sample ago
+SCY_X2 = _scy()          # m, two samples ago
+SCY_TRACK = _scy()       # samples the tracking error has been beyond the limit
+NCY = _scy.size
+
+# ring buffer row: the six chamber readings of one sample
+_sr = Slots("SR_")
+SR_PRESSURE = _sr(_N_CH)  # Pa, valve order
+NSR = _sr.size
+
+# the state vector
+_s = Slots("S_")
+S_TRIPPED = _s()         # 1.0 once tripped (latched)
+S_CODE = _s()            # CODE_*
+S_CHANNEL = _s()         # chamber 0..5 or cylinder 0..2 of the failed check (-1: none)
+S_T_TRIP = _s()          # s, time of the trip
+S_VALUE = _s()           # the offending value (Pa or m)
+S_LIMIT = _s()           # the limit it crossed (Pa or m)
+S_K = _s()               # samples seen since the reset
+S_HEAD = _s()            # ring index of sample k
+S_CH0 = _s(NCH * _N_CH)  # chamber j at S_CH0 + NCH j (SPC_*)
+S_CY0 = _s(NCY * _N_CY)  # cylinder i at S_CY0 + NCY i (SCY_*)
+S_RING = _s(NSR * _RING)  # ring row m at S_RING + NSR m (SR_*)
+NSSTATE = _s.size
 
 
 def pack_supervisor_params(nominal: RigParams, dt_s: float) -> np.ndarray:
     """The supervisor's parameter vector from the NOMINAL rig and the control period (s)."""
     pn = nominal.pneumatics
-    p = np.zeros(NSPARAM)
+    # NaN until written: a slot the packer forgot shows up in the tests.
+    p = np.full(NSPARAM, np.nan)
     p_s, p_0 = pn.supply_pressure_pa, pn.ambient_pressure_pa
     p[SP_DT] = dt_s
     p[SP_P_LO] = p_0 - RANGE_MARGIN_PA
@@ -169,12 +201,7 @@ def pack_supervisor_params(nominal: RigParams, dt_s: float) -> np.ndarray:
     p[SP_STROKE_MARGIN] = STROKE_MARGIN_M
     geo = nominal.geometry
     quantum = 2.0 * math.pi / nominal.sensors.encoder_counts_per_rev
-    for i in range(2):
-        a, r = geo.base_distance_m[i], geo.lever_arm_m[i]
-        g0 = geo.crank_angle_home_rad[i]
-        o = SP_CRANK0 + 5 * i
-        p[o:o + 5] = (a, r, g0, math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(g0)),
-                      geo.home_cylinder_position_m[i])
+    pack_kinematics(geo, p, SP_KIN)
     for i, cyl in enumerate(nominal.cylinders):
         f_max = cyl.area_a_m2 * (1.1 * p_s - p_0) + 10.0
         a_max = f_max / (0.5 * cyl.reduced_mass_kg)
@@ -185,7 +212,7 @@ def pack_supervisor_params(nominal: RigParams, dt_s: float) -> np.ndarray:
         else:
             q_x = nominal.sensors.position_resolution_m
             noise = nominal.sensors.position_noise_m
-        o = SP_CYL0 + NSP_CYL * i
+        o = SP_CYL + NSP_CYL * i
         p[o + SPY_STROKE] = cyl.stroke_m
         p[o + SPY_JUMP] = a_max * dt_s * dt_s + 4.0 * q_x + 12.0 * noise
     return p
@@ -200,12 +227,8 @@ def new_supervisor_state() -> np.ndarray:
 def _position(params: np.ndarray, sensors: np.ndarray, i: int) -> float:
     # T1^-1 of the nominal slider-crank for cylinders 1, 2; the position sensor for 3.
     if i == 2:
-        return sensors[2]
-    o = SP_CRANK0 + 5 * i
-    a = params[o]
-    r = params[o + 1]
-    s = math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(sensors[i] + params[o + 2]))
-    return s - params[o + 3] + params[o + 4]
+        return sensors[SENSOR_X3]
+    return crank_position(params, SP_KIN + KN_CRANK + N_CR * i, sensors[i])
 
 
 @nb.njit(cache=True)
@@ -213,15 +236,11 @@ def supervisor_reset(state: np.ndarray, params: np.ndarray, sensors: np.ndarray)
     """Clear the latch and fill the histories with the readings ``sensors`` (at rest)."""
     state[:] = 0.0
     state[S_CHANNEL] = -1.0
-    total = 0.0
     for j in range(_N_CH):
-        p = sensors[_SENSOR_P0 + j]
+        p = sensors[SENSOR_PRESSURE0 + j]
         state[S_CH0 + NCH * j + SPC_LAST] = p
-        total += p
         for m in range(_RING):
-            state[S_RING + m * (_N_CH + 1) + j] = p
-    for m in range(_RING):
-        state[S_RING + m * (_N_CH + 1) + _N_CH] = total
+            state[S_RING + NSR * m + SR_PRESSURE + j] = p
     for i in range(_N_CY):
         x = _position(params, sensors, i)
         state[S_CY0 + NCY * i + SCY_X1] = x
@@ -237,6 +256,105 @@ def _trip(state: np.ndarray, code: int, channel: int, t: float, value: float,
     state[S_T_TRIP] = t
     state[S_VALUE] = value
     state[S_LIMIT] = limit
+
+
+@nb.njit(cache=True)
+def _record(state: np.ndarray, params: np.ndarray, sensors: np.ndarray, u: np.ndarray,
+            head: int) -> None:
+    # The readings into ring row ``head``; the hard-feed and hard-vent run counters.
+    row = S_RING + NSR * head
+    u_hard = params[SP_U_HARD]
+    for j in range(_N_CH):
+        c = S_CH0 + NCH * j
+        state[row + SR_PRESSURE + j] = sensors[SENSOR_PRESSURE0 + j]
+        state[c + SPC_FEED] = state[c + SPC_FEED] + 1.0 if u[j] >= u_hard else 0.0
+        state[c + SPC_VENT] = state[c + SPC_VENT] + 1.0 if u[j] <= -u_hard else 0.0
+
+
+@nb.njit(cache=True)
+def _check_range(state: np.ndarray, params: np.ndarray, t: float,
+                 sensors: np.ndarray) -> None:
+    # 1. a reading out of range (or not finite), persistent for SP_RANGE_N samples
+    for j in range(_N_CH):
+        c = S_CH0 + NCH * j
+        p = sensors[SENSOR_PRESSURE0 + j]
+        if p < params[SP_P_LO] or p > params[SP_P_HI] or not math.isfinite(p):
+            state[c + SPC_RANGE] += 1.0
+            if state[c + SPC_RANGE] >= params[SP_RANGE_N]:
+                _trip(state, CODE_RANGE, j, t, p,
+                      params[SP_P_LO] if p < params[SP_P_LO] else params[SP_P_HI])
+        else:
+            state[c + SPC_RANGE] = 0.0
+
+
+@nb.njit(cache=True)
+def _check_positions(state: np.ndarray, params: np.ndarray, t: float, sensors: np.ndarray,
+                     x_d: np.ndarray, k: int) -> None:
+    # 2. jumps, 7. stroke and 8. tracking error of the measured positions
+    margin = params[SP_STROKE_MARGIN]
+    for i in range(_N_CY):
+        y = S_CY0 + NCY * i
+        x = _position(params, sensors, i)
+        o = SP_CYL + NSP_CYL * i
+        d2 = x - 2.0 * state[y + SCY_X1] + state[y + SCY_X2]
+        if state[S_TRIPPED] == 0.0 and k >= 2 and abs(d2) > params[o + SPY_JUMP]:
+            _trip(state, CODE_JUMP, i, t, d2, params[o + SPY_JUMP])
+        if state[S_TRIPPED] == 0.0 and (x < -margin or x > params[o + SPY_STROKE] + margin):
+            _trip(state, CODE_STROKE, i, t, x, params[o + SPY_STROKE])
+        state[y + SCY_X2] = state[y + SCY_X1]
+        state[y + SCY_X1] = x
+        if abs(x_d[i] - x) > params[SP_TRACK_LIMIT]:
+            state[y + SCY_TRACK] += 1.0
+            if state[S_TRIPPED] == 0.0 and state[y + SCY_TRACK] >= params[SP_TRACK_N]:
+                _trip(state, CODE_TRACKING, i, t, x_d[i] - x, params[SP_TRACK_LIMIT])
+        else:
+            state[y + SCY_TRACK] = 0.0
+
+
+@nb.njit(cache=True)
+def _check_supply(state: np.ndarray, params: np.ndarray, t: float, sensors: np.ndarray,
+                  u: np.ndarray, row_old: int) -> None:
+    # 3. supply loss: one chamber fed hard and falling, and a second fed one falling too
+    window = int(params[SP_WINDOW])
+    n_fall = 0
+    hard_fall = False
+    worst = 0.0
+    for j in range(_N_CH):
+        change = sensors[SENSOR_PRESSURE0 + j] - state[row_old + SR_PRESSURE + j]
+        if u[j] >= params[SP_U_FREEZE] and change < -0.5 * params[SP_DROP]:
+            n_fall += 1
+            worst = min(worst, change)
+            if state[S_CH0 + NCH * j + SPC_FEED] > window and change < -params[SP_DROP]:
+                hard_fall = True
+    if hard_fall and n_fall >= 2:
+        _trip(state, CODE_SUPPLY, -1, t, worst, -params[SP_DROP])
+
+
+@nb.njit(cache=True)
+def _check_chambers(state: np.ndarray, params: np.ndarray, t: float, sensors: np.ndarray,
+                    u: np.ndarray, row_old: int, warm: bool) -> None:
+    # 4.-6. each chamber against its command: fed but falling, vented but rising, frozen
+    window = int(params[SP_WINDOW])
+    for j in range(_N_CH):
+        if state[S_TRIPPED] != 0.0:
+            break
+        c = S_CH0 + NCH * j
+        p = sensors[SENSOR_PRESSURE0 + j]
+        change = p - state[row_old + SR_PRESSURE + j]
+        if warm and state[c + SPC_FEED] > window and change < -params[SP_DROP]:
+            _trip(state, CODE_FED_FALLING, j, t, change, -params[SP_DROP])
+        elif (warm and state[c + SPC_VENT] > window and change > params[SP_DROP]
+              and p > params[SP_P_VENT_MIN]):
+            _trip(state, CODE_VENT_RISING, j, t, change, params[SP_DROP])
+        else:
+            if p == state[c + SPC_LAST]:
+                if abs(u[j]) >= params[SP_U_FREEZE]:
+                    state[c + SPC_FREEZE] += 1.0
+                    if state[c + SPC_FREEZE] >= params[SP_FREEZE_N]:
+                        _trip(state, CODE_FROZEN, j, t, p, params[SP_FREEZE_N])
+            else:
+                state[c + SPC_FREEZE] = 0.0
+        state[c + SPC_LAST] = p
 
 
 @nb.njit(cache=True)
@@ -264,90 +382,16 @@ def supervisor_step(state: np.ndarray, params: np.ndarray, t: float, sensors: np
     k = int(state[S_K])
     window = int(params[SP_WINDOW])
     head = (int(state[S_HEAD]) + 1) % _RING
-    old = (head - window) % _RING
-    row = S_RING + head * (_N_CH + 1)
-    row_old = S_RING + old * (_N_CH + 1)
-    u_hard = params[SP_U_HARD]
-    total = 0.0
-    for j in range(_N_CH):
-        total += sensors[_SENSOR_P0 + j]
-    for j in range(_N_CH):
-        c = S_CH0 + NCH * j
-        p = sensors[_SENSOR_P0 + j]
-        state[row + j] = p
-        state[c + SPC_FEED] = state[c + SPC_FEED] + 1.0 if u[j] >= u_hard else 0.0
-        state[c + SPC_VENT] = state[c + SPC_VENT] + 1.0 if u[j] <= -u_hard else 0.0
-    state[row + _N_CH] = total
+    row_old = S_RING + NSR * ((head - window) % _RING)
+    _record(state, params, sensors, u, head)
     state[S_HEAD] = head
     state[S_K] = k + 1
     warm = k >= window
-
-    # 1. range, persistent for SP_RANGE_N samples
-    for j in range(_N_CH):
-        c = S_CH0 + NCH * j
-        p = sensors[_SENSOR_P0 + j]
-        if p < params[SP_P_LO] or p > params[SP_P_HI] or not math.isfinite(p):
-            state[c + SPC_RANGE] += 1.0
-            if state[c + SPC_RANGE] >= params[SP_RANGE_N]:
-                _trip(state, CODE_RANGE, j, t, p,
-                      params[SP_P_LO] if p < params[SP_P_LO] else params[SP_P_HI])
-        else:
-            state[c + SPC_RANGE] = 0.0
-    # 2. jumps and 7. stroke of the measured positions
-    for i in range(_N_CY):
-        y = S_CY0 + NCY * i
-        x = _position(params, sensors, i)
-        o = SP_CYL0 + NSP_CYL * i
-        d2 = x - 2.0 * state[y + SCY_X1] + state[y + SCY_X2]
-        if state[S_TRIPPED] == 0.0 and k >= 2 and abs(d2) > params[o + SPY_JUMP]:
-            _trip(state, CODE_JUMP, i, t, d2, params[o + SPY_JUMP])
-        margin = params[SP_STROKE_MARGIN]
-        if state[S_TRIPPED] == 0.0 and (x < -margin or x > params[o + SPY_STROKE] + margin):
-            _trip(state, CODE_STROKE, i, t, x, params[o + SPY_STROKE])
-        state[y + SCY_X2] = state[y + SCY_X1]
-        state[y + SCY_X1] = x
-        # 8. tracking error
-        if abs(x_d[i] - x) > params[SP_TRACK_LIMIT]:
-            state[y + SCY_TRACK] += 1.0
-            if state[S_TRIPPED] == 0.0 and state[y + SCY_TRACK] >= params[SP_TRACK_N]:
-                _trip(state, CODE_TRACKING, i, t, x_d[i] - x, params[SP_TRACK_LIMIT])
-        else:
-            state[y + SCY_TRACK] = 0.0
-    # 3. supply loss: one chamber fed hard and falling, and a second fed one falling too
+    _check_range(state, params, t, sensors)
+    _check_positions(state, params, t, sensors, x_d, k)
     if state[S_TRIPPED] == 0.0 and warm:
-        n_fall = 0
-        hard_fall = False
-        worst = 0.0
-        for j in range(_N_CH):
-            change = sensors[_SENSOR_P0 + j] - state[row_old + j]
-            if u[j] >= params[SP_U_FREEZE] and change < -0.5 * params[SP_DROP]:
-                n_fall += 1
-                worst = min(worst, change)
-                if state[S_CH0 + NCH * j + SPC_FEED] > window and change < -params[SP_DROP]:
-                    hard_fall = True
-        if hard_fall and n_fall >= 2:
-            _trip(state, CODE_SUPPLY, -1, t, worst, -params[SP_DROP])
-    # 4.-6. per chamber against its command
-    for j in range(_N_CH):
-        if state[S_TRIPPED] != 0.0:
-            break
-        c = S_CH0 + NCH * j
-        p = sensors[_SENSOR_P0 + j]
-        change = p - state[row_old + j]
-        if warm and state[c + SPC_FEED] > window and change < -params[SP_DROP]:
-            _trip(state, CODE_FED_FALLING, j, t, change, -params[SP_DROP])
-        elif (warm and state[c + SPC_VENT] > window and change > params[SP_DROP]
-              and p > params[SP_P_VENT_MIN]):
-            _trip(state, CODE_VENT_RISING, j, t, change, params[SP_DROP])
-        else:
-            if p == state[c + SPC_LAST]:
-                if abs(u[j]) >= params[SP_U_FREEZE]:
-                    state[c + SPC_FREEZE] += 1.0
-                    if state[c + SPC_FREEZE] >= params[SP_FREEZE_N]:
-                        _trip(state, CODE_FROZEN, j, t, p, params[SP_FREEZE_N])
-            else:
-                state[c + SPC_FREEZE] = 0.0
-        state[c + SPC_LAST] = p
+        _check_supply(state, params, t, sensors, u, row_old)
+    _check_chambers(state, params, t, sensors, u, row_old, warm)
     if state[S_TRIPPED] != 0.0:
         u[:] = 0.0
         return True
@@ -403,3 +447,6 @@ def describe_trip(state: np.ndarray) -> dict[str, object] | None:
         channel = f"cylinder {ch + 1}"
     return {"name": name, "code": code, "t_s": round(t, 6), "channel": channel,
             "detail": detail}
+
+
+guard_kernel_cache(__name__, _kinematics_kernels, ports)

@@ -35,18 +35,16 @@ cylinders 1, 2, 3) at the controller's rate, e.g. from
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import math
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Protocol
 
 import numba as nb
 import numpy as np
 
+from tumourmimic._kernel_cache import guard_kernel_cache
 from tumourmimic.control import _kernels as ck
 from tumourmimic.control import supervisor as sv
 from tumourmimic.control import tuning
@@ -60,7 +58,7 @@ from tumourmimic.control.parameters import ControllerParams, load_controller_par
 from tumourmimic.control.pid import PIDController
 from tumourmimic.control.valve_map import ValveMap
 from tumourmimic.errors import ControllerParameterError
-from tumourmimic.rig import kinematics
+from tumourmimic.rig import kinematics, ports
 from tumourmimic.rig.params import N_CYLINDERS, Geometry, RigParams
 from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS
 from tumourmimic.twin import _kernels as tk
@@ -234,33 +232,7 @@ def _reset(kind, ctrl_state, ctrl_params, table, twin_state, twin_params, noise0
         ck.pid_reset(ctrl_state, ctrl_params, table, sensors)
 
 
-def _flush_if_stale(dispatcher, modules) -> None:
-    """Drop ``dispatcher``'s on-disk numba cache when a module compiled into it changed.
-
-    numba keys a cached function on its own source file only; ``_run`` and ``_reset``
-    compile the twin's and the controller's kernels in, so an edited kernel module would
-    otherwise leave a stale loop on disk. A stamp (mtime and size of those files) is kept
-    next to the cache.
-    """
-    cache = getattr(dispatcher, "_cache", None)
-    path = getattr(cache, "_cache_path", None)
-    if cache is None or not path:
-        return
-    stamp = ";".join(f"{m.__name__}:{os.stat(m.__file__).st_mtime_ns}:"
-                     f"{os.stat(m.__file__).st_size}" for m in modules)
-    marker = Path(path) / f"closed_loop.{dispatcher.py_func.__name__}.deps"
-    try:
-        old = marker.read_text(encoding="utf-8")
-    except OSError:
-        old = None
-    if old != stamp:
-        cache.flush()
-        with contextlib.suppress(OSError):
-            marker.write_text(stamp, encoding="utf-8")
-
-
-for _dispatcher in (_control, _run, _reset):
-    _flush_if_stale(_dispatcher, (tk, ck, fl, sv))
+guard_kernel_cache(__name__, tk, ck, fl, sv, ports)
 
 
 class ClosedLoop:

@@ -1,157 +1,161 @@
-r"""Compiled scalar kinematics for the hot loops (controller step, twin right-hand side).
+r"""The compiled slider-crank kinematics that the twin, the controllers and the supervisor share.
 
-The same equations as :mod:`tumourmimic.rig.kinematics` (paper eq. 1-3), one point at a
-time, float64 only, no allocation, never raising. The geometry comes as the vector built
-by :func:`tumourmimic.rig.kinematics.geometry_vector` (layout ``GEO_*`` there); results
-are written into caller-owned arrays ``out``. Crank index ``i`` is 0 for cylinder 1
-(alpha) and 1 for cylinder 2 (beta).
+The same maps as :mod:`tumourmimic.rig.kinematics` (see ``docs/MODEL.md``, "Kinematics"),
+one point at a time, float64 only, no allocation, never raising. Each user packs the
+geometry into its own parameter vector with :func:`pack_kinematics`, a block of
+``N_KN`` entries (prefix ``KN_``) that holds the two slider-cranks of cylinders 1 and 2
+(``N_CR`` entries each, prefix ``CR_``, crank ``i`` at ``KN_CRANK + N_CR i``) and the rod.
+
+Per crank, with base distance ``a``, lever arm ``r``, home crank angle ``gamma0``, the
+cylinder length ``s`` and the rod angle ``phi`` (alpha for cylinder 1, beta for 2):
+
+.. math::
+
+    s(\phi) = \sqrt{a^2 + r^2 - 2 a r \cos(\phi + \gamma_0)}, \qquad
+    x_C = s(\phi) - s_{home} + x_{C,home}, \qquad s_{home} = s(0).
 
 Beyond the crank's reach (possible only past the end stops, since
 :func:`tumourmimic.rig.load_rig` checks that the strokes stay clear of the dead points)
 :func:`crank_angle` saturates at the dead point instead of returning NaN, so that a
 compiled loop never carries NaN forward.
+
+The scalar helpers are inlined into their callers (numba compiles inlined code with the
+caller's flags, so the twin's fast-math kernels and the controller's exact ones each get
+their own arithmetic from one source).
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
-from tumourmimic.rig.kinematics import (
-    GEO_BASE,
-    GEO_GAMMA0,
-    GEO_HOME,
-    GEO_LEVER,
-    GEO_ROD_HOME,
-    N_GEOMETRY,
-)
+from tumourmimic._kernel_cache import guard_kernel_cache
+from tumourmimic._layout import Slots
+from tumourmimic.rig.params import Geometry
 
 __all__ = [
-    "GEO_BASE",
-    "GEO_GAMMA0",
-    "GEO_HOME",
-    "GEO_LEVER",
-    "GEO_ROD_HOME",
-    "N_GEOMETRY",
+    "CR_A",
+    "CR_COS_G0",
+    "CR_GAMMA0",
+    "CR_R",
+    "CR_SIN_G0",
+    "CR_S_HOME",
+    "CR_X_HOME",
+    "KN_CRANK",
+    "KN_ROD_HOME",
+    "KN_X3_HOME",
+    "N_CR",
+    "N_KN",
     "crank_angle",
+    "crank_angle_at",
     "crank_position",
-    "crank_rate",
-    "cylinder_forces_from_end_effector_force",
-    "cylinders_from_sensors",
-    "end_effector_from_cylinders",
-    "end_effector_jacobian",
-    "joints_from_cylinders",
+    "pack_kinematics",
 ]
 
+# ------------------------------------------------------------------ one slider-crank
+_cr = Slots("CR_")
+CR_A = _cr()          # m, base distance a
+CR_R = _cr()          # m, lever arm r
+CR_GAMMA0 = _cr()     # rad, crank angle gamma0 at the home pose
+CR_COS_G0 = _cr()     # 1, cos(gamma0)
+CR_SIN_G0 = _cr()     # 1, sin(gamma0)
+CR_S_HOME = _cr()     # m, cylinder length s at the home pose
+CR_X_HOME = _cr()     # m, piston position x_C at the home pose
+N_CR = _cr.size
 
-@njit(cache=True)
-def _crank_length(geo, i, gamma):
-    a = geo[GEO_BASE + i]
-    r = geo[GEO_LEVER + i]
-    return math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(gamma))
+# ------------------------------------------------------------------ the mechanism
+_kn = Slots("KN_")
+KN_CRANK = _kn(2 * N_CR)  # the slider-cranks of cylinders 1 and 2
+KN_ROD_HOME = _kn()       # m, pivot-to-mimic distance l at the home pose
+KN_X3_HOME = _kn()        # m, home position of cylinder 3 (l = l_home + x_3 - x_3,home)
+N_KN = _kn.size
 
 
-@njit(cache=True)
-def crank_position(geo, i, theta):
-    """Cylinder position x_C (m) of crank ``i`` at rod angle ``theta`` (rad); T1^-1."""
-    g0 = geo[GEO_GAMMA0 + i]
-    return _crank_length(geo, i, theta + g0) - _crank_length(geo, i, g0) + geo[GEO_HOME + i]
+def pack_kinematics(geometry: Geometry, out: np.ndarray, start: int) -> None:
+    """Write the mechanism block (``KN_*``, ``N_KN`` entries) at ``out[start:]``.
+
+    Parameters
+    ----------
+    geometry : Geometry, SI
+    out : float64 array, receives the block
+    start : int, index of the block's first entry
+    """
+    for i in range(2):
+        a = geometry.base_distance_m[i]
+        r = geometry.lever_arm_m[i]
+        g0 = geometry.crank_angle_home_rad[i]
+        o = start + KN_CRANK + N_CR * i
+        out[o + CR_A] = a
+        out[o + CR_R] = r
+        out[o + CR_GAMMA0] = g0
+        out[o + CR_COS_G0] = math.cos(g0)
+        out[o + CR_SIN_G0] = math.sin(g0)
+        out[o + CR_S_HOME] = math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(g0))
+        out[o + CR_X_HOME] = geometry.home_cylinder_position_m[i]
+    out[start + KN_ROD_HOME] = geometry.rod_length_home_m
+    out[start + KN_X3_HOME] = geometry.home_cylinder_position_m[2]
 
 
-@njit(cache=True)
-def crank_angle(geo, i, x):
-    """Rod angle theta (rad) of crank ``i`` at cylinder position ``x`` (m); T1 (eq. 1)."""
-    a = geo[GEO_BASE + i]
-    r = geo[GEO_LEVER + i]
-    g0 = geo[GEO_GAMMA0 + i]
-    s = x - geo[GEO_HOME + i] + _crank_length(geo, i, g0)
+_inline = njit(cache=True, inline="always")
+
+
+@njit(cache=True, _nrt=False)
+def crank_position(p: np.ndarray, o: int, phi: float) -> float:
+    """Cylinder position x_C (m) of the crank block at ``p[o:]`` at rod angle ``phi`` (rad).
+
+    ``T1^-1`` of one rotary axis: ``x_C = s(phi) - s_home + x_C,home``.
+    """
+    a = p[o + CR_A]
+    r = p[o + CR_R]
+    s = math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(phi + p[o + CR_GAMMA0]))
+    return s - p[o + CR_S_HOME] + p[o + CR_X_HOME]
+
+
+@_inline
+def crank_angle(x: float, a: float, r: float, cos_g0: float, sin_g0: float, s_home: float,
+                x_home: float) -> tuple[float, float, float]:
+    r"""Rod angle of one rotary axis at piston position ``x`` (part of T1), no trigonometry.
+
+    .. math::
+
+        s = s_{home} + (x - x_{home}), \quad
+        \cos\theta = \frac{a^2 + r^2 - s^2}{2 a r}, \quad \theta = \varphi + \gamma_0,
+        \quad \frac{d\varphi}{dx} = \frac{s}{a r \sin\theta}
+
+    (the cylinder lengthens by exactly the piston travel; ``theta`` in (0, pi)). Scalar
+    arguments only: array arguments of an inlined helper cost reference-count updates
+    in callers compiled with the numba runtime.
+
+    Parameters
+    ----------
+    x : float, m, piston position of cylinder 1 or 2
+    a, r : float, m, base distance and lever arm
+    cos_g0, sin_g0 : float, cosine and sine of the home crank angle gamma0
+    s_home : float, m, cylinder length at the home pose
+    x_home : float, m, home piston position
+
+    Returns
+    -------
+    cos_phi, sin_phi : float, cosine and sine of the rod angle (alpha or beta)
+    dphi_dx : float, rad/m
+    """
+    s = s_home + (x - x_home)
     c = (a * a + r * r - s * s) / (2.0 * a * r)
     c = min(1.0, max(-1.0, c))
-    return math.atan2(math.sqrt((1.0 - c) * (1.0 + c)), c) - g0
+    st = math.sqrt(max((1.0 - c) * (1.0 + c), 1e-300))
+    # phi = theta - gamma0 by the difference formulas: no acos / sin / cos in the RHS.
+    cos_phi = c * cos_g0 + st * sin_g0
+    sin_phi = st * cos_g0 - c * sin_g0
+    return cos_phi, sin_phi, s / (a * r * st)
 
 
-@njit(cache=True)
-def crank_rate(geo, i, theta):
-    """d x_C / d theta (m/rad) of crank ``i`` at rod angle ``theta``: a r sin(gamma) / s."""
-    a = geo[GEO_BASE + i]
-    r = geo[GEO_LEVER + i]
-    gamma = theta + geo[GEO_GAMMA0 + i]
-    return a * r * math.sin(gamma) / _crank_length(geo, i, gamma)
+@_inline
+def crank_angle_at(p: np.ndarray, o: int, x: float) -> tuple[float, float, float]:
+    """:func:`crank_angle` of the crank block at ``p[o:]``."""
+    return crank_angle(x, p[o + CR_A], p[o + CR_R], p[o + CR_COS_G0], p[o + CR_SIN_G0],
+                       p[o + CR_S_HOME], p[o + CR_X_HOME])
 
 
-@njit(cache=True)
-def cylinders_from_sensors(geo, alpha, beta, x3, out):
-    """Cylinder positions (m) from the sensor readings alpha, beta (rad) and x_C3 (m).
-
-    ``out`` : float64 array, shape (3,), receives ``(x_C1, x_C2, x_C3)``.
-    """
-    out[0] = crank_position(geo, 0, alpha)
-    out[1] = crank_position(geo, 1, beta)
-    out[2] = x3
-
-
-@njit(cache=True)
-def joints_from_cylinders(geo, x, out):
-    """Generalised coordinates (alpha rad, beta rad, l m) from cylinder positions, eq. (1).
-
-    ``x`` : shape (3,), m. ``out`` : shape (3,).
-    """
-    out[0] = crank_angle(geo, 0, x[0])
-    out[1] = crank_angle(geo, 1, x[1])
-    out[2] = geo[GEO_ROD_HOME] + x[2] - geo[GEO_HOME + 2]
-
-
-@njit(cache=True)
-def end_effector_from_cylinders(geo, x, out):
-    """End-effector position r_ee (m, LR, AP, CC from home) from cylinder positions.
-
-    ``r_ee = T2(T1(x_C)) - (0, 0, l_home)``. ``x`` : shape (3,), m. ``out`` : shape (3,).
-    """
-    alpha = crank_angle(geo, 0, x[0])
-    beta = crank_angle(geo, 1, x[1])
-    length = geo[GEO_ROD_HOME] + x[2] - geo[GEO_HOME + 2]
-    cb = math.cos(beta)
-    out[0] = length * math.sin(beta)
-    out[1] = -length * math.sin(alpha) * cb
-    out[2] = length * math.cos(alpha) * cb - geo[GEO_ROD_HOME]
-
-
-@njit(cache=True)
-def end_effector_jacobian(geo, x, out):
-    """Jacobian J = d r_ee / d x_C (rows LR, AP, CC; columns cylinders 1, 2, 3).
-
-    ``x`` : shape (3,), m. ``out`` : shape (3, 3), m/m.
-    """
-    alpha = crank_angle(geo, 0, x[0])
-    beta = crank_angle(geo, 1, x[1])
-    length = geo[GEO_ROD_HOME] + x[2] - geo[GEO_HOME + 2]
-    sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
-    da = 1.0 / crank_rate(geo, 0, alpha)
-    db = 1.0 / crank_rate(geo, 1, beta)
-    out[0, 0] = 0.0
-    out[0, 1] = length * cb * db
-    out[0, 2] = sb
-    out[1, 0] = -length * ca * cb * da
-    out[1, 1] = length * sa * sb * db
-    out[1, 2] = -sa * cb
-    out[2, 0] = -length * sa * cb * da
-    out[2, 1] = -length * ca * sb * db
-    out[2, 2] = ca * cb
-
-
-@njit(cache=True)
-def cylinder_forces_from_end_effector_force(geo, x, f_ee, out):
-    """Cylinder forces (N) statically equivalent to an end-effector force: J^T F_ee.
-
-    ``x`` : shape (3,), m. ``f_ee`` : shape (3,), N, (LR, AP, CC). ``out`` : shape (3,).
-    """
-    alpha = crank_angle(geo, 0, x[0])
-    beta = crank_angle(geo, 1, x[1])
-    length = geo[GEO_ROD_HOME] + x[2] - geo[GEO_HOME + 2]
-    sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
-    fx, fy, fz = f_ee[0], f_ee[1], f_ee[2]
-    out[0] = length * cb * (-ca * fy - sa * fz) / crank_rate(geo, 0, alpha)
-    out[1] = length * (cb * fx + sa * sb * fy - ca * sb * fz) / crank_rate(geo, 1, beta)
-    out[2] = sb * fx - sa * cb * fy + ca * cb * fz
-
+guard_kernel_cache(__name__)

@@ -39,8 +39,8 @@ derivatives. Points outside a map's domain (a cylinder length the crank cannot r
 give NaN, never a silently clipped value; :func:`check_workspace_inside_strokes` is the
 gate that makes sure the workspace never gets there.
 
-The compiled scalar counterparts for the hot loops are in
-:mod:`tumourmimic.rig._kinematics_kernels`, fed with :func:`geometry_vector`.
+The compiled scalar slider-crank maps that the hot loops share are in
+:mod:`tumourmimic.rig._kinematics_kernels`.
 """
 
 from __future__ import annotations
@@ -53,14 +53,6 @@ from numpy.typing import ArrayLike, NDArray
 from tumourmimic.errors import RigParameterError
 from tumourmimic.rig.params import Geometry, RigParams
 
-# Layout of the float64 geometry vector the compiled kernels take (named once, here).
-GEO_BASE = 0  # a_1, a_2 (m)
-GEO_LEVER = 2  # r_1, r_2 (m)
-GEO_GAMMA0 = 4  # gamma0_1, gamma0_2 (rad)
-GEO_HOME = 6  # x_C1, x_C2, x_C3 at the home pose (m)
-GEO_ROD_HOME = 9  # l_home (m)
-N_GEOMETRY = 10
-
 #: The crank must stay this far (rad) from its dead points gamma = 0, pi: there
 #: d theta / d x_C and the cylinder force that holds a load grow like 1 / sin(gamma).
 MIN_CRANK_DEAD_POINT_DISTANCE_RAD = math.radians(5.0)
@@ -68,29 +60,6 @@ MIN_CRANK_DEAD_POINT_DISTANCE_RAD = math.radians(5.0)
 _FLAG_ORDER = 4  # position and three time derivatives
 
 FloatArray = NDArray[np.float64]
-
-
-def geometry_vector(geometry: Geometry) -> FloatArray:
-    """Pack the geometry into the float64 vector the compiled kernels take.
-
-    Parameters
-    ----------
-    geometry : Geometry
-        Mechanism geometry, SI.
-
-    Returns
-    -------
-    ndarray, shape (N_GEOMETRY,)
-        Layout ``GEO_BASE``, ``GEO_LEVER``, ``GEO_GAMMA0`` (two entries each, cylinders 1
-        and 2), ``GEO_HOME`` (three entries), ``GEO_ROD_HOME``.
-    """
-    g = np.empty(N_GEOMETRY)
-    g[GEO_BASE:GEO_BASE + 2] = geometry.base_distance_m
-    g[GEO_LEVER:GEO_LEVER + 2] = geometry.lever_arm_m
-    g[GEO_GAMMA0:GEO_GAMMA0 + 2] = geometry.crank_angle_home_rad
-    g[GEO_HOME:GEO_HOME + 3] = geometry.home_cylinder_position_m
-    g[GEO_ROD_HOME] = geometry.rod_length_home_m
-    return g
 
 
 # ----------------------------------------------------------------------------- helpers

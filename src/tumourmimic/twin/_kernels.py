@@ -1,7 +1,9 @@
 r"""Compiled kernels of the digital twin: state layout, packed parameters, RHS, RK4, sensors.
 
-Everything the hot loop touches lives in this one module, so that numba's on-disk cache
-(keyed on this file) can never hold kernels compiled against an older layout.
+Everything the hot loop touches lives in this module, except the slider-crank kinematics
+it shares with the controllers (:mod:`tumourmimic.rig._kinematics_kernels`);
+:func:`tumourmimic._kernel_cache.guard_kernel_cache` drops the cached kernels when that
+module, the port layout or the rig constants change.
 
 State
 -----
@@ -22,8 +24,8 @@ Parameters
 ----------
 :func:`pack_params` flattens a :class:`~tumourmimic.rig.params.RigParams` into one float64
 vector with named indices: global entries ``G_*``, one block per cylinder at
-``CYL0 + NCYL_PAR * i`` with offsets ``C_*``, one block per valve at
-``VALVE0 + NVALVE_PAR * k`` with offsets ``K_*`` (valve order 1A, 1B, 2A, 2B, 3A, 3B).
+``G_CYL + N_TC * i`` with offsets ``C_*``, one block per valve at
+``G_VALVE + N_TV * k`` with offsets ``K_*`` (valve order 1A, 1B, 2A, 2B, 3A, 3B).
 Every constant the right-hand side needs is precomputed there (reciprocals,
 ``C_max rho_0 sqrt(T_0/T_S)``, the laminar-region coefficients), so the kernels do no
 setup work and never allocate inside their loops.
@@ -53,85 +55,89 @@ import math
 import numba
 import numpy as np
 
+from tumourmimic._kernel_cache import guard_kernel_cache
+from tumourmimic._layout import Slots
+from tumourmimic.rig import _kinematics_kernels, ports
+from tumourmimic.rig import params as rig_params
+from tumourmimic.rig._kinematics_kernels import (
+    CR_A,
+    CR_COS_G0,
+    CR_R,
+    CR_S_HOME,
+    CR_SIN_G0,
+    CR_X_HOME,
+    KN_CRANK,
+    KN_ROD_HOME,
+    KN_X3_HOME,
+    N_CR,
+    N_KN,
+    crank_angle,
+    crank_angle_at,
+    pack_kinematics,
+)
 from tumourmimic.rig.params import N_CYLINDERS, N_VALVES, RigParams
+from tumourmimic.rig.ports import SENSOR_ALPHA, SENSOR_BETA, SENSOR_PRESSURE0, SENSOR_X3
 
 # ------------------------------------------------------------------ per-cylinder state
-X, V, Z, P_A, P_B, M_A, M_B, SPOOL_A, SPOOL_B = range(9)
-NSTATE = 9
+#: Columns of the state, the twin's public names (:mod:`tumourmimic.twin` exports them).
 STATE_NAMES = ("X", "V", "Z", "P_A", "P_B", "M_A", "M_B", "SPOOL_A", "SPOOL_B")
-
-# ------------------------------------------------------------------ global parameters
-(
-    G_P_SUPPLY,      # Pa, supply pressure (absolute)
-    G_P_AMB,         # Pa, ambient pressure
-    G_RT,            # J/kg, R_L T_S (chamber air at the supply temperature)
-    G_N_POLY,        # 1, polytropic exponent n
-    G_FG_LR,         # N, gravity force on the payload m_p g d, LR component
-    G_FG_AP,         # N, AP component
-    G_FG_CC,         # N, CC component
-    G_ROD_HOME,      # m, pivot-to-mimic distance l at the home pose
-    G_X3_HOME,       # m, home position of cylinder 3 (l = l_home + x_3 - x_3,home)
-    G_CRANK_A0,      # m, slider-crank a of cylinder 1 (base distance)
-    G_CRANK_R0,      # m, slider-crank r of cylinder 1 (lever arm)
-    G_CRANK_COS0,    # 1, cos(gamma0) of cylinder 1
-    G_CRANK_SIN0,    # 1, sin(gamma0) of cylinder 1
-    G_CRANK_S0,      # m, slider-crank length s at the home pose, cylinder 1
-    G_CRANK_X0,      # m, home cylinder position of cylinder 1
-    G_CRANK_A1,      # same for cylinder 2 (beta)
-    G_CRANK_R1,
-    G_CRANK_COS1,
-    G_CRANK_SIN1,
-    G_CRANK_S1,
-    G_CRANK_X1,
-    G_ENC_QUANTUM,   # rad, 2 pi / encoder counts per revolution
-    G_POS_NOISE,     # m, 1-sigma position-sensor noise
-    G_POS_RES,       # m, position-sensor quantum (0: no quantisation)
-    G_P_NOISE,       # Pa, 1-sigma pressure-sensor noise
-    G_P_RES,         # Pa, pressure ADC quantum (0: no quantisation)
-    G_INV_P_SUPPLY,  # 1/Pa, 1 / p_S
-    G_INV_P_AMB,     # 1/Pa, 1 / p_0
-) = range(28)
-NGLOBAL = 28
-CRANK_STRIDE = G_CRANK_A1 - G_CRANK_A0
+X, V, Z, P_A, P_B, M_A, M_B, SPOOL_A, SPOOL_B = range(len(STATE_NAMES))
+NSTATE = len(STATE_NAMES)
 
 # ------------------------------------------------------------------ per-cylinder block
-(
-    C_AREA_A,        # m^2, A_A
-    C_AREA_B,        # m^2, A_B
-    C_STROKE,        # m, L
-    C_VA0,           # m^3, dead volume A
-    C_VB0,           # m^3, dead volume B
-    C_INV_MASS,      # 1/kg, 1 / m
-    C_AMB_FORCE,     # N, p_0 (A_A - A_B)
-    C_SIGMA0,        # N/m
-    C_SIGMA1,        # N s/m
-    C_SIGMA2,        # N s/m
-    C_F_COULOMB,     # N
-    C_F_STRIBECK,    # N, F_S - F_C
-    C_INV_VS2,       # s^2/m^2, 1 / v_s^2
-    C_K_STOP,        # N/m
-    C_D_STOP,        # N s/m
-    C_CLAMPED,       # 1.0 when the piston is held (blocked-piston experiments), else 0.0
-) = range(16)
-NCYL_PAR = 16
-CYL0 = NGLOBAL
+_tc = Slots("TC_")
+TC_AREA_A = _tc()        # m^2, A_A
+TC_AREA_B = _tc()        # m^2, A_B
+TC_STROKE = _tc()        # m, L
+TC_VA0 = _tc()           # m^3, dead volume A
+TC_VB0 = _tc()           # m^3, dead volume B
+TC_INV_MASS = _tc()      # 1/kg, 1 / m
+TC_AMB_FORCE = _tc()     # N, p_0 (A_A - A_B)
+TC_SIGMA0 = _tc()        # N/m
+TC_SIGMA1 = _tc()        # N s/m
+TC_SIGMA2 = _tc()        # N s/m
+TC_F_COULOMB = _tc()     # N
+TC_F_STRIBECK = _tc()    # N, F_S - F_C
+TC_INV_VS2 = _tc()       # s^2/m^2, 1 / v_s^2
+TC_K_STOP = _tc()        # N/m
+TC_D_STOP = _tc()        # N s/m
+TC_CLAMPED = _tc()       # 1.0 when the piston is held (blocked-piston experiments), else 0.0
+N_TC = _tc.size
 
 # ------------------------------------------------------------------ per-valve block
-(
-    K_C_RHO,         # kg/(s Pa), C_max rho_0 sqrt(T_0 / T_S)
-    K_C_LEAK,        # kg/(s Pa), leakage_fraction * C_max rho_0 sqrt(T_0 / T_S)
-    K_B,             # 1, critical pressure ratio b
-    K_INV_1MB,       # 1, 1 / (1 - b)
-    K_R_LAM,         # 1, pressure ratio where the laminar region begins
-    K_LAM_C1,        # 1, psi = c1 w + c2 w^2 for w = 1 - r < 1 - r_lam
-    K_LAM_C2,        # 1
-    K_INV_TAU,       # 1/s, 1 / spool time constant
-    K_DEAD,          # 1, dead zone d
-    K_INV_1MD,       # 1, 1 / (1 - d)
-) = range(10)
-NVALVE_PAR = 10
-VALVE0 = CYL0 + NCYL_PAR * N_CYLINDERS
-NPARAM = VALVE0 + NVALVE_PAR * N_VALVES
+_tv = Slots("TV_")
+TV_C_RHO = _tv()         # kg/(s Pa), C_max rho_0 sqrt(T_0 / T_S)
+TV_C_LEAK = _tv()        # kg/(s Pa), leakage_fraction * C_max rho_0 sqrt(T_0 / T_S)
+TV_B = _tv()             # 1, critical pressure ratio b
+TV_INV_1MB = _tv()       # 1, 1 / (1 - b)
+TV_R_LAM = _tv()         # 1, pressure ratio where the laminar region begins
+TV_LAM_C1 = _tv()        # 1, psi = c1 w + c2 w^2 for w = 1 - r < 1 - r_lam
+TV_LAM_C2 = _tv()        # 1
+TV_INV_TAU = _tv()       # 1/s, 1 / spool time constant
+TV_DEAD = _tv()          # 1, dead zone d
+TV_INV_1MD = _tv()       # 1, 1 / (1 - d)
+N_TV = _tv.size
+
+# ------------------------------------------------------------------ the parameter vector
+_g = Slots("G_")
+G_P_SUPPLY = _g()        # Pa, supply pressure (absolute)
+G_P_AMB = _g()           # Pa, ambient pressure
+G_RT = _g()              # J/kg, R_L T_S (chamber air at the supply temperature)
+G_N_POLY = _g()          # 1, polytropic exponent n
+G_FG_LR = _g()           # N, gravity force on the payload m_p g d, LR component
+G_FG_AP = _g()           # N, AP component
+G_FG_CC = _g()           # N, CC component
+G_ENC_QUANTUM = _g()     # rad, 2 pi / encoder counts per revolution
+G_POS_NOISE = _g()       # m, 1-sigma position-sensor noise
+G_POS_RES = _g()         # m, position-sensor quantum (0: no quantisation)
+G_P_NOISE = _g()         # Pa, 1-sigma pressure-sensor noise
+G_P_RES = _g()           # Pa, pressure ADC quantum (0: no quantisation)
+G_INV_P_SUPPLY = _g()    # 1/Pa, 1 / p_S
+G_INV_P_AMB = _g()       # 1/Pa, 1 / p_0
+G_KIN = _g(N_KN)         # the mechanism (slider-cranks, rod), KN_* of rig._kinematics_kernels
+G_CYL = _g(N_TC * N_CYLINDERS)   # cylinder i at G_CYL + N_TC i (TC_*)
+G_VALVE = _g(N_TV * N_VALVES)    # valve k at G_VALVE + N_TV k (TV_*)
+NPARAM = _g.size
 
 #: Width ``1 - r_lam`` of the laminar region of the ISO 6358 flow function (see
 #: :func:`laminar_coefficients`): below a pressure drop of 0.1 % of the upstream pressure
@@ -186,10 +192,11 @@ def pack_params(params: RigParams) -> np.ndarray:
     Returns
     -------
     ndarray, shape (NPARAM,), float64
-        Indexed by the ``G_*``, ``CYL0 + NCYL_PAR * i + C_*`` and
-        ``VALVE0 + NVALVE_PAR * k + K_*`` names of this module. No piston is clamped.
+        Indexed by the ``G_*``, ``G_CYL + N_TC * i + TC_*`` and
+        ``G_VALVE + N_TV * k + TV_*`` names of this module. No piston is clamped.
     """
-    p = np.zeros(NPARAM)
+    # NaN until written: a slot the packer forgot shows up in the tests.
+    p = np.full(NPARAM, np.nan)
     pn = params.pneumatics
     p[G_P_SUPPLY] = pn.supply_pressure_pa
     p[G_P_AMB] = pn.ambient_pressure_pa
@@ -197,18 +204,7 @@ def pack_params(params: RigParams) -> np.ndarray:
     p[G_N_POLY] = pn.polytropic_exponent
     weight = params.load.payload_mass_kg * params.load.gravity_m_s2
     p[G_FG_LR], p[G_FG_AP], p[G_FG_CC] = (weight * d for d in params.load.gravity_direction)
-    geo = params.geometry
-    p[G_ROD_HOME] = geo.rod_length_home_m
-    p[G_X3_HOME] = geo.home_cylinder_position_m[2]
-    for i in range(2):
-        a, r, g0 = geo.base_distance_m[i], geo.lever_arm_m[i], geo.crank_angle_home_rad[i]
-        base = G_CRANK_A0 + CRANK_STRIDE * i
-        p[base + 0] = a
-        p[base + 1] = r
-        p[base + 2] = math.cos(g0)
-        p[base + 3] = math.sin(g0)
-        p[base + 4] = math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(g0))
-        p[base + 5] = geo.home_cylinder_position_m[i]
+    pack_kinematics(params.geometry, p, G_KIN)
     se = params.sensors
     p[G_ENC_QUANTUM] = 2.0 * math.pi / se.encoder_counts_per_rev
     p[G_POS_NOISE] = se.position_noise_m
@@ -219,48 +215,48 @@ def pack_params(params: RigParams) -> np.ndarray:
     p[G_INV_P_AMB] = 1.0 / pn.ambient_pressure_pa
 
     for i, c in enumerate(params.cylinders):
-        o = CYL0 + NCYL_PAR * i
-        p[o + C_AREA_A] = c.area_a_m2
-        p[o + C_AREA_B] = c.area_b_m2
-        p[o + C_STROKE] = c.stroke_m
-        p[o + C_VA0] = c.dead_volume_a_m3
-        p[o + C_VB0] = c.dead_volume_b_m3
-        p[o + C_INV_MASS] = 1.0 / c.reduced_mass_kg
-        p[o + C_AMB_FORCE] = pn.ambient_pressure_pa * (c.area_a_m2 - c.area_b_m2)
-        p[o + C_SIGMA0] = c.lugre_sigma0_n_m
-        p[o + C_SIGMA1] = c.lugre_sigma1_n_s_m
-        p[o + C_SIGMA2] = c.lugre_sigma2_n_s_m
-        p[o + C_F_COULOMB] = c.coulomb_force_n
-        p[o + C_F_STRIBECK] = c.static_force_n - c.coulomb_force_n
-        p[o + C_INV_VS2] = 1.0 / c.stribeck_velocity_m_s**2
-        p[o + C_K_STOP] = c.end_stop_stiffness_n_m
-        p[o + C_D_STOP] = c.end_stop_damping_n_s_m
-        p[o + C_CLAMPED] = 0.0
+        o = G_CYL + N_TC * i
+        p[o + TC_AREA_A] = c.area_a_m2
+        p[o + TC_AREA_B] = c.area_b_m2
+        p[o + TC_STROKE] = c.stroke_m
+        p[o + TC_VA0] = c.dead_volume_a_m3
+        p[o + TC_VB0] = c.dead_volume_b_m3
+        p[o + TC_INV_MASS] = 1.0 / c.reduced_mass_kg
+        p[o + TC_AMB_FORCE] = pn.ambient_pressure_pa * (c.area_a_m2 - c.area_b_m2)
+        p[o + TC_SIGMA0] = c.lugre_sigma0_n_m
+        p[o + TC_SIGMA1] = c.lugre_sigma1_n_s_m
+        p[o + TC_SIGMA2] = c.lugre_sigma2_n_s_m
+        p[o + TC_F_COULOMB] = c.coulomb_force_n
+        p[o + TC_F_STRIBECK] = c.static_force_n - c.coulomb_force_n
+        p[o + TC_INV_VS2] = 1.0 / c.stribeck_velocity_m_s**2
+        p[o + TC_K_STOP] = c.end_stop_stiffness_n_m
+        p[o + TC_D_STOP] = c.end_stop_damping_n_s_m
+        p[o + TC_CLAMPED] = 0.0
 
     temp_factor = math.sqrt(pn.iso6358_reference_temperature_k / pn.supply_temperature_k)
     for k, v in enumerate(params.valves):
-        o = VALVE0 + NVALVE_PAR * k
+        o = G_VALVE + N_TV * k
         c_rho = v.sonic_conductance_max_m3_s_pa * pn.iso6358_reference_density_kg_m3 * temp_factor
-        p[o + K_C_RHO] = c_rho
-        p[o + K_C_LEAK] = v.leakage_fraction * c_rho
+        p[o + TV_C_RHO] = c_rho
+        p[o + TV_C_LEAK] = v.leakage_fraction * c_rho
         b = v.critical_pressure_ratio
-        p[o + K_B] = b
-        p[o + K_INV_1MB] = 1.0 / (1.0 - b)
-        p[o + K_R_LAM], p[o + K_LAM_C1], p[o + K_LAM_C2] = laminar_coefficients(b)
-        p[o + K_INV_TAU] = 1.0 / v.spool_time_constant_s
-        p[o + K_DEAD] = v.dead_zone
-        p[o + K_INV_1MD] = 1.0 / (1.0 - v.dead_zone)
+        p[o + TV_B] = b
+        p[o + TV_INV_1MB] = 1.0 / (1.0 - b)
+        p[o + TV_R_LAM], p[o + TV_LAM_C1], p[o + TV_LAM_C2] = laminar_coefficients(b)
+        p[o + TV_INV_TAU] = 1.0 / v.spool_time_constant_s
+        p[o + TV_DEAD] = v.dead_zone
+        p[o + TV_INV_1MD] = 1.0 / (1.0 - v.dead_zone)
     return p
 
 
 def cylinder_offset(cylinder: int) -> int:
     """Start of the parameter block of ``cylinder`` (0, 1, 2) in the packed vector."""
-    return CYL0 + NCYL_PAR * cylinder
+    return G_CYL + N_TC * cylinder
 
 
 def valve_offset(valve: int) -> int:
     """Start of the parameter block of ``valve`` (0..5, order 1A, 1B, 2A, 2B, 3A, 3B)."""
-    return VALVE0 + NVALVE_PAR * valve
+    return G_VALVE + N_TV * valve
 
 
 # ====================================================================== compiled kernels
@@ -303,46 +299,6 @@ _jit_noalloc_inline = numba.njit(cache=True, fastmath=FASTMATH, _nrt=False, inli
 
 
 @_jit_inline
-def crank_angle(x: float, a: float, r: float, cos_g0: float, sin_g0: float, s_home: float,
-                x_home: float) -> tuple[float, float, float]:
-    r"""Slider-crank inverse of one rotary axis (part of T1), without trigonometric calls.
-
-    .. math::
-
-        s = s_{home} + (x - x_{home}), \quad
-        \cos\theta = \frac{a^2 + r^2 - s^2}{2 a r}, \quad \theta = \varphi + \gamma_0,
-        \quad \frac{d\varphi}{dx} = \frac{s}{a r \sin\theta}
-
-    (the cylinder lengthens by exactly the piston travel; ``theta`` in (0, pi)), the same
-    map as :func:`tumourmimic.rig.kinematics.t1`. It is kept here rather than calling
-    :mod:`tumourmimic.rig._kinematics_kernels` because numba's on-disk cache of a kernel
-    does not notice changes in another module's kernels it calls; the tests check both
-    against each other.
-
-    Parameters
-    ----------
-    x : float, m, piston position of cylinder 1 or 2
-    a, r : float, m, base distance and lever arm
-    cos_g0, sin_g0 : float, cosine and sine of the home crank angle gamma0
-    s_home : float, m, cylinder length at the home pose
-    x_home : float, m, home piston position
-
-    Returns
-    -------
-    cos_phi, sin_phi : float, cosine and sine of the rod angle (alpha or beta)
-    dphi_dx : float, rad/m
-    """
-    s = s_home + (x - x_home)
-    c = (a * a + r * r - s * s) / (2.0 * a * r)
-    c = min(1.0, max(-1.0, c))
-    st = math.sqrt(max((1.0 - c) * (1.0 + c), 1e-300))
-    # phi = theta - gamma0 by the difference formulas: no acos / sin / cos in the RHS.
-    cos_phi = c * cos_g0 + st * sin_g0
-    sin_phi = st * cos_g0 - c * sin_g0
-    return cos_phi, sin_phi, s / (a * r * st)
-
-
-@_jit_inline
 def gravity_loads(x1: float, x2: float, x3: float, p: np.ndarray) -> tuple[float, float, float]:
     r"""Cylinder load forces of the payload's weight, ``F_load = -J^T (m_p g d)``.
 
@@ -362,11 +318,13 @@ def gravity_loads(x1: float, x2: float, x3: float, p: np.ndarray) -> tuple[float
     -------
     F1, F2, F3 : float, N, the load forces ``F_load`` of the three cylinders
     """
-    ca, sa, da = crank_angle(x1, p[G_CRANK_A0], p[G_CRANK_R0], p[G_CRANK_COS0],
-                             p[G_CRANK_SIN0], p[G_CRANK_S0], p[G_CRANK_X0])
-    cb, sb, db = crank_angle(x2, p[G_CRANK_A1], p[G_CRANK_R1], p[G_CRANK_COS1],
-                             p[G_CRANK_SIN1], p[G_CRANK_S1], p[G_CRANK_X1])
-    length = p[G_ROD_HOME] + (x3 - p[G_X3_HOME])
+    c1 = G_KIN + KN_CRANK
+    c2 = c1 + N_CR
+    ca, sa, da = crank_angle(x1, p[c1 + CR_A], p[c1 + CR_R], p[c1 + CR_COS_G0],
+                             p[c1 + CR_SIN_G0], p[c1 + CR_S_HOME], p[c1 + CR_X_HOME])
+    cb, sb, db = crank_angle(x2, p[c2 + CR_A], p[c2 + CR_R], p[c2 + CR_COS_G0],
+                             p[c2 + CR_SIN_G0], p[c2 + CR_S_HOME], p[c2 + CR_X_HOME])
+    length = p[G_KIN + KN_ROD_HOME] + (x3 - p[G_KIN + KN_X3_HOME])
     f_lr = p[G_FG_LR]
     f_ap = p[G_FG_AP]
     f_cc = p[G_FG_CC]
@@ -449,9 +407,9 @@ def valve_mass_flow(spool: float, p_chamber: float, p: np.ndarray, k: int) -> fl
     k : int, start of the valve's parameter block (:func:`valve_offset`)
     """
     return _valve_flow(spool, p_chamber, p[G_P_SUPPLY], p[G_P_AMB], p[G_INV_P_SUPPLY],
-                       p[G_INV_P_AMB], p[k + K_C_RHO],
-                       p[k + K_C_LEAK], p[k + K_DEAD], p[k + K_INV_1MD], p[k + K_B],
-                       p[k + K_INV_1MB], p[k + K_R_LAM], p[k + K_LAM_C1], p[k + K_LAM_C2])
+                       p[G_INV_P_AMB], p[k + TV_C_RHO],
+                       p[k + TV_C_LEAK], p[k + TV_DEAD], p[k + TV_INV_1MD], p[k + TV_B],
+                       p[k + TV_INV_1MB], p[k + TV_R_LAM], p[k + TV_LAM_C1], p[k + TV_LAM_C2])
 
 
 @_jit_noalloc_inline
@@ -475,27 +433,27 @@ def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> No
     rt = p[G_RT]
     for i in range(N_CYLINDERS):
         f_load = f1 if i == 0 else (f2 if i == 1 else f3)
-        o = CYL0 + NCYL_PAR * i
+        o = G_CYL + N_TC * i
         x = state[i, X]
         v = state[i, V]
         z = state[i, Z]
         p_a = state[i, P_A]
         p_b = state[i, P_B]
-        area_a = p[o + C_AREA_A]
-        area_b = p[o + C_AREA_B]
-        stroke = p[o + C_STROKE]
+        area_a = p[o + TC_AREA_A]
+        area_b = p[o + TC_AREA_B]
+        stroke = p[o + TC_STROKE]
         dspool = (0.0, 0.0)
         mdot = (0.0, 0.0)
         for ch in range(2):
-            kv = VALVE0 + NVALVE_PAR * (2 * i + ch)
+            kv = G_VALVE + N_TV * (2 * i + ch)
             spool = state[i, SPOOL_A + ch]
             u = min(1.0, max(-1.0, u6[2 * i + ch]))
-            ds = (u - spool) * p[kv + K_INV_TAU]
+            ds = (u - spool) * p[kv + TV_INV_TAU]
             md = _valve_flow(spool, p_a if ch == 0 else p_b, p_supply, p_amb, inv_p_supply,
                              inv_p_amb,
-                             p[kv + K_C_RHO], p[kv + K_C_LEAK], p[kv + K_DEAD],
-                             p[kv + K_INV_1MD], p[kv + K_B], p[kv + K_INV_1MB],
-                             p[kv + K_R_LAM], p[kv + K_LAM_C1], p[kv + K_LAM_C2])
+                             p[kv + TV_C_RHO], p[kv + TV_C_LEAK], p[kv + TV_DEAD],
+                             p[kv + TV_INV_1MD], p[kv + TV_B], p[kv + TV_INV_1MB],
+                             p[kv + TV_R_LAM], p[kv + TV_LAM_C1], p[kv + TV_LAM_C2])
             if ch == 0:
                 dspool = (ds, dspool[1])
                 mdot = (md, mdot[1])
@@ -503,29 +461,29 @@ def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> No
                 dspool = (dspool[0], ds)
                 mdot = (mdot[0], md)
 
-        if p[o + C_CLAMPED] != 0.0:
+        if p[o + TC_CLAMPED] != 0.0:
             v = 0.0
             zdot = 0.0
             acc = 0.0
         else:
-            sigma0 = p[o + C_SIGMA0]
-            g = p[o + C_F_COULOMB] + p[o + C_F_STRIBECK] * math.exp(-v * v * p[o + C_INV_VS2])
+            sigma0 = p[o + TC_SIGMA0]
+            g = p[o + TC_F_COULOMB] + p[o + TC_F_STRIBECK] * math.exp(-v * v * p[o + TC_INV_VS2])
             zdot = v - sigma0 * abs(v) * z / g
-            f_fric = sigma0 * z + p[o + C_SIGMA1] * zdot + p[o + C_SIGMA2] * v
+            f_fric = sigma0 * z + p[o + TC_SIGMA1] * zdot + p[o + TC_SIGMA2] * v
             f_stop = 0.0
             if x < 0.0:
                 depth = -x
-                f_stop = min(0.0, -p[o + C_K_STOP] * depth
-                             + p[o + C_D_STOP] * v * min(1.0, depth / STOP_DAMPING_RAMP_M))
+                f_stop = min(0.0, -p[o + TC_K_STOP] * depth
+                             + p[o + TC_D_STOP] * v * min(1.0, depth / STOP_DAMPING_RAMP_M))
             elif x > stroke:
                 depth = x - stroke
-                f_stop = max(0.0, p[o + C_K_STOP] * depth
-                             + p[o + C_D_STOP] * v * min(1.0, depth / STOP_DAMPING_RAMP_M))
-            acc = (area_a * p_a - area_b * p_b - p[o + C_AMB_FORCE]
-                   - f_fric - f_load - f_stop) * p[o + C_INV_MASS]
+                f_stop = max(0.0, p[o + TC_K_STOP] * depth
+                             + p[o + TC_D_STOP] * v * min(1.0, depth / STOP_DAMPING_RAMP_M))
+            acc = (area_a * p_a - area_b * p_b - p[o + TC_AMB_FORCE]
+                   - f_fric - f_load - f_stop) * p[o + TC_INV_MASS]
 
-        vol_a = p[o + C_VA0] + area_a * x
-        vol_b = p[o + C_VB0] + area_b * (stroke - x)
+        vol_a = p[o + TC_VA0] + area_a * x
+        vol_b = p[o + TC_VB0] + area_b * (stroke - x)
         # Stores last: they may alias state and p for the compiler.
         out[i, X] = v
         out[i, V] = acc
@@ -579,9 +537,9 @@ def _bristle_rate(state: np.ndarray, p: np.ndarray) -> float:
     # Upper bound of the LuGre bristle rate sigma0 |v| / g(v) (g >= F_C) over the cylinders.
     rate = 0.0
     for i in range(N_CYLINDERS):
-        o = CYL0 + NCYL_PAR * i
-        if p[o + C_CLAMPED] == 0.0:
-            r = p[o + C_SIGMA0] * abs(state[i, V]) / max(p[o + C_F_COULOMB], 1e-3)
+        o = G_CYL + N_TC * i
+        if p[o + TC_CLAMPED] == 0.0:
+            r = p[o + TC_SIGMA0] * abs(state[i, V]) / max(p[o + TC_F_COULOMB], 1e-3)
             rate = max(rate, r)
     return rate
 
@@ -634,7 +592,7 @@ def advance_contacts(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample
         _advance(state, u6, p, h, 1, work)
         for i in range(N_CYLINDERS):
             x = state[i, X]
-            stroke = p[CYL0 + NCYL_PAR * i + C_STROKE]
+            stroke = p[G_CYL + N_TC * i + TC_STROKE]
             touching = x <= 0.0 or x >= stroke
             if touching and contact[0, i] == 0.0:
                 speed = max(abs(v_before[i]), abs(state[i, V]))
@@ -695,16 +653,15 @@ def read_sensors(state: np.ndarray, p: np.ndarray, noise: np.ndarray, out: np.nd
         ``[alpha rad, beta rad, x_C3 m, p_1A, p_1B, p_2A, p_2B, p_3A, p_3B Pa abs]``
     """
     q = p[G_ENC_QUANTUM]
-    ca, sa, _ = crank_angle(state[0, X], p[G_CRANK_A0], p[G_CRANK_R0], p[G_CRANK_COS0],
-                            p[G_CRANK_SIN0], p[G_CRANK_S0], p[G_CRANK_X0])
-    cb, sb, _ = crank_angle(state[1, X], p[G_CRANK_A1], p[G_CRANK_R1], p[G_CRANK_COS1],
-                            p[G_CRANK_SIN1], p[G_CRANK_S1], p[G_CRANK_X1])
-    out[0] = _quantise(math.atan2(sa, ca), q)
-    out[1] = _quantise(math.atan2(sb, cb), q)
-    out[2] = _quantise(state[2, X] + p[G_POS_NOISE] * noise[0], p[G_POS_RES])
+    ca, sa, _ = crank_angle_at(p, G_KIN + KN_CRANK, state[0, X])
+    cb, sb, _ = crank_angle_at(p, G_KIN + KN_CRANK + N_CR, state[1, X])
+    out[SENSOR_ALPHA] = _quantise(math.atan2(sa, ca), q)
+    out[SENSOR_BETA] = _quantise(math.atan2(sb, cb), q)
+    out[SENSOR_X3] = _quantise(state[2, X] + p[G_POS_NOISE] * noise[0], p[G_POS_RES])
     for i in range(N_CYLINDERS):
-        out[3 + 2 * i] = _quantise(state[i, P_A] + p[G_P_NOISE] * noise[1 + 2 * i], p[G_P_RES])
-        out[4 + 2 * i] = _quantise(state[i, P_B] + p[G_P_NOISE] * noise[2 + 2 * i], p[G_P_RES])
+        pa = SENSOR_PRESSURE0 + 2 * i
+        out[pa] = _quantise(state[i, P_A] + p[G_P_NOISE] * noise[1 + 2 * i], p[G_P_RES])
+        out[pa + 1] = _quantise(state[i, P_B] + p[G_P_NOISE] * noise[2 + 2 * i], p[G_P_RES])
 
 
 @_jit_exact
@@ -785,3 +742,6 @@ def hold_inputs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, dt_sample: flo
             if moved:
                 return k + 1
     return n
+
+
+guard_kernel_cache(__name__, _kinematics_kernels, ports, rig_params)

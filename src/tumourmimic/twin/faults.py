@@ -43,8 +43,12 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from tumourmimic._kernel_cache import guard_kernel_cache
+from tumourmimic._layout import Slots
 from tumourmimic.errors import TumourMimicError
+from tumourmimic.rig import ports
 from tumourmimic.rig.params import VALVE_NAMES
+from tumourmimic.rig.ports import SENSOR_PRESSURE0
 from tumourmimic.twin import _kernels as tk
 
 FAULT_NAMES = ("pressure-dropout", "pressure-freeze", "encoder-skip", "supply-loss",
@@ -68,16 +72,15 @@ _DEFAULT_TARGET = {"pressure-dropout": "3A", "pressure-freeze": "3A", "encoder-s
                    "supply-loss": "", "valve-stuck": "3A"}
 _ENCODERS = ("alpha", "beta")
 
-(
-    F_KIND,        # KIND_*
-    F_TARGET,      # chamber/valve index 0..5 or encoder 0 (alpha), 1 (beta)
-    F_T_START,     # s, onset (time from the start of the run)
-    F_VALUE,       # dropout reading Pa; skip counts; stuck input; supply decay time s
-    F_REPEAT_S,    # s, repeat interval of an encoder skip (0: once)
-    F_HELD,        # state: frozen reading (NaN until the onset)
-    F_COUNT,       # state: encoder skips so far
-) = range(7)
-NFAULT = 7
+_f = Slots("F_")
+F_KIND = _f()          # KIND_*
+F_TARGET = _f()        # chamber/valve index 0..5 or encoder 0 (alpha), 1 (beta); 0: none
+F_T_START = _f()       # s, onset (time from the start of the run)
+F_VALUE = _f()         # dropout reading Pa; skip counts; stuck input; supply decay time s
+F_REPEAT_S = _f()      # s, repeat interval of an encoder skip (0: once)
+F_HELD = _f()          # state: frozen reading (NaN until the onset)
+F_COUNT = _f()         # state: encoder skips so far
+NFAULT = _f.size
 
 
 @dataclass(frozen=True)
@@ -158,19 +161,23 @@ def parse_fault(text: str) -> FaultSpec:
 
 def pack_faults(faults: list[FaultSpec] | tuple[FaultSpec, ...]) -> np.ndarray:
     """The fault table ``(n, NFAULT)`` of the compiled kernels (onsets must be set)."""
-    table = np.zeros((len(faults), NFAULT))
+    # NaN until written: a column the packer forgot shows up in the tests.
+    table = np.full((len(faults), NFAULT), np.nan)
     for j, f in enumerate(faults):
         if f.time_s is None:
             raise ValueError(f"fault {f.name} has no onset time")
         kind = FAULT_NAMES.index(f.name)
         table[j, F_KIND] = kind
         table[j, F_T_START] = f.time_s
+        table[j, F_REPEAT_S] = 0.0
         table[j, F_HELD] = math.nan
+        table[j, F_COUNT] = 0.0
         if kind == KIND_ENCODER_SKIP:
             table[j, F_TARGET] = _ENCODERS.index(f.target)
             table[j, F_VALUE] = ENCODER_SKIP_COUNTS
             table[j, F_REPEAT_S] = ENCODER_SKIP_REPEAT_S
         elif kind == KIND_SUPPLY_LOSS:
+            table[j, F_TARGET] = 0.0
             table[j, F_VALUE] = SUPPLY_DECAY_S
         else:
             table[j, F_TARGET] = VALVE_NAMES.index(f.target)
@@ -225,11 +232,11 @@ def apply_sensor_faults(faults: np.ndarray, t: float, params: np.ndarray,
         kind = faults[j, F_KIND]
         target = int(faults[j, F_TARGET])
         if kind == KIND_DROPOUT:
-            sensors[3 + target] = faults[j, F_VALUE]
+            sensors[SENSOR_PRESSURE0 + target] = faults[j, F_VALUE]
         elif kind == KIND_FREEZE:
             if math.isnan(faults[j, F_HELD]):
-                faults[j, F_HELD] = sensors[3 + target]
-            sensors[3 + target] = faults[j, F_HELD]
+                faults[j, F_HELD] = sensors[SENSOR_PRESSURE0 + target]
+            sensors[SENSOR_PRESSURE0 + target] = faults[j, F_HELD]
         elif kind == KIND_ENCODER_SKIP:
             repeat = faults[j, F_REPEAT_S]
             skips = 1.0
@@ -237,3 +244,6 @@ def apply_sensor_faults(faults: np.ndarray, t: float, params: np.ndarray,
                 skips = math.floor((t - t0) / repeat + 1e-9) + 1.0
             faults[j, F_COUNT] = skips
             sensors[target] -= skips * faults[j, F_VALUE] * params[tk.G_ENC_QUANTUM]
+
+
+guard_kernel_cache(__name__, tk, ports)

@@ -141,7 +141,7 @@ class Twin:
         if seed is not None:
             self._seed(seed)
         for i in range(N_CYLINDERS):
-            self._p[k.cylinder_offset(i) + k.C_CLAMPED] = 0.0
+            self._p[k.cylinder_offset(i) + k.TC_CLAMPED] = 0.0
         self._state[:] = equilibrium_state(self.params, x)
         self._time = 0.0
         self._read()
@@ -257,17 +257,17 @@ class Twin:
             s[i, k.P_B] *= (old[1] / new[1]) ** n
         s[i, k.V] = 0.0
         s[i, k.Z] = 0.0
-        self._p[k.cylinder_offset(i) + k.C_CLAMPED] = 1.0
+        self._p[k.cylinder_offset(i) + k.TC_CLAMPED] = 1.0
         self._read()
 
     def release_piston(self, cylinder: int) -> None:
         """Let a clamped piston move again (from rest, bristles relaxed)."""
         i = self._cylinder(cylinder)
-        self._p[k.cylinder_offset(i) + k.C_CLAMPED] = 0.0
+        self._p[k.cylinder_offset(i) + k.TC_CLAMPED] = 0.0
 
     def clamped(self) -> tuple[bool, bool, bool]:
         """Which pistons are held."""
-        return tuple(bool(self._p[k.cylinder_offset(i) + k.C_CLAMPED])  # type: ignore[return-value]
+        return tuple(bool(self._p[k.cylinder_offset(i) + k.TC_CLAMPED])  # type: ignore[return-value]
                      for i in range(N_CYLINDERS))
 
     # ------------------------------------------------------------------ truth
