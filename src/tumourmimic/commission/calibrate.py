@@ -167,7 +167,7 @@ def fit_valves(records: list[Record], nominal: RigParams, offsets: np.ndarray,
     def simulate(rig: RigParams) -> list[np.ndarray]:
         packed = tk.pack_params(rig)
         for i in range(N_CYLINDERS):
-            packed[tk.cylinder_offset(i) + tk.C_CLAMPED] = 1.0
+            packed[tk.cylinder_offset(i) + tk.TC_CLAMPED] = 1.0
         out = []
         for x, p_start, u, n, _ in data:
             state = np.zeros((N_CYLINDERS, tk.NSTATE))
