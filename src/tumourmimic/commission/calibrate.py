@@ -366,7 +366,8 @@ def _force_and_load(rec: Record, nominal: RigParams, offsets: np.ndarray, payloa
 
 
 def fit_mass(records: list[Record], rig: RigParams, offsets: np.ndarray,
-             statics: dict[int, tuple[float, float]], payload_kg: float, dt: float
+             statics: dict[int, tuple[float, float]], payload_kg: float, dt: float,
+             static_forces: dict[int, float] | None = None
              ) -> tuple[dict[int, float], dict[str, Fitted], dict[int, float], dict[str, Any]]:
     """Per cylinder the moving mass ``m`` from the pressure steps while sliding.
 
@@ -391,8 +392,9 @@ def fit_mass(records: list[Record], rig: RigParams, offsets: np.ndarray,
         cy = list(base.cylinders)
         for i, (fc, s2) in statics.items():
             scale = fc / cy[i].coulomb_force_n
+            fs = (static_forces or {}).get(i, cy[i].static_force_n * scale)
             cy[i] = replace(cy[i], coulomb_force_n=fc, lugre_sigma2_n_s_m=s2,
-                            static_force_n=max(fc, cy[i].static_force_n * scale))
+                            static_force_n=max(fc, fs))
         base = replace(base, cylinders=tuple(cy))  # type: ignore[arg-type]
     for i in range(N_CYLINDERS):
         if i not in statics:
@@ -602,7 +604,11 @@ def calibrate(records: list[Record], nominal: RigParams, dt: float = 1e-3) -> Ca
         residuals["sweep_force_rms_n"] = rms_f
         figures["sweep"] = points
     # 5. mass (steps), then F_S (breakaway)
-    masses, fitted_m, rms_m, fig_m = fit_mass(records, rig, offsets, statics, payload, dt)
+    # F_S and m each enter the other's experiment a little (the Stribeck term at the
+    # sliding speed of the steps, the inertia at breakaway): F_S, m, F_S again.
+    f_static, _ = fit_static_force(records, rig, offsets, statics, {}, payload, dt)
+    masses, fitted_m, rms_m, fig_m = fit_mass(records, rig, offsets, statics, payload, dt,
+                                              f_static)
     params.update(fitted_m)
     for i, r in rms_m.items():
         residuals[f"cylinder_{i + 1}_step_position_rms_m"] = r
