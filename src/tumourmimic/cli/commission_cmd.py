@@ -36,10 +36,11 @@ EXIT_STOPPED = 3
 @click.option("--broken", type=click.Choice(["stuck-piston:1", "stuck-piston:2",
                                              "stuck-piston:3", "supply-off"]),
               help="Twin: break the rig (to check that commissioning stops cleanly).")
+@click.option("--force", is_flag=True, help="Replace an existing --out folder as a whole.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: str | None,
                mismatch_scale: str | None, no_noise: bool, experiments: str | None,
-               broken: str | None, as_json: bool) -> None:
+               broken: str | None, force: bool, as_json: bool) -> None:
     """Run the commissioning experiments on the rig (the digital twin by default).
 
     Blocked-piston charge/discharge (valves, dead volumes), constant-speed sweeps both
@@ -58,7 +59,7 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: str
     )
     from tumourmimic.commission.session import commission_on_twin
     from tumourmimic.errors import TumourMimicError
-    from tumourmimic.experiment.outputs import prepare_out_dir
+    from tumourmimic.io.atomic import atomic_directory, check_output_path
     from tumourmimic.rig import load_rig
     from tumourmimic.rig.mismatch import ParameterMismatch
 
@@ -79,23 +80,31 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: str
                                    f"allowed: {', '.join(EXPERIMENTS)}", source="--experiments")
         settings = replace(settings, experiments=chosen)
     nominal = load_rig(rig_path)
-    out = prepare_out_dir(out_dir)
+    out = check_output_path(out_dir, "--out", force=force, directory=True)
 
     def progress(text: str) -> None:
         if not as_json:
             click.echo(text, err=True)
 
-    try:
-        report = commission_on_twin(out, nominal, seed=seed_n, mismatch=mismatch,
-                                    sensor_noise=not no_noise, broken=broken,
-                                    settings=settings, progress=progress)
-    except CommissioningError as err:
-        report = json.loads((out / "report.json").read_text())
+    # The folder appears only when its files are complete, also after a stop (it then
+    # holds the records taken before it); an interrupt leaves no folder.
+    stopped: CommissioningError | None = None
+    with atomic_directory(out, force=force) as tmp:
+        try:
+            report = commission_on_twin(tmp, nominal, seed=seed_n, mismatch=mismatch,
+                                        sensor_noise=not no_noise, broken=broken,
+                                        settings=settings, progress=progress)
+        except CommissioningError as err:
+            stopped = err
+            report = json.loads((tmp / "report.json").read_text())
+    if stopped is not None:
+        err = stopped
         if as_json:
             click.echo(json.dumps(report))
         click.echo(f"tumourmimic: commissioning stopped: {err}", err=True)
-        click.echo(f"tumourmimic: the {len(report['records'])} records taken before the "
-                   f"stop are in {out}", err=True)
+        n = len(report["records"])
+        click.echo(f"tumourmimic: the {n} record{'s' if n != 1 else ''} taken before the "
+                   f"stop {'are' if n != 1 else 'is'} in {out}", err=True)
         sys.exit(EXIT_STOPPED)
     if as_json:
         click.echo(json.dumps(report))
