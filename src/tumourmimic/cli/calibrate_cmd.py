@@ -5,9 +5,9 @@ Listed in :data:`tumourmimic.cli.commands.ALL`.
 
 from __future__ import annotations
 
-import json
-
 import click
+
+from tumourmimic.io import strict_json
 
 
 @click.command()
@@ -31,7 +31,7 @@ def calibrate(commission_dir: str, out_path: str, as_json: bool) -> None:
     assert path is not None
     summary = calibrate_dir(commission_dir, path)
     if as_json:
-        click.echo(json.dumps(summary))
+        click.echo(strict_json.dumps(summary))
         return
     click.echo(f"calibrated rig written to {path} ({summary['records']} records, "
                f"fit {summary['wall_s']:.1f} s)")

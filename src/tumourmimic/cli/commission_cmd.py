@@ -12,6 +12,9 @@ import sys
 
 import click
 
+from tumourmimic.cli.types import SEED, Number
+from tumourmimic.io import strict_json
+
 #: Exit status of a commissioning that stopped (broken rig, tripped limit).
 EXIT_STOPPED = 3
 
@@ -25,9 +28,9 @@ EXIT_STOPPED = 3
 @click.option("--rig", "rig_path", metavar="FILE",
               help="Nominal rig TOML (default: the shipped rig); on the twin, the true rig "
               "is drawn from it as in 'run'.")
-@click.option("--seed", metavar="N", help="Twin: seed of the hidden true rig and the noise "
-              "(default 0, as 'run --seed').")
-@click.option("--mismatch-scale", "mismatch_scale", metavar="K",
+@click.option("--seed", metavar="N", type=SEED, default=0, show_default=True,
+              help="Twin: seed of the hidden true rig and the noise (as 'run --seed').")
+@click.option("--mismatch-scale", "mismatch_scale", metavar="K", type=Number(0, None),
               help="Twin: the default mismatch ranges times K (default 1).")
 @click.option("--no-noise", is_flag=True, help="Twin: switch the sensor noise off.")
 @click.option("--experiments", metavar="LIST",
@@ -38,8 +41,8 @@ EXIT_STOPPED = 3
               help="Twin: break the rig (to check that commissioning stops cleanly).")
 @click.option("--force", is_flag=True, help="Replace an existing --out folder as a whole.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: str | None,
-               mismatch_scale: str | None, no_noise: bool, experiments: str | None,
+def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: int,
+               mismatch_scale: float | None, no_noise: bool, experiments: str | None,
                broken: str | None, force: bool, as_json: bool) -> None:
     """Run the commissioning experiments on the rig (the digital twin by default).
 
@@ -51,7 +54,6 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: str
     """
     from dataclasses import replace
 
-    from tumourmimic.cli.motion_options import parse_count, parse_number
     from tumourmimic.commission.experiments import (
         EXPERIMENTS,
         CommissioningError,
@@ -67,8 +69,8 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: str
         raise TumourMimicError("commissioning a remote rig needs the real-time UDP runner, "
                                "which this version does not have; run on the twin (no --io)",
                                source="--io")
-    seed_n = parse_count(seed, "--seed") if seed is not None else 0
-    scale = (parse_number(mismatch_scale, "--mismatch-scale", nonneg=True)
+    seed_n = seed
+    scale = (mismatch_scale
              if mismatch_scale is not None else 1.0)
     mismatch = ParameterMismatch().scaled(scale)
     settings = CommissionSettings()
@@ -100,14 +102,14 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: str
     if stopped is not None:
         err = stopped
         if as_json:
-            click.echo(json.dumps(report))
+            click.echo(strict_json.dumps(report))
         click.echo(f"tumourmimic: commissioning stopped: {err}", err=True)
         n = len(report["records"])
         click.echo(f"tumourmimic: the {n} record{'s' if n != 1 else ''} taken before the "
                    f"stop {'are' if n != 1 else 'is'} in {out}", err=True)
         sys.exit(EXIT_STOPPED)
     if as_json:
-        click.echo(json.dumps(report))
+        click.echo(strict_json.dumps(report))
         return
     click.echo(f"commissioning complete: {len(report['records'])} records, "
                f"{report['simulated_s']:.1f} s of rig time in {report['wall_s']:.1f} s")

@@ -65,7 +65,7 @@ EXIT_FAULT = 3
 @click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
 @click.option("--no-mismatch", is_flag=True,
               help="Let the twin be exactly the nominal rig (no parameter mismatch).")
-@click.option("--mismatch-scale", "mismatch_scale", metavar="K",
+@click.option("--mismatch-scale", "mismatch_scale", metavar="K", type=Number(0, None),
               help="The default mismatch ranges times K (default 1).")
 @click.option("--nominal-rig", "nominal_rig_path", metavar="FILE",
               help="Rig TOML the controller and its valve inverse take as nominal (e.g. "
@@ -92,7 +92,7 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
         valves_path: str | None, save_learned: str | None, learned_path: str | None,
         seed: int, no_noise: bool, no_mismatch: bool, out_dir: str | None,
         force: bool, fault_texts: tuple[str, ...], allow_late_faults: bool, as_json: bool,
-        mismatch_scale: str | None = None, nominal_rig_path: str | None = None,
+        mismatch_scale: float | None = None, nominal_rig_path: str | None = None,
         **motion_opts: Any) -> None:
     """Run the closed loop on the digital twin and report the tracking error.
 
@@ -144,7 +144,7 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
         controller=controller, ilc=ilc, trials=n_trials, seed=seed_n,
         sensor_noise=not no_noise,
         mismatch=ParameterMismatch.none() if no_mismatch else ParameterMismatch().scaled(
-            parse_number(mismatch_scale, "--mismatch-scale", nonneg=True)
+            mismatch_scale
             if mismatch_scale is not None else 1.0),
         controller_rig=load_rig(nominal_rig_path) if nominal_rig_path else None,
         controller_params=params, valve_map=valve_map, start_s=choice.start_s,

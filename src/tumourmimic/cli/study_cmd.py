@@ -10,7 +10,7 @@ from typing import Any
 import click
 
 from tumourmimic.cli.motion_options import build_motion, run_motion_options
-from tumourmimic.cli.types import SEED, Count
+from tumourmimic.cli.types import SEED, Count, Number
 from tumourmimic.errors import ControllerParameterError, TumourMimicError
 from tumourmimic.experiment.choices import CONTROLLER_CHOICES, ILC_CHOICES
 from tumourmimic.io import strict_json
@@ -63,7 +63,7 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
 @click.option("--worst", metavar="K", type=Count(0, MAX_SAMPLES), default=DEFAULT_WORST,
               show_default=True, help="Worst samples to report.")
 @click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
-@click.option("--mismatch-scale", "mismatch_scale", metavar="K",
+@click.option("--mismatch-scale", "mismatch_scale", metavar="K", type=Number(0, None),
               help="The study's mismatch ranges times K (default 1).")
 @click.option("--scheduler", metavar="ADDRESS",
               help="Run on a dask.distributed scheduler (e.g. tcp://host:8786) instead of a "
@@ -77,7 +77,7 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
 def study(source: str, duration: float | None, controller: str, ilc: str, samples: int,
           trials: int, workers: int | None, seed: int, worst: int,
           rig_path: str | None, scheduler: str | None, out_dir: str | None, force: bool,
-          as_json: bool, mismatch_scale: str | None = None, **motion_opts: Any) -> None:
+          as_json: bool, mismatch_scale: float | None = None, **motion_opts: Any) -> None:
     """Monte Carlo study over rig-parameter mismatch.
 
     Each sample draws a true rig from the nominal one (masses and friction +-50 %, valve
@@ -104,7 +104,7 @@ def study(source: str, duration: float | None, controller: str, ilc: str, sample
         from dataclasses import replace as _replace
 
         settings = _replace(settings, mismatch=settings.mismatch.scaled(
-            parse_number(mismatch_scale, "--mismatch-scale", nonneg=True)))
+            mismatch_scale))
     if out_dir is not None:
         from tumourmimic.io.atomic import check_output_path
 

@@ -57,15 +57,15 @@ class ParameterMismatch:
                 )
 
     def scaled(self, factor: float) -> ParameterMismatch:
-        """Every range times ``factor`` (``--mismatch-scale``): ``(lo K, hi K)``.
+        """Every range times ``factor`` (the CLI's ``--mismatch-scale``): ``(lo K, hi K)``.
 
-        Raises :class:`~tumourmimic.errors.RigParameterError` (source ``--mismatch-scale``)
+        Raises :class:`~tumourmimic.errors.RigParameterError` (source ``mismatch_scale``)
         when a range would reach 0.95 or the factor is negative or not finite.
         """
         k = float(factor)
         if not (k >= 0.0 and k < float("inf")):
             raise RigParameterError(f"must be a finite number >= 0, got {factor!r}",
-                                    source="--mismatch-scale")
+                                    source="mismatch_scale")
         ranges = {}
         for name in ("mass", "friction", "conductance", "dead_volume", "supply_pressure",
                      "sensor_noise"):
@@ -78,7 +78,7 @@ class ParameterMismatch:
                 raise RigParameterError(
                     f"{k:g} makes the {name} range ({lo * k:g}, {hi * k:g}); every range "
                     f"must stay below 0.95, so the scale must be < {limit:.3g}",
-                    source="--mismatch-scale")
+                    source="mismatch_scale")
             ranges[name] = (lo * k, hi * k)
         return ParameterMismatch(**ranges)
 
