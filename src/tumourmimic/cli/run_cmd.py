@@ -246,7 +246,11 @@ def _learned_ids(motion: Any, nominal: Any, settings: Any) -> tuple[str, str, in
                         duration_s=settings.duration_s)
     trial = schedule.trial(1)
     motion_id = f"{motion.description} #{content_hash(trial.flag_mm)[:16]}"
-    rig_id = f"{nominal.name} #{content_hash(repr(nominal))[:16]}"
+    from tumourmimic.rig.params import rig_identity
+
+    # the rig's parameters, not its file name: the same rig read from another path is the
+    # same rig
+    rig_id = f"{nominal.name} #{rig_identity(nominal)}"
     return motion_id, rig_id, schedule.trial_samples, schedule.periodic
 
 
