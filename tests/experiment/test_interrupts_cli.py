@@ -248,3 +248,25 @@ def test_motion_export_never_overwrites_its_input_or_an_existing_file(tmp_path):
     assert forced.returncode == 0 and (tmp_path / "A.csv").read_bytes() != before
     empty = _cli(["motion", "sin", "--export", ""], tmp_path)
     assert empty.returncode == 2 and "Traceback" not in empty.stderr
+
+
+def test_unusable_output_paths_are_refused_before_anything_runs(tmp_path):
+    """``--out ''``, a file as --out, an existing folder or --save-learned file without
+    --force: exit 2, one line naming the option, nothing changed on disk."""
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "keep.txt").write_text("x")
+    (tmp_path / "f.txt").write_text("x")
+    (tmp_path / "c.npz").write_bytes(b"old")
+    cases = [(["run", "--out", ""], "--out: an empty path"),
+             (["study", "--out", ""], "--out: an empty path"),
+             (["run", "--out", "f.txt"], "--out: 'f.txt' exists and is not a folder"),
+             (["run", "--out", "old"], "--out: 'old' exists; pass --force"),
+             (["study", "--out", "old"], "--out: 'old' exists; pass --force"),
+             (["run", "--save-learned", "c.npz"], "--save-learned: 'c.npz' exists; pass --force")]
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    for args, message in cases:
+        res = _cli(args, tmp_path)
+        assert res.returncode == 2, (args, res.stderr)
+        assert _one_line(res.stderr).startswith(f"tumourmimic: error: {message}"), res.stderr
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before
+    assert (tmp_path / "c.npz").read_bytes() == b"old"
