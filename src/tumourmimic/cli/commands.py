@@ -10,16 +10,19 @@ import click
 
 from tumourmimic.cli.bench_cmd import bench
 from tumourmimic.cli.identify_cmd import identify
+from tumourmimic.cli.learn_cmd import learn
 from tumourmimic.cli.motion_cmd import motion
+from tumourmimic.cli.plan_cmd import plan
 from tumourmimic.cli.run_cmd import run
 from tumourmimic.cli.study_cmd import study
 from tumourmimic.cli.twin_cmd import twin
+from tumourmimic.cli.twin_play_cmd import play
 
 #: Subcommands of ``tumourmimic twin``.
-TWIN_SUBCOMMANDS: list[click.Command] = []
+TWIN_SUBCOMMANDS: list[click.Command] = [play]
 
 #: Top-level commands, in the order ``tumourmimic --help`` lists them.
-ALL: list[click.Command] = [motion, twin, run, study, bench, identify]
+ALL: list[click.Command] = [motion, twin, run, study, bench, identify, plan, learn]
 
 for _sub in TWIN_SUBCOMMANDS:
     twin.add_command(_sub)

@@ -380,6 +380,19 @@ def _bounded_guard(guard: GuardSettings) -> GuardSettings:
     return replace(guard, max_abs_m=abs_m, max_rate_m_s=rate)
 
 
+def learner_settings(ilc: str, periodic: bool, base: ILCSettings | None = None) -> ILCSettings:
+    """The ILC settings a run gives its learner (also what ``tumourmimic learn`` uses).
+
+    ``base`` (default :class:`ILCSettings()`) with the algorithm, the kind of trial, the
+    run's correction bounds and, for replays, the fade-in and fade-out over the ramps.
+    """
+    base = base or ILCSettings()
+    out = replace(base, algorithm=ilc, periodic=periodic, guard=_bounded_guard(base.guard))
+    if not periodic:
+        out = replace(out, fade_in_s=REPLAY_RAMP_S, fade_out_s=REPLAY_RAMP_S)
+    return out
+
+
 def _cylinder_flag(flag_mm: np.ndarray, rig: RigParams) -> np.ndarray:
     return kinematics.cylinder_flag_from_end_effector(flag_mm * 1e-3, rig.geometry)
 
@@ -479,13 +492,8 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
 
     learner = None
     if settings.ilc != "off":
-        base = settings.ilc_settings or ILCSettings()
-        ilc_settings = replace(base, algorithm=settings.ilc, periodic=schedule.periodic,
-                               guard=_bounded_guard(base.guard))
-        if not schedule.periodic:
-            ilc_settings = replace(ilc_settings, fade_in_s=REPLAY_RAMP_S,
-                                   fade_out_s=REPLAY_RAMP_S)
-        learner = ILCLearner(n, dt, ilc_settings)
+        learner = ILCLearner(n, dt, learner_settings(settings.ilc, schedule.periodic,
+                                                     settings.ilc_settings))
         if settings.learned_flag is not None:
             learner.load_correction(settings.learned_flag)
 

@@ -1,0 +1,114 @@
+"""``tumourmimic twin play``: one trial of a plan on the twin, as a target runs it."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import click
+import numpy as np
+
+from tumourmimic.io.recordings import FORMATS, SUFFIX
+
+_FLAG = ("x_d", "v_d", "a_d", "j_d")
+
+
+def read_desired(path: str, plan) -> tuple[np.ndarray, int]:
+    """The desired flag (4, N, 3) and trial number of a ``desired_NNN`` file of ``plan``."""
+    from tumourmimic.io.recordings import RecordingError, read_columns
+
+    cols = read_columns(path)
+    got = cols.meta.get("plan_hash")
+    if got is not None and got != plan.hash:
+        raise RecordingError(f"variable 'plan_hash': belongs to plan {got[:12]}..., this "
+                             f"plan is {plan.hash[:12]}...", source=path)
+    flag = np.empty((4, plan.n_samples, 3))
+    for m, name in enumerate(_FLAG):
+        for i in range(3):
+            var = f"{name}{i + 1}"
+            if var not in cols.data:
+                raise RecordingError(f"variable {var!r} is missing (not a desired "
+                                     "trajectory of tumourmimic learn or plan)", source=path)
+            arr = cols.data[var]
+            if arr.shape != (plan.n_samples,):
+                raise RecordingError(f"variable {var!r}: {arr.size} samples, the plan has "
+                                     f"{plan.n_samples}", source=path)
+            if not np.all(np.isfinite(arr)):
+                raise RecordingError(f"variable {var!r}: not finite", source=path)
+            flag[m, :, i] = arr
+    trial = cols.meta.get("trial")
+    if trial is None:
+        match = re.search(r"desired_(\d+)", Path(path).name)
+        if match is None:
+            raise RecordingError("no trial number (metadata 'trial' or a name "
+                                 "desired_NNN)", source=path)
+        trial = match.group(1)
+    return flag, int(float(trial))
+
+
+@click.command("play")
+@click.argument("plan_dir", metavar="PLAN_DIR")
+@click.argument("desired", metavar="DESIRED")
+@click.option("--out", "out_path", metavar="RECORDING", required=True,
+              help="Recording to write (.mat, .csv or .h5).")
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default=None,
+              help="Recording format (default: the plan's); dspace: ControlDesk-style "
+              "MAT v7.3.")
+@click.option("--seed", metavar="N", help="Seed of the twin's parameter mismatch (the "
+              "same plant for every trial) and, with the trial number, of its sensor "
+              "noise (default 0).")
+@click.option("--valves", "valves_path", metavar="FILE",
+              help="Valve map of the twin (default: identified on it, as run does).")
+@click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
+@click.option("--no-mismatch", is_flag=True, help="The twin is exactly the nominal rig.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str | None,
+         valves_path: str | None, no_noise: bool, no_mismatch: bool, as_json: bool) -> None:
+    """Run one trial of PLAN_DIR with the DESIRED trajectory on the twin; write RECORDING.
+
+    The twin starts at rest at home; the controller follows the approach, the desired
+    trajectory and the return move; the recording holds what a target logs (t, x_d,
+    x_meas, pressures, valve inputs) and, because the twin is the plant, its TRUE
+    cylinder positions and end effector.
+    """
+    from tumourmimic.cli.motion_options import output_path, parse_count
+    from tumourmimic.control.valve_map import load_valve_map
+    from tumourmimic.experiment.play import play_trial
+    from tumourmimic.io.recordings import SignalTable, write_table
+    from tumourmimic.offline.plan import load_plan, plan_setup
+    from tumourmimic.rig.mismatch import ParameterMismatch
+
+    plan = load_plan(plan_dir)
+    fmt = fmt or plan.fmt
+    out = output_path(out_path, "--out", (SUFFIX[fmt],))
+    assert out is not None
+    seed_n = parse_count(seed, "--seed") if seed is not None else 0
+    x_d, trial = read_desired(desired, plan)
+    nominal, params, _ = plan_setup(plan)
+    valve_map = load_valve_map(valves_path) if valves_path else None
+    res = play_trial(plan, x_d, trial, nominal, params, seed=seed_n, valve_map=valve_map,
+                     sensor_noise=not no_noise,
+                     mismatch=ParameterMismatch.none() if no_mismatch else None)
+    meta = {"kind": "recording", "plan_hash": plan.hash, "trial": trial,
+            "plant": f"digital twin of {nominal.name}, seed {seed_n}"
+                     + (", no mismatch" if no_mismatch else ""),
+            "desired": str(Path(desired).name), "rate_hz": float(plan.info["rate_hz"])}
+    write_table(out, SignalTable(res.signals, res.units, res.descriptions, meta,
+                                 group=f"trial_{trial:03d}"), fmt)
+    summary = {"trial": trial, "recording": str(out), "format": fmt,
+               "true": {k: (round(v, 6) if isinstance(v, float) else
+                            {a: round(x, 6) for a, x in v.items()})
+                        for k, v in res.true_metrics.items()},
+               "error_basis": "end-effector |r_true - r_ref| from the twin's true state, "
+                              "scored samples",
+               "valve_map": res.identification, "reference_guard": res.guard_events}
+    if as_json:
+        click.echo(json.dumps(summary))
+        return
+    t = summary["true"]
+    click.echo(f"trial {trial} on the twin: true end-effector error RMS {t['rms_mm']:.4f} mm, "
+               f"max {t['max_mm']:.4f} mm (scored samples)")
+    for ev in res.guard_events:
+        click.echo(f"  reference guard: {ev}")
+    click.echo(f"  wrote {out}")
