@@ -225,11 +225,19 @@ def _put_value(parent: h5py.Group, name: str, value: object) -> None:
         _put_double(parent, name, np.atleast_1d(np.asarray(value, dtype=np.float64)))
 
 
+def _set_fields(g: h5py.Group, fields) -> None:
+    """The ``MATLAB_fields`` attribute of a struct: a vlen array of single characters."""
+    names = list(fields)
+    arr = np.empty(len(names), dtype=object)
+    for j, name in enumerate(names):
+        arr[j] = np.array(list(name), dtype="S1")
+    g.attrs.create("MATLAB_fields", arr, dtype=h5py.vlen_dtype(np.dtype("S1")))
+
+
 def _struct(parent: h5py.Group, name: str, fields: Mapping[str, object]) -> h5py.Group:
     g = parent.create_group(name)
     g.attrs["MATLAB_class"] = np.bytes_("struct")
-    g.attrs.create("MATLAB_fields", [np.array(list(f), dtype="S1") for f in fields],
-                   dtype=h5py.vlen_dtype(np.dtype("S1")))
+    _set_fields(g, fields)
     for key, value in fields.items():
         _put_value(g, key, value)
     return g
@@ -254,14 +262,10 @@ def _write_dspace(path: Path, table: SignalTable, var: str) -> None:
         refs = f.create_group("#refs#")
         top = f.create_group(var)
         top.attrs["MATLAB_class"] = np.bytes_("struct")
-        top.attrs.create("MATLAB_fields", [np.array(list(s), dtype="S1")
-                                           for s in ("X", "Y", "Description")],
-                         dtype=h5py.vlen_dtype(np.dtype("S1")))
+        _set_fields(top, ("X", "Y", "Description"))
         x = top.create_group("X")
         x.attrs["MATLAB_class"] = np.bytes_("struct")
-        x.attrs.create("MATLAB_fields", [np.array(list(s), dtype="S1")
-                                         for s in ("Name", "Type", "Unit", "Data")],
-                       dtype=h5py.vlen_dtype(np.dtype("S1")))
+        _set_fields(x, ("Name", "Type", "Unit", "Data"))
         _put_char(x, "Name", "t")
         _put_char(x, "Type", "Time")
         _put_char(x, "Unit", t_unit)
@@ -270,8 +274,7 @@ def _write_dspace(path: Path, table: SignalTable, var: str) -> None:
         y = top.create_group("Y")
         y.attrs["MATLAB_class"] = np.bytes_("struct")
         fields = ("Name", "Type", "Path", "Unit", "XIndex", "Data")
-        y.attrs.create("MATLAB_fields", [np.array(list(s), dtype="S1") for s in fields],
-                       dtype=h5py.vlen_dtype(np.dtype("S1")))
+        _set_fields(y, fields)
         per_field: dict[str, list[h5py.Reference]] = {fld: [] for fld in fields}
         for j, (name, (arr, unit)) in enumerate(cols.items()):
             values: dict[str, object] = {"Name": name, "Type": "Y",
@@ -317,8 +320,11 @@ def read_columns(path: str | Path) -> Columns:
             return _read_mat5(path)
     except RecordingError:
         raise
-    except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as err:
-        raise RecordingError(f"cannot read the file: {err}", source=where) from None
+    except Exception as err:
+        # scipy and h5py raise many kinds of errors on a damaged or foreign file; each is
+        # the user's file, not a bug here, and gets the one-line error.
+        raise RecordingError(f"cannot read the file: {type(err).__name__}: {err}",
+                             source=where) from None
     raise RecordingError(f"unknown file type {suffix!r}: use .mat, .csv or .h5", source=where)
 
 
@@ -339,6 +345,14 @@ def _add_column(data: dict[str, np.ndarray], units: dict[str, str], name: str,
             units[name + suffix] = unit
 
 
+def _text(value: object) -> str:
+    """A MATLAB char value as str (scipy gives an empty array for '')."""
+    if isinstance(value, np.ndarray):
+        return "" if value.size == 0 else str(value.reshape(-1)[0]) if value.dtype.kind in "US" \
+            else str(value)
+    return str(value) if value is not None else ""
+
+
 def _signal_name(text: str) -> str:
     """A ControlDesk signal name: quotes stripped; ``Path/Block\\name`` -> full text."""
     return text.strip().strip('"').strip()
@@ -349,17 +363,18 @@ def _dspace_from_records(x_name: str, x_unit: str, x_data: np.ndarray,
                          path: Path, fmt: str) -> Columns:
     data: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}
+    x_name, x_unit = _text(x_name), _text(x_unit)
     _add_column(data, units, _signal_name(x_name) or "t", x_data, x_unit)
     # the time axis also answers to "t" unless a signal has that name
     t_name = _signal_name(x_name) or "t"
     for y in ys:
-        name = _signal_name(str(y.get("Name", "")))
+        name = _signal_name(_text(y.get("Name", "")))
         if not name:
             continue
-        _add_column(data, units, name, np.asarray(y.get("Data")), str(y.get("Unit", "")))
+        _add_column(data, units, name, np.asarray(y.get("Data")), _text(y.get("Unit", "")))
         # a signal is also found by the last part of its name or block path
         for alias in (re.split(r"[/\\]", name)[-1], re.split(r"[/\\]",
-                                                              str(y.get("Path", "")))[-1]):
+                                                              _text(y.get("Path", "")))[-1]):
             alias = _signal_name(alias)
             if alias and alias not in data and name in data:
                 data[alias] = data[name]
@@ -385,18 +400,18 @@ def _read_mat5(path: Path) -> Columns:
             meta = {}
             desc = getattr(value, "Description", None)
             if isinstance(desc, scipy.io.matlab.mat_struct):
-                meta = {f: str(getattr(desc, f)) for f in desc._fieldnames}
-            return _dspace_from_records(str(getattr(x, "Name", "t")),
-                                        str(getattr(x, "Unit", "")),
+                meta = {f: _text(getattr(desc, f)) for f in desc._fieldnames}
+            return _dspace_from_records(_text(getattr(x, "Name", "t")),
+                                        _text(getattr(x, "Unit", "")),
                                         np.asarray(x.Data), ys, meta, path, "dspace")
     units_var = variables.pop("units", None)
     meta_var = variables.pop("meta", None)
     unit_map: dict[str, str] = {}
     if isinstance(units_var, scipy.io.matlab.mat_struct):
-        unit_map = {f: str(getattr(units_var, f)) for f in units_var._fieldnames}
+        unit_map = {f: _text(getattr(units_var, f)) for f in units_var._fieldnames}
     meta: dict[str, str] = {}
     if isinstance(meta_var, scipy.io.matlab.mat_struct):
-        meta = {f: str(getattr(meta_var, f)) for f in meta_var._fieldnames}
+        meta = {f: _text(getattr(meta_var, f)) for f in meta_var._fieldnames}
     data: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}
     for name, value in variables.items():
