@@ -936,3 +936,61 @@ def pid_step(state: np.ndarray, params: np.ndarray, table: np.ndarray, sensors: 
         diag[D_X_HAT + i] = y
         diag[D_V_HAT + i] = state[s + PID_DY_FILT]
         diag[D_SAT + i] = sat
+
+
+# ====================================================================== feedforward
+
+
+@_noalloc
+def feedforward_along(params: np.ndarray, table: np.ndarray, ref: np.ndarray,
+                      f_load: np.ndarray, force: np.ndarray, p_d: np.ndarray,
+                      dp_d: np.ndarray, u: np.ndarray, sat: np.ndarray,
+                      s_hat: np.ndarray) -> None:
+    """The cascaded law along a reference with the state on it (see
+    :mod:`tumourmimic.control.feedforward`), in place.
+
+    ``ref`` (N, 4, 3) cylinder flag, ``f_load`` (N, 3) nominal disturbance, outputs
+    ``force`` (N, 3), ``p_d``, ``dp_d``, ``u`` (N, 6), ``sat`` (N, 3); ``s_hat`` (6,) the
+    spool models, zero at the start.
+    """
+    n = ref.shape[0]
+    for j in range(n):
+        r = ref[j]
+        for i in range(N_CYL):
+            o = CYL0 + NCYL_PAR * i
+            f_d, df_d = position_law(r[0, i], r[1, i], f_load[j, i], r, i, 0.0,
+                                     params[o + C_MASS], params[o + C_K0],
+                                     params[o + C_K1], params[o + C_KI])
+            f_ff, df_ff = friction_feedforward(r[1, i], r[2, i], params, o,
+                                               params[P_FRIC_VEL])
+            f_d += f_ff
+            df_d += df_ff
+            area_a = params[o + C_AREA_A]
+            area_b = params[o + C_AREA_B]
+            pa, pb, dpa, dpb, s = allocate(f_d, df_d, area_a, area_b, params[P_P_AMB],
+                                           params[o + C_LEVEL_SUM], params[P_P_LO],
+                                           params[P_P_HI])
+            force[j, i] = f_d
+            sat[j, i] = s
+            stroke = params[o + C_STROKE]
+            x_v = min(stroke, max(0.0, r[0, i]))
+            for ch in range(2):
+                kv = 2 * i + ch
+                v = VALVE0 + NVALVE_PAR * kv
+                if ch == 0:
+                    p, dp = pa, dpa
+                    vol = params[o + C_VA0] + area_a * x_v
+                    vol_rate = area_a * r[1, i]
+                else:
+                    p, dp = pb, dpb
+                    vol = params[o + C_VB0] + area_b * (stroke - x_v)
+                    vol_rate = -area_b * r[1, i]
+                uk, s_new = chamber_command(table, kv, p, dp, p, vol, vol_rate,
+                                            params[v + V_KP], params[v + V_SPOOL_GAIN],
+                                            s_hat[kv], params[v + V_SPOOL_A],
+                                            params[P_N_POLY], params[P_RT],
+                                            params[P_DZ_FRACTION])
+                s_hat[kv] = s_new
+                p_d[j, kv] = p
+                dp_d[j, kv] = dp
+                u[j, kv] = uk

@@ -27,13 +27,15 @@ values). The same compiled functions as the controller step compute it
 As in the controller, the rate of the desired force carries the reference jerk only; the
 change of the load along the motion, friction and model error are left to the observer,
 which a target running the whole cascaded law adds at run time.
+
+The loop is :func:`~tumourmimic.control._kernels.feedforward_along`, compiled with the
+controller's kernels in their one module (so numba's on-disk cache sees every change).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba as nb
 import numpy as np
 
 from tumourmimic.control import _kernels as k
@@ -62,55 +64,6 @@ class Feedforward:
     dp_d_pa_s: np.ndarray
     u_ff: np.ndarray
     saturated: np.ndarray
-
-
-# Not cached on disk: numba's cache is keyed on this file only, and the kernels it calls
-# live in another module (a cached copy could outlive a change there). Compiling takes
-# about a second, once per process.
-@nb.njit
-def _feedforward_loop(params, table, ref, f_load, force, p_d, dp_d, u, sat):  # pragma: no cover
-    n = ref.shape[0]
-    s_hat = np.zeros(2 * k.N_CYL)
-    for j in range(n):
-        r = ref[j]
-        for i in range(k.N_CYL):
-            o = k.CYL0 + k.NCYL_PAR * i
-            f_d, df_d = k.position_law(r[0, i], r[1, i], f_load[j, i], r, i, 0.0,
-                                       params[o + k.C_MASS], params[o + k.C_K0],
-                                       params[o + k.C_K1], params[o + k.C_KI])
-            f_ff, df_ff = k.friction_feedforward(r[1, i], r[2, i], params, o,
-                                                 params[k.P_FRIC_VEL])
-            f_d += f_ff
-            df_d += df_ff
-            area_a = params[o + k.C_AREA_A]
-            area_b = params[o + k.C_AREA_B]
-            pa, pb, dpa, dpb, s = k.allocate(f_d, df_d, area_a, area_b, params[k.P_P_AMB],
-                                             params[o + k.C_LEVEL_SUM], params[k.P_P_LO],
-                                             params[k.P_P_HI])
-            force[j, i] = f_d
-            sat[j, i] = s
-            stroke = params[o + k.C_STROKE]
-            x_v = min(stroke, max(0.0, r[0, i]))
-            for ch in range(2):
-                kv = 2 * i + ch
-                v = k.VALVE0 + k.NVALVE_PAR * kv
-                if ch == 0:
-                    p, dp = pa, dpa
-                    vol = params[o + k.C_VA0] + area_a * x_v
-                    vol_rate = area_a * r[1, i]
-                else:
-                    p, dp = pb, dpb
-                    vol = params[o + k.C_VB0] + area_b * (stroke - x_v)
-                    vol_rate = -area_b * r[1, i]
-                uk, s_new = k.chamber_command(table, kv, p, dp, p, vol, vol_rate,
-                                              params[v + k.V_KP], params[v + k.V_SPOOL_GAIN],
-                                              s_hat[kv], params[v + k.V_SPOOL_A],
-                                              params[k.P_N_POLY], params[k.P_RT],
-                                              params[k.P_DZ_FRACTION])
-                s_hat[kv] = s_new
-                p_d[j, kv] = p
-                dp_d[j, kv] = dp
-                u[j, kv] = uk
 
 
 def load_forces(x_c: np.ndarray, nominal: RigParams) -> np.ndarray:
@@ -154,5 +107,6 @@ def flatness_feedforward(x_flag: np.ndarray, nominal: RigParams, params: Control
     dp_d = np.empty((n, 2 * N_CYLINDERS))
     u = np.empty((n, 2 * N_CYLINDERS))
     sat = np.zeros((n, N_CYLINDERS), dtype=np.int64)
-    _feedforward_loop(p, valve_map.packed(), ref, f_load, force, p_d, dp_d, u, sat)
+    k.feedforward_along(p, valve_map.packed(), ref, f_load, force, p_d, dp_d, u, sat,
+                        np.zeros(2 * N_CYLINDERS))
     return Feedforward(force, p_d, dp_d, u, sat)
