@@ -13,6 +13,7 @@ from tumourmimic.cli.identify_cmd import identify
 from tumourmimic.cli.learn_cmd import learn
 from tumourmimic.cli.motion_cmd import motion
 from tumourmimic.cli.plan_cmd import plan
+from tumourmimic.cli.report_cmd import report
 from tumourmimic.cli.run_cmd import run
 from tumourmimic.cli.study_cmd import study
 from tumourmimic.cli.twin_cmd import twin
@@ -22,7 +23,9 @@ from tumourmimic.cli.twin_play_cmd import play
 TWIN_SUBCOMMANDS: list[click.Command] = [play]
 
 #: Top-level commands, in the order ``tumourmimic --help`` lists them.
-ALL: list[click.Command] = [motion, twin, run, study, bench, identify, plan, learn]
+ALL: list[click.Command] = [motion, twin, run, study, bench, identify,
+                            report,
+                            plan, learn]
 
 for _sub in TWIN_SUBCOMMANDS:
     twin.add_command(_sub)
