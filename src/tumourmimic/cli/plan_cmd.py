@@ -45,11 +45,11 @@ def plan(source: str, duration: str | None, rig_path: str | None, controller_pat
     from tumourmimic.cli.motion_options import parse_count
     from tumourmimic.control.parameters import load_controller_params
     from tumourmimic.control.valve_map import load_valve_map, parse_valve_map
-    from tumourmimic.offline.plan import _prepare_dir, build_plan, with_rate, write_plan
+    from tumourmimic.offline.plan import build_plan, check_plan_dir, with_rate, write_plan
     from tumourmimic.rig import load_rig
 
     out = Path(out_dir)
-    _prepare_dir(out, force)  # refuse before the work
+    check_plan_dir(out, force)  # refuse before the work
     seed_n = parse_count(seed, "--seed") if seed is not None else 0
     duration_s = (parse_number(duration, "--duration", positive=True)
                   if duration is not None else None)

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -57,6 +58,8 @@ def plot_learn_step(path: str | Path, plan: Any, x_meas: np.ndarray, x_d_now: np
     if all("true" in c for c in curve):
         ax_l.semilogy(trials, [c["true"]["rms_mm"] for c in curve], "s-", color="k",
                       label="true end effector (twin)")
+    ax_l.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%.3g"))
+    ax_l.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax_l.set_xlabel("trial")
     ax_l.set_ylabel("RMS 3D [mm]")
     ax_l.set_xticks(trials)

@@ -34,9 +34,6 @@ a recording that carries another plan's hash is refused.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -50,7 +47,7 @@ from tumourmimic.control.valve_map import ValveMap
 from tumourmimic.errors import ControllerParameterError, ResultsFileError
 from tumourmimic.experiment.runner import check_schedule_feasible
 from tumourmimic.experiment.schedule import REPLAY_RAMP_S, Schedule
-from tumourmimic.io.atomic import atomic_path, write_text_atomic
+from tumourmimic.io.atomic import atomic_directory, atomic_path, write_text_atomic
 from tumourmimic.io.recordings import FORMATS, SUFFIX, RecordingError, SignalTable, write_table
 from tumourmimic.learning.storage import content_hash
 from tumourmimic.motion import Motion
@@ -165,7 +162,9 @@ def build_plan(motion: Motion, nominal: RigParams, params: ControllerParams,
         "dt_s": schedule.dt_s,
         "n_samples": n,
         "trial_s": schedule.trial_s,
-        "scoring": schedule.describe().replace(f"{schedule.trials} replays", "replays"),
+        # the schedule describes a run of one trial; a plan is for any number of them
+        "scoring": schedule.describe().replace("1 replays", "replays").replace(
+            "1 trials", "trials"),
         "ramp_s": None if schedule.periodic else REPLAY_RAMP_S,
         "approach_s": approach.shape[1] * schedule.dt_s,
         "return_s": back.shape[1] * schedule.dt_s,
@@ -243,15 +242,13 @@ def desired_table(plan: Plan, x_d: np.ndarray, trial: int, ff: Feedforward) -> S
     return flag_table(x_d, "d", plan.dt_s, meta, ff=ff, group=f"trial_{trial:03d}")
 
 
-def _prepare_dir(out: Path, force: bool) -> None:
+def check_plan_dir(out: Path, force: bool) -> None:
+    """Refuse a PLAN_DIR that is a file, or a non-empty folder without ``force``."""
     if out.exists() and not out.is_dir():
         raise ResultsFileError("exists and is not a directory", source=str(out))
     if out.is_dir() and any(out.iterdir()) and not force:
         raise ResultsFileError("exists and is not empty (give --force to replace it)",
                                source=str(out))
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise ResultsFileError("directory does not exist", source=str(parent))
 
 
 def write_plan(out_dir: str | Path, plan: Plan, fmt: str, *, force: bool = False) -> list[Path]:
@@ -266,20 +263,12 @@ def write_plan(out_dir: str | Path, plan: Plan, fmt: str, *, force: bool = False
         raise RecordingError(f"unknown format {fmt!r}; use one of {', '.join(FORMATS)}",
                              source="--format")
     out = Path(out_dir)
-    _prepare_dir(out, force)
-    parent = out.parent if str(out.parent) else Path(".")
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=parent))
-    except OSError as err:
-        raise ResultsFileError(f"cannot write here: {err.strerror}", source=str(out)) from None
-    try:
+    check_plan_dir(out, force)
+    # an empty folder given as PLAN_DIR is replaced like any other (one swap, see
+    # atomic_directory); it holds nothing to lose
+    empty = out.is_dir() and not any(out.iterdir())
+    with atomic_directory(out, force=force or empty) as tmp:
         names = _write_plan_files(tmp, plan, fmt)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return [out / name for name in names]
 
 
