@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
-import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -24,7 +23,7 @@ def plot_learn_step(path: str | Path, plan: Any, x_meas: np.ndarray, x_d_now: np
     Top: measured cylinder error ``x_ref - x_meas`` of this trial per cylinder, mm.
     Middle: the correction ``x_d - x_ref`` of this trial (dashed) and of the next (solid).
     Bottom: RMS error per trial so far, measured end effector (or the worst cylinder when
-    no kinematics were given) and, when recorded, the true end effector; log scale.
+    no kinematics were given) and, when recorded, the true end effector.
     """
     t = np.arange(plan.n_samples) * plan.dt_s
     fig, (ax_e, ax_c, ax_l) = plt.subplots(3, 1, figsize=(10, 8.5),
@@ -53,19 +52,19 @@ def plot_learn_step(path: str | Path, plan: Any, x_meas: np.ndarray, x_d_now: np
     trials = np.arange(1, len(curve) + 1)
     key = "end_effector" if "end_effector" in curve[-1]["rms_mm"] else None
     meas = [c["rms_mm"][key] if key else max(c["rms_mm"].values()) for c in curve]
-    ax_l.semilogy(trials, meas, "o-", color="tab:purple",
+    ax_l.plot(trials, meas, "o-", color="tab:purple",
                   label="measured end effector" if key else "measured, worst cylinder")
     if all("true" in c for c in curve):
-        ax_l.semilogy(trials, [c["true"]["rms_mm"] for c in curve], "s-", color="k",
+        ax_l.plot(trials, [c["true"]["rms_mm"] for c in curve], "s-", color="k",
                       label="true end effector (twin)")
-    ax_l.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%.3g"))
-    ax_l.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax_l.set_xlabel("trial")
     ax_l.set_ylabel("RMS 3D [mm]")
     ax_l.set_xticks(trials)
     ax_l.set_title("learning curve (scored samples)")
     ax_l.legend(fontsize=8)
-    ax_l.grid(alpha=0.3, which="both")
+    top = max(meas + ([c["true"]["rms_mm"] for c in curve if "true" in c]))
+    ax_l.set_ylim(0.0, 1.25 * top)
+    ax_l.grid(alpha=0.3)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
