@@ -17,6 +17,7 @@ FORBIDDEN = {
     "control": ("tumourmimic.twin", "tumourmimic.experiment"),
     "learning": ("tumourmimic.twin", "tumourmimic.experiment", "tumourmimic.control"),
     "twin": ("tumourmimic.control", "tumourmimic.learning", "tumourmimic.experiment"),
+    "offline": ("tumourmimic.twin",),
 }
 
 
