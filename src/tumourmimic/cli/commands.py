@@ -9,6 +9,8 @@ from __future__ import annotations
 import click
 
 from tumourmimic.cli.bench_cmd import bench
+from tumourmimic.cli.calibrate_cmd import calibrate
+from tumourmimic.cli.commission_cmd import commission
 from tumourmimic.cli.identify_cmd import identify
 from tumourmimic.cli.learn_cmd import learn
 from tumourmimic.cli.motion_cmd import motion
@@ -24,8 +26,9 @@ TWIN_SUBCOMMANDS: list[click.Command] = [play]
 
 #: Top-level commands, in the order ``tumourmimic --help`` lists them.
 ALL: list[click.Command] = [motion, twin, run, study, bench, identify,
-                            report,
-                            plan, learn]
+                            report]
+ALL += [commission, calibrate]
+ALL += [plan, learn]
 
 for _sub in TWIN_SUBCOMMANDS:
     twin.add_command(_sub)
