@@ -17,7 +17,7 @@ from typing import Any
 
 import click
 
-from tumourmimic.cli.types import Number, Triple
+from tumourmimic.cli.types import Count, Number, Triple
 from tumourmimic.errors import MotionParameterError
 
 _MODEL_ONLY = ("--period", "--shape", "--amplitude", "--phase", "--irregular")
@@ -162,3 +162,32 @@ def output_path(text: str | None, option: str, suffixes: tuple[str, ...]) -> Pat
     if not os.access(parent, os.W_OK | os.X_OK):
         raise MotionParameterError(f"the directory of {text!r} is not writable", source=option)
     return path
+
+
+# ----------------------------------------------------------------------------- option text
+# For a command whose options are still plain text: the same checks and wording as the
+# click types of :mod:`tumourmimic.cli.types` (prefer those types on the option itself).
+
+
+def _converted(param_type: click.ParamType, text: str, option: str) -> Any:
+    try:
+        return param_type.convert(text, None, None)
+    except click.BadParameter as err:
+        raise MotionParameterError(err.message, source=option) from None
+
+
+def parse_number(text: str, option: str, *, positive: bool = False,
+                 nonneg: bool = False) -> float:
+    """A finite float from option text (> 0 with ``positive``, >= 0 with ``nonneg``)."""
+    low = 0.0 if positive or nonneg else None
+    return _converted(Number(low, None, min_open=positive), text, option)
+
+
+def parse_count(text: str, option: str, *, minimum: int = 0) -> int:
+    """A whole number >= ``minimum`` from option text."""
+    return _converted(Count(minimum, None), text, option)
+
+
+def parse_triple(text: str, option: str) -> tuple[float, float, float]:
+    """Three comma-separated finite numbers LR,AP,CC from option text."""
+    return _converted(Triple(), text, option)

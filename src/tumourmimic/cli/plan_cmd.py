@@ -56,7 +56,7 @@ def plan(source: str, duration: str | None, rig_path: str | None, controller_pat
     rate_hz = parse_number(rate, "--rate", positive=True) if rate is not None else None
     nominal = load_rig(rig_path)
     params = with_rate(load_controller_params(controller_path, profile=profile), rate_hz)
-    choice = build_motion(source, motion_opts, seed_n)
+    choice = build_motion(source, motion_opts, seed_n, source_option="--motion")
     if valves_path:
         valve_map = load_valve_map(valves_path)
         valves_how = str(Path(valves_path).resolve())
