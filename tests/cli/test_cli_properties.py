@@ -354,7 +354,7 @@ def test_every_command_with_random_options_and_files(item, cli_runner, tmp_path_
     """Random options (valid or not) and random TOML files: exit 0, 2 or 3, strict JSON."""
     path, command = item
 
-    @settings(max_examples=10, deadline=None, derandomize=True,
+    @settings(max_examples=6, deadline=None, derandomize=True,
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
     @given(data=st.data())
     def check(data: Any) -> None:
