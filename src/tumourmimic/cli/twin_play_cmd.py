@@ -53,8 +53,8 @@ def read_desired(path: str, plan) -> tuple[np.ndarray, int]:
 @click.option("--out", "out_path", metavar="RECORDING", required=True,
               help="Recording to write (.mat, .csv or .h5).")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default=None,
-              help="Recording format (default: the plan's); dspace: ControlDesk-style "
-              "MAT v7.3.")
+              help="Recording format (default: from the file name, .mat in the plan's MAT "
+              "flavour); dspace: ControlDesk-style MAT v7.3.")
 @click.option("--seed", metavar="N", help="Seed of the twin's parameter mismatch (the "
               "same plant for every trial) and, with the trial number, of its sensor "
               "noise (default 0).")
@@ -80,7 +80,11 @@ def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str 
     from tumourmimic.rig.mismatch import ParameterMismatch
 
     plan = load_plan(plan_dir)
-    fmt = fmt or plan.fmt
+    if fmt is None:
+        # from the file name; a .mat in the plan's MAT flavour
+        suffix = Path(out_path).suffix.lower()
+        fmt = {".csv": "csv", ".h5": "h5", ".hdf5": "h5"}.get(
+            suffix, plan.fmt if SUFFIX[plan.fmt] == ".mat" else "mat")
     out = output_path(out_path, "--out", (SUFFIX[fmt],))
     assert out is not None
     seed_n = parse_count(seed, "--seed") if seed is not None else 0
