@@ -320,3 +320,29 @@ def test_the_lung_trace_plans_plays_and_learns(shared_data, cli_runner, tmp_path
     assert result.exit_code == 0, (result.output, result.stderr)
     assert (d / "desired_002.csv").exists() and (d / "learn_001.png").exists()
     shutil.rmtree(d)
+
+
+def test_a_periodic_motion_plans_plays_and_learns(world, cli_runner, tmp_path):
+    """One period per trial: lead-in and lead-out as in run, the learner in periodic mode."""
+    import json
+
+    vm = tmp_path / "valves.toml"
+    world["valve_map"].save(vm)
+    d = tmp_path / "periodic"
+    result = cli_runner.invoke(main, ["plan", "--motion", "sin", "--period", "1.5",
+                                      "--valves", str(vm), "--out", str(d), "--json"])
+    assert result.exit_code == 0, (result.output, result.stderr)
+    info = json.loads(result.stdout)
+    assert info["periodic"] and info["n_samples"] == 1500
+    desired = d / "desired_001.mat"
+    for j in (1, 2):
+        rec = tmp_path / f"p{j}.h5"
+        result = cli_runner.invoke(main, ["twin", "play", str(d), str(desired), "--out",
+                                          str(rec), "--valves", str(vm)])
+        assert result.exit_code == 0, (result.output, result.stderr)
+        result = cli_runner.invoke(main, ["learn", str(d), str(rec), "--json", "--no-plot"])
+        assert result.exit_code == 0, (result.output, result.stderr)
+        s = json.loads(result.stdout)
+        assert s["trial"] == j and 0.0 < s["true"]["rms_mm"] < 0.2
+        desired = Path(s["next_desired"])
+    assert desired.name == "desired_003.mat"
