@@ -14,9 +14,10 @@ from tumourmimic.cli.motion_cmd import motion
 from tumourmimic.cli.run_cmd import run
 from tumourmimic.cli.study_cmd import study
 from tumourmimic.cli.twin_cmd import twin
+from tumourmimic.cli.twin_serve_cmd import serve as twin_serve
 
 #: Subcommands of ``tumourmimic twin``.
-TWIN_SUBCOMMANDS: list[click.Command] = []
+TWIN_SUBCOMMANDS: list[click.Command] = [twin_serve]
 
 #: Top-level commands, in the order ``tumourmimic --help`` lists them.
 ALL: list[click.Command] = [motion, twin, run, study, bench, identify]

@@ -68,6 +68,9 @@ EXIT_FAULT = 3
               "beta, default alpha), supply-loss, valve-stuck (valve 1A..3B, default 3A); "
               "TIME_S from the start of the run, default 2 s after the lead-in. A detected "
               "fault ends the run with exit status 3.")
+@click.option("--io", "io_url", metavar="udp://HOST:PORT",
+              help="Drive the plant behind this I/O box on the wall clock (tumourmimic twin "
+              "serve, or the rig's box) instead of the offline twin.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def run(source: str, duration: str | None, controller: str, ilc: str, trials: str | None,
         rig_path: str | None, controller_path: str | None, profile: str,
@@ -75,7 +78,8 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
         observer_bandwidth: str | None, pressure_time_constant: str | None,
         valves_path: str | None, save_learned: str | None, learned_path: str | None,
         seed: str | None, no_noise: bool, no_mismatch: bool, out_dir: str | None,
-        fault_texts: tuple[str, ...], as_json: bool, **motion_opts: Any) -> None:
+        fault_texts: tuple[str, ...], as_json: bool, io_url: str | None = None,
+        **motion_opts: Any) -> None:
     """Run the closed loop on the digital twin and report the tracking error.
 
     The twin (default rig with parameter mismatch and sensor noise) is driven through the
@@ -137,6 +141,12 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
 
         prepare_out_dir(out_dir)
 
+    plant = None
+    if io_url is not None:
+        from tumourmimic.realtime.cli_support import open_remote_plant
+
+        plant = open_remote_plant(io_url, faults=faults, controller=controller,
+                                  valve_map=valve_map)
     bar = None
     if not as_json:
         bar = click.progressbar(length=n_trials + 1, label="running", file=sys.stderr,
@@ -148,8 +158,11 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
             bar.update(1)
 
     try:
-        result = run_experiment(choice.motion, nominal, settings, progress=progress)
+        result = run_experiment(choice.motion, nominal, settings, progress=progress,
+                                plant=plant)
     finally:
+        if plant is not None:
+            plant.close()
         if bar is not None:
             bar.__exit__(None, None, None)
 

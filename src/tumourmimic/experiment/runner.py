@@ -168,6 +168,8 @@ class RunResult:
     interrupted: dict[str, Any] | None = None
     stop_hit_speed_m_s: float | None = None
     guard_events: list[dict[str, Any]] = field(default_factory=list)
+    #: Summary entries of a remote plant (``realtime``, its ``error_basis``).
+    plant_report: dict[str, Any] | None = None
 
     @property
     def ended_by_fault(self) -> bool:
@@ -233,6 +235,8 @@ class RunResult:
                               if ev.get("action") in ("rollback", "frozen", "bound")]
         out["reference_guard"] = self.guard_events
         out["fault"] = self.fault_summary()
+        if self.plant_report:
+            out.update(self.plant_report)
         return out
 
 
@@ -433,7 +437,8 @@ def _series_tripped(piece: Piece, res: ClosedLoopResult, t0: float, r_ref: np.nd
 
 
 def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
-                   progress: Callable[[str, int], None] | None = None) -> RunResult:
+                   progress: Callable[[str, int], None] | None = None,
+                   plant: Any = None) -> RunResult:
     """Run the closed loop on the digital twin for ``settings.trials`` trials.
 
     Parameters
@@ -445,6 +450,10 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     settings : RunSettings
     progress : callable, optional
         ``progress(stage, trials_done)`` after identification and every trial.
+    plant : RemotePlant, optional
+        Run against this plant (an I/O box on the wall clock,
+        :class:`tumourmimic.realtime.loop.RemotePlant`) instead of the offline twin; the
+        caller closes it.
 
     Returns
     -------
@@ -463,16 +472,18 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     ident0 = time.perf_counter()
     valve_map = settings.valve_map
     if settings.controller == "cascaded" and valve_map is None:
-        valve_map = identify_on_twin(true_rig, nominal, seed=settings.seed).valve_map
+        valve_map = (identify_on_twin(true_rig, nominal, seed=settings.seed).valve_map
+                     if plant is None else plant.identify_valves(nominal))
     ident_s = time.perf_counter() - ident0
     if progress:
         progress("identified", 0)
 
     controller = make_controller(settings.controller, nominal, params, valve_map)
     faults = tuple(f.at(schedule.lead_s + DEFAULT_DELAY_AFTER_LEAD_S) for f in settings.faults)
-    loop = ClosedLoop(true_rig, controller, seed=settings.seed,
-                      sensor_noise=settings.sensor_noise, nominal=nominal,
-                      supervise=settings.supervise, faults=faults)
+    loop = (ClosedLoop(true_rig, controller, seed=settings.seed,
+                       sensor_noise=settings.sensor_noise, nominal=nominal,
+                       supervise=settings.supervise, faults=faults) if plant is None else
+            plant.closed_loop(controller, nominal=nominal, supervise=settings.supervise))
     loop.restart()
     dt = schedule.dt_s
     n = schedule.trial_samples
@@ -603,4 +614,5 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         stop_hit_speed_m_s=(float(loop.stop_contact[1].max())
                             if loop.stop_contact[1].max() >= 0.0 else None),
         guard_events=guard_events,
+        plant_report=plant.report() if plant is not None else None,
     )

@@ -1,0 +1,720 @@
+r"""The closed loop on the wall clock: controller and supervisor here, the plant in an I/O box.
+
+:class:`RemoteLoop` offers the interface of the offline
+:class:`~tumourmimic.experiment.closed_loop.ClosedLoop` (``restart``, ``run(ref_flag) ->
+ClosedLoopResult``, ``tripped``, ``hold_done``, ``trip_report``, ``time_s``,
+``stop_contact``), so :func:`~tumourmimic.experiment.runner.run_experiment` runs the same
+motions, ILC, supervisor and result files against a box behind the UDP protocol
+(:mod:`tumourmimic.realtime.protocol`). Per control sample ``k``:
+
+.. code-block:: text
+
+    sensor frame k (readings at t_k [, true state])   <- box
+    u_k = compiled controller step(readings, ref[k])     # the kernels of the offline loop
+    supervisor step (trip: u = 0, the safe state)        # same kernel, same order
+    command frame k (u_k, enable)                        -> box, which holds u_k over T
+
+Two modes, chosen by the box in the handshake:
+
+- lock-step: the box advances one sample per command frame. The loop runs in the
+  caller's thread, sample by sample; no deadline. Over loopback this reproduces the
+  offline loop bit for bit (same kernels, same noise stream, same order of operations).
+- paced: the box samples on its own clock. A worker thread runs the cycles
+  continuously, also between two ``run`` calls (then on a held reference: the last
+  position of the last piece, derivatives zero; counted as ``bridge_cycles``), so the
+  runner's work between trials (ILC update, metrics) never stalls the loop. The worker
+  sleeps until just before the expected frame, then spins on the socket
+  (:mod:`~tumourmimic.realtime.scheduler`), on its own core and with SCHED_FIFO where
+  allowed, the garbage collector off.
+
+Timing faults end the run like a supervisor trip (safe state, exit status 3): a streak of
+:data:`DEFAULT_LATE_STREAK` late cycles (the command left after the cycle's deadline, or
+the box reports it arrived after its sample), a box that stops answering
+(:data:`LOST_AFTER_S` without a frame, or the host's port unreachable), or a box that
+closed its valves on its own (watchdog).
+"""
+
+from __future__ import annotations
+
+import collections
+import gc
+import os
+import socket
+import sys
+import threading
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from tumourmimic.control import _kernels as ck
+from tumourmimic.control import supervisor as sv
+from tumourmimic.control.cascaded import D_F_U, D_P_D
+from tumourmimic.errors import TumourMimicError
+from tumourmimic.experiment.closed_loop import (
+    _KIND,
+    DEFAULT_HOLD_S,
+    ClosedLoopResult,
+    _control,
+    _flush_if_stale,
+)
+from tumourmimic.realtime import protocol as pr
+from tumourmimic.realtime.scheduler import claim_realtime, clock, percentiles_us, wait_until
+from tumourmimic.rig import kinematics
+from tumourmimic.rig.params import N_CYLINDERS, RigParams
+from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS
+
+#: Late cycles in a row that end the run.
+DEFAULT_LATE_STREAK = 3
+#: Paced: no valid sensor frame for this long means the box is lost, s.
+LOST_AFTER_S = 8e-3
+#: Lock-step: resend the command after this long without an answer, s.
+RESEND_S = 0.05
+#: Lock-step: no answer for this long means the box is lost, s (the box is not paced).
+LOCKSTEP_LOST_AFTER_S = 2.0
+#: Paced: a command must leave this far into its cycle at the latest (fraction of T).
+DEADLINE_FRACTION = 0.8
+#: Paced: a sensor frame that arrives this far after its expected time is late (of T).
+LATE_FRACTION = 0.5
+_STATS_CAPACITY = 1 << 21
+
+
+class IOError_(TumourMimicError):
+    """The I/O box could not be reached or does not speak the protocol."""
+
+
+@nb.njit(cache=True)
+def _cycle(kind, ctrl_state, ctrl_params, table, sensors, ref, k, u, diag, sv_on, sv_state,
+           sv_params, t, tripped, i, sensors_out, u_out, diag_out):
+    # One control sample exactly as the offline loop does it (closed_loop._run), recorded
+    # at row i. Returns whether the supervisor has tripped.
+    for j in range(N_SENSORS):
+        sensors_out[i, j] = sensors[j]
+    if tripped:
+        for j in range(N_VALVE_INPUTS):
+            u[j] = 0.0
+    else:
+        _control(kind, ctrl_state, ctrl_params, table, sensors, ref[k], u, diag)
+        if sv_on:
+            tripped = sv.supervisor_step(sv_state, sv_params, t, sensors, ref[k, 0], u)
+    for j in range(N_VALVE_INPUTS):
+        u_out[i, j] = u[j]
+    for j in range(diag.shape[0]):
+        diag_out[i, j] = diag[j]
+    return tripped
+
+
+_flush_if_stale(_cycle, (ck, sv))
+
+
+class _Job:
+    """One ``run`` call: its reference and its records."""
+
+    def __init__(self, ref_k: np.ndarray, t0: float):
+        n = ref_k.shape[0]
+        self.ref = ref_k
+        self.n = n
+        self.t0 = t0
+        self.i = 0
+        self.sensors = np.empty((n, N_SENSORS))
+        self.u = np.empty((n, N_VALVE_INPUTS))
+        self.diag = np.zeros((n, ck.N_DIAG))
+        self.ev = np.empty((n, pr.N_EVAL))
+        self.k_trip: int | None = None
+        self.done = threading.Event()
+        self.error: BaseException | None = None
+
+
+class RemoteLoop:
+    """Controller and supervisor on the wall clock against the I/O box at ``url``.
+
+    Parameters
+    ----------
+    url : str
+        ``udp://HOST:PORT`` of the box.
+    controller : CascadedController or PIDController
+        Built on the nominal rig; reset by :meth:`restart` on the box's first readings.
+    nominal : RigParams
+        The controller's rig (supervisor limits, kinematics of the records).
+    supervise : bool
+    hold_s : float, s
+        Safe-state hold after a trip.
+    late_streak : int
+        Late cycles in a row that trip the loop.
+    connect_timeout_s : float, s
+    """
+
+    def __init__(self, url: str, controller: Any, *, nominal: RigParams, supervise: bool = True,
+                 hold_s: float = DEFAULT_HOLD_S, late_streak: int = DEFAULT_LATE_STREAK,
+                 connect_timeout_s: float = 5.0):
+        try:
+            host, port = pr.parse_url(url)
+        except ValueError as exc:
+            raise IOError_(str(exc), source="--io") from None
+        self.url = url
+        self.controller = controller
+        self.nominal = nominal
+        self.dt_s = float(controller.dt_s)
+        self._kind = _KIND[controller.name]
+        self.supervise = bool(supervise)
+        self._sv_params = sv.pack_supervisor_params(nominal, self.dt_s)
+        self.supervisor_state = sv.new_supervisor_state()
+        self._hold_samples = max(1, round(hold_s / self.dt_s))
+        self._hold_left = self._hold_samples
+        self.late_streak_limit = int(late_streak)
+        #: End-stop contacts are not reported by the protocol: "none seen" (-1).
+        self.stop_contact = np.zeros((2, N_CYLINDERS))
+        self.stop_contact[1] = -1.0
+        self.time_s = 0.0
+        self._frozen = np.zeros((4, 1, N_CYLINDERS))
+        self._u = np.zeros(N_VALVE_INPUTS)
+        self._diag = np.zeros(ck.N_DIAG)
+        self._sensors = np.zeros(N_SENSORS)
+        self._ev = np.zeros(pr.N_EVAL)
+        self._tx = bytearray(pr.COMMAND_SIZE)
+        self._rx = bytearray(pr.MAX_DATAGRAM + 1)
+        self._rt_trip: dict[str, Any] | None = None
+        self._lost = False
+        self._closing = False
+        self._heartbeat = 0
+        self._counts = collections.Counter()
+        self._jitter = np.empty(_STATS_CAPACITY)
+        self._rtt = np.empty(_STATS_CAPACITY)
+        self._n_jitter = 0
+        self._n_rtt = 0
+        self._box_counters = (0, 0, 0)
+        self._late_run = 0
+        self.scheduler: dict[str, object] = {"cpu": None, "sched_fifo": False}
+        self._gc_was_enabled = gc.isenabled()
+        self._switch = sys.getswitchinterval()
+        self._warm_up()
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            self.sock.connect((host, port))
+        except OSError as exc:
+            self.sock.close()
+            raise IOError_(f"cannot reach {url}: {exc.strerror or exc}", source="--io") from None
+        self.sock.setblocking(False)
+        self.session = int.from_bytes(os.urandom(4), "little") or 1
+        self._queue: collections.deque[_Job] = collections.deque()
+        self._cv = threading.Condition()
+        self._worker: threading.Thread | None = None
+        try:
+            self.ack = self._hello(0, connect_timeout_s)
+        except BaseException:
+            self.sock.close()
+            raise
+        if round(self.ack.period_ns) != round(self.dt_s * 1e9):
+            self.sock.close()
+            raise IOError_(f"the box samples at {self.ack.rate_hz:g} Hz, the controller runs at "
+                           f"{1.0 / self.dt_s:g} Hz", source="--io")
+        self.lockstep = bool(self.ack.capabilities & pr.CAP_LOCKSTEP)
+        self.evaluation = bool(self.ack.capabilities & pr.CAP_EVALUATION)
+        gc.disable()
+        # the handshake reset the plant once, as the offline loop's constructor does
+        self._reset_controller()
+
+    def _warm_up(self) -> None:
+        # compile (or load) the cycle kernel on copies, before the box's clock matters
+        c = self.controller
+        rows = np.zeros((1, N_SENSORS)), np.zeros((1, N_VALVE_INPUTS)), np.zeros((1, ck.N_DIAG))
+        ref = np.zeros((1, 4, N_CYLINDERS))
+        ref[0, 0] = self.nominal.geometry.home_cylinder_position_m
+        _cycle(self._kind, c.state.copy(), c.param_vector, c.table, self._sensors, ref, 0,
+               self._u.copy(), self._diag.copy(), self.supervise,
+               self.supervisor_state.copy(), self._sv_params, 0.0, False, 0, *rows)
+
+    # ------------------------------------------------------------------ transport
+    def _recv(self) -> pr.Frame | None:
+        """One datagram if waiting (decoded; None for none or a dropped one)."""
+        try:
+            n = self.sock.recv_into(self._rx)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except ConnectionRefusedError:
+            self._lost = True
+            return None
+        except OSError:
+            self._lost = True
+            return None
+        frame, _why = pr.decode(self._rx, n)
+        if frame is None:
+            self._counts["malformed"] += 1
+            return None
+        if frame.session != self.session:
+            self._counts["stale"] += 1
+            return None
+        return frame
+
+    def _send(self, data: bytes | bytearray) -> None:
+        try:
+            self.sock.send(data)
+        except ConnectionRefusedError:
+            self._lost = True
+        except BlockingIOError:
+            self._counts["send_blocked"] += 1
+        except OSError:
+            self._lost = True
+
+    def _hello(self, flags: int, timeout_s: float) -> pr.HelloAck:
+        """Handshake: HELLO until HELLO_ACK and sensor frame 0 are in (resent every 0.2 s)."""
+        import select
+
+        hello = pr.encode_hello(self.session, flags)
+        end = clock() + timeout_s
+        ack: pr.HelloAck | None = None
+        next_send = 0.0
+        while True:
+            now = clock()
+            if now >= end:
+                raise IOError_(f"no answer from {self.url} within {timeout_s:g} s (is "
+                               "'tumourmimic twin serve' or the rig's box running there?)",
+                               source="--io")
+            if now >= next_send:
+                self._lost = False
+                self._send(hello)
+                next_send = now + 0.2
+            select.select([self.sock], [], [], min(0.05, max(0.0, end - now)))
+            while True:
+                frame = self._recv()
+                if frame is None:
+                    break
+                if isinstance(frame, pr.HelloAck):
+                    ack = frame
+                elif isinstance(frame, pr.SensorFrame) and ack is not None and frame.seq == 0:
+                    now = clock()
+                    self._offset = now - frame.box_time_us * 1e-6
+                    self._take(frame, now)
+                    self._seq = 0
+                    return ack
+
+    def _take(self, frame: pr.SensorFrame, now: float) -> None:
+        self._sensors[:] = frame.readings
+        if frame.evaluation is not None:
+            self._ev[:] = frame.evaluation
+        self._last_frame_t = now
+        self._last_box_us = frame.box_time_us
+        self._last_status = frame.status
+        self._box_counters = (frame.late_cmds, frame.lost_cmds, frame.bad_frames)
+        # host clock minus box clock: the smallest transit seen, creeping up slowly
+        # (0.1 us per frame) so that a drifting box clock is followed
+        offset = now - frame.box_time_us * 1e-6
+        self._offset = min(self._offset + 1e-7, offset)
+        if frame.cmd_seq != pr.NO_SEQ and self._n_rtt < _STATS_CAPACITY:
+            self._rtt[self._n_rtt] = frame.rtt_us * 1e-6
+            self._n_rtt += 1
+
+    def _command(self, seq: int, enable: bool) -> None:
+        self._heartbeat ^= 1
+        flags = (pr.CMD_ENABLE if enable else 0) | (pr.CMD_HEARTBEAT if self._heartbeat else 0)
+        pr.encode_command_into(self._tx, self.session, seq, flags, self._last_box_us, self._u)
+        self._send(self._tx)
+
+    # ------------------------------------------------------------------ interface
+    def restart(self, x_c0: np.ndarray | None = None) -> None:
+        """Restart the box's plant at rest at home; reset controller and supervisor on it."""
+        if x_c0 is not None:
+            raise IOError_("a remote plant always restarts at home", source="x_c0")
+        self._stop_worker()
+        self._hello(pr.HELLO_RESTART, 5.0)
+        self._reset_controller()
+
+    def _reset_controller(self) -> None:
+        c = self.controller
+        if self._kind == 0:
+            ck.cascaded_reset(c.state, c.param_vector, c.table, self._sensors)
+        else:
+            ck.pid_reset(c.state, c.param_vector, c.table, self._sensors)
+        sv.supervisor_reset(self.supervisor_state, self._sv_params, self._sensors)
+        self._hold_left = self._hold_samples
+        self._frozen = np.zeros((4, 1, N_CYLINDERS))
+        self._rt_trip = None
+        self._late_run = 0
+        self._tripped_flag = False
+        self.time_s = 0.0
+        home = np.asarray(self.nominal.geometry.home_cylinder_position_m, dtype=float)
+        self._bridge = np.zeros((1, 4, N_CYLINDERS))
+        self._bridge[0, 0] = home
+        if not self.lockstep:
+            self._start_worker()
+
+    @property
+    def tripped(self) -> bool:
+        """True once the supervisor or the timing checks have tripped (until restart)."""
+        return (self._rt_trip is not None
+                or (self.supervise and self.supervisor_state[sv.S_TRIPPED] != 0.0))
+
+    @property
+    def hold_done(self) -> bool:
+        """True when a trip's safe state has been held for the hold time (or cannot be)."""
+        return self.tripped and (self._hold_left <= 0 or self._lost)
+
+    def trip_report(self) -> dict[str, object] | None:
+        """What tripped: the I/O timing report, else the supervisor's."""
+        if self._rt_trip is not None:
+            return dict(self._rt_trip)
+        return sv.describe_trip(self.supervisor_state) if self.supervise else None
+
+    def run(self, ref_flag: np.ndarray) -> ClosedLoopResult:
+        """Drive the reference ``ref_flag`` (4, N, 3) on the box, continuing from now."""
+        ref = np.asarray(ref_flag, dtype=np.float64)
+        if ref.ndim != 3 or ref.shape[0] != 4 or ref.shape[2] != N_CYLINDERS:
+            raise ValueError(f"ref_flag must have shape (4, N, 3), got {ref.shape}")
+        if not np.all(np.isfinite(ref)):
+            raise ValueError("ref_flag must be finite")
+        was_tripped = self.tripped
+        job = _Job(np.ascontiguousarray(ref.transpose(1, 0, 2)), self.time_s)
+        if self.lockstep:
+            self._run_lockstep(job)
+        else:
+            with self._cv:
+                self._queue.append(job)
+                self._cv.notify()
+            while not job.done.wait(0.5):
+                if self._worker is None or not self._worker.is_alive():
+                    raise IOError_("the real-time worker stopped", source="--io")
+            if job.error is not None:
+                raise job.error
+        return self._result(job, ref, was_tripped)
+
+    def _result(self, job: _Job, ref: np.ndarray, was_tripped: bool) -> ClosedLoopResult:
+        # the bookkeeping of ClosedLoop.run: after a trip the reference is frozen
+        n = job.i
+        tripped_at = None
+        k_trip = 0 if was_tripped else job.k_trip
+        if k_trip is not None:
+            tripped_at = None if was_tripped else k_trip
+            frozen = self._frozen if was_tripped else ref[:, k_trip:k_trip + 1, :].copy()
+            ref = ref[:, :n].copy()
+            ref[0, k_trip:] = frozen[0]
+            ref[1:, k_trip:] = 0.0
+            if n:
+                self._frozen = ref[:, n - 1:n].copy()
+        elif n:
+            self._frozen = ref[:, n - 1:n].copy()
+        sensors, u, diag, ev = job.sensors[:n], job.u[:n], job.diag[:n], job.ev[:n]
+        geometry = self.nominal.geometry
+        phi = sensors[:, :3].copy()
+        x_meas = kinematics.t1_inverse(phi, geometry)
+        x_meas[:, 2] = sensors[:, 2]
+        if self.evaluation:
+            x_true = ev[:, pr.EVAL_X:pr.EVAL_X + 3].copy()
+            v_true = ev[:, pr.EVAL_V:pr.EVAL_V + 3].copy()
+            p_true = ev[:, pr.EVAL_P:pr.EVAL_P + 6].copy()
+            r_true = ev[:, pr.EVAL_R:pr.EVAL_R + 3].copy()
+        else:  # a real rig: the sensors are all there is
+            x_true, v_true, p_true = x_meas.copy(), None, sensors[:, 3:].copy()
+            r_true = kinematics.end_effector_from_cylinders(x_meas, geometry)
+        self.time_s += n * self.dt_s
+        return ClosedLoopResult(
+            t_s=np.arange(n) * self.dt_s, x_ref=ref[0, :n].copy(), x_true=x_true,
+            x_meas=x_meas, r_true=r_true, p_true=p_true, p_meas=sensors[:, 3:].copy(),
+            p_des=diag[:, D_P_D:D_P_D + 6].copy(), u=u, f_u_hat=diag[:, D_F_U:D_F_U + 3].copy(),
+            diag=diag, v_true=v_true, tripped_at=tripped_at, geometry=geometry)
+
+    # ------------------------------------------------------------------ one cycle
+    def _step(self, job: _Job | None, ref: np.ndarray, k: int, t: float) -> bool:
+        """Controller and supervisor on the current readings; records row ``job.i``."""
+        c = self.controller
+        before = self.tripped
+        if job is not None:
+            i = job.i
+            job.ev[i] = self._ev
+            out = (job.sensors, job.u, job.diag)
+        else:
+            i = 0
+            out = (self._bridge_sensors, self._bridge_u, self._bridge_diag)
+        sv_tripped = _cycle(self._kind, c.state, c.param_vector, c.table, self._sensors, ref, k,
+                            self._u, self._diag, self.supervise, self.supervisor_state,
+                            self._sv_params, t, before, i, *out)
+        if self._rt_trip is not None:
+            self._u[:] = 0.0
+            out[1][i] = 0.0
+        tripped = sv_tripped or self._rt_trip is not None
+        if job is not None:
+            if tripped and not before and job.k_trip is None:
+                job.k_trip = i
+            job.i += 1
+        if tripped:
+            self._hold_left -= 1
+        return tripped
+
+    def _trip_io(self, name: str, detail: str, t: float, job: _Job | None) -> None:
+        if self.tripped:
+            return
+        self._rt_trip = {"name": name, "code": None, "t_s": round(t, 6), "channel": "I/O",
+                         "detail": detail}
+        if job is not None and job.k_trip is None:
+            job.k_trip = job.i
+
+    # ------------------------------------------------------------------ lock-step
+    def _run_lockstep(self, job: _Job) -> None:
+        import select
+
+        self._diag[:] = 0.0
+        dt = self.dt_s
+        for k in range(job.n):
+            t = job.t0 + k * dt
+            tripped = self._step(job, job.ref, k, t)
+            seq = self._seq
+            self._command(seq, enable=not tripped)
+            sent = clock()
+            deadline = sent + LOCKSTEP_LOST_AFTER_S
+            resend = sent + RESEND_S
+            frame = None
+            while frame is None:
+                frame = self._recv()
+                if isinstance(frame, pr.SensorFrame) and frame.seq == seq + 1:
+                    break
+                if frame is not None:
+                    self._counts["stale"] += 1
+                    frame = None
+                    continue
+                now = clock()
+                if self._lost or now > deadline:
+                    why = ("its port is closed (connection refused)" if self._lost else
+                           f"no answer for {now - sent:.1f} s")
+                    self._lost = True
+                    self._trip_io("box-lost", f"the I/O box at {self.url} stopped answering "
+                                  f"after sample {seq}: {why}, detected "
+                                  f"{(now - sent) * 1e3:.1f} ms after the last command", t,
+                                  job)
+                    return
+                if now > resend:
+                    self._command(seq, enable=not tripped)
+                    self._counts["resent"] += 1
+                    resend = now + RESEND_S
+                select.select([self.sock], [], [], min(0.01, max(0.0, resend - now)))
+            self._take(frame, clock())
+            self._seq = frame.seq
+            self._counts["cycles"] += 1
+            if frame.status & pr.ST_SAFE and not tripped:
+                self._trip_io("box-safe-state", "the I/O box closed its valves on its own "
+                              "(status SAFE" + (", watchdog" if frame.status & pr.ST_WATCHDOG
+                                                else "") + ")", t + dt, job)
+            if tripped and self._hold_left <= 0:
+                return
+
+    # ------------------------------------------------------------------ paced
+    def _start_worker(self) -> None:
+        self._closing = False
+        self._bridge_sensors = np.empty((1, N_SENSORS))
+        self._bridge_u = np.empty((1, N_VALVE_INPUTS))
+        self._bridge_diag = np.empty((1, ck.N_DIAG))
+        sys.setswitchinterval(1e-4)
+        self._worker = threading.Thread(target=self._paced, name="tumourmimic-io", daemon=True)
+        self._worker.start()
+
+    def _stop_worker(self) -> None:
+        if self._worker is not None:
+            with self._cv:
+                self._closing = True
+                self._cv.notify()
+            self._worker.join(5.0)
+            self._worker = None
+            sys.setswitchinterval(self._switch)
+
+    def _paced(self) -> None:
+        try:
+            self.scheduler = claim_realtime()
+            self._paced_cycles()
+        except BaseException as exc:  # hand it to the waiting run()
+            for job in list(self._queue):
+                job.error = exc
+                job.done.set()
+            raise
+
+    def _paced_cycles(self) -> None:
+        T = self.dt_s
+        k = self._seq
+        job: _Job | None = None
+        t_run = self.time_s  # the time base of the records (s since the restart)
+        bridge_t = 0.0
+        self._diag[:] = 0.0
+        have = True  # sensor frame k is in
+        while not self._closing:
+            if job is None and self._queue:
+                job = self._queue.popleft()
+                self._diag[:] = 0.0
+                t_run = job.t0
+            # ---- wait for frame k (frame 0 after the handshake is already in)
+            expected = self._offset + (self._last_box_us * 1e-6) + (k - self._seq) * T
+            if not have:
+                frame, have = self._await_frame(k, expected, T)
+                if self._lost:
+                    self._trip_io("box-lost", self._lost_detail(k), t_run, job)
+                    self._finish(job)
+                    return
+                if frame is not None and frame.seq > k:
+                    # behind: the box has moved on; follow it (the samples in between ran
+                    # on the held command)
+                    skipped = frame.seq - k
+                    self._counts["deadline_misses"] += skipped
+                    self._counts["late_frames"] += skipped
+                    k = frame.seq
+                    expected += skipped * T
+            start = clock()
+            if self._n_jitter < _STATS_CAPACITY:
+                self._jitter[self._n_jitter] = abs(start - expected)
+                self._n_jitter += 1
+            # ---- the cycle
+            if job is not None:
+                t = t_run + job.i * T
+                tripped = self._step(job, job.ref, job.i, t)
+                if job.i >= 1:
+                    self._bridge[0, 0] = job.ref[job.i - 1, 0]
+            else:
+                t = bridge_t
+                tripped = self._step(None, self._bridge, 0, t)
+                self._counts["bridge_cycles"] += 1
+            self._command(k, enable=not tripped)
+            sent = clock()
+            self._counts["cycles"] += 1
+            late = sent > expected + DEADLINE_FRACTION * T
+            if late:
+                self._counts["deadline_misses"] += 1
+            if self._last_status & pr.ST_CMD_LATE:
+                late = True
+            self._late_run = self._late_run + 1 if late else 0
+            if self._last_status & pr.ST_SAFE and not tripped:
+                self._trip_io("box-safe-state", "the I/O box closed its valves on its own "
+                              "(status SAFE" + (", watchdog" if self._last_status
+                                                & pr.ST_WATCHDOG else "") + ")", t, job)
+            elif self._late_run >= self.late_streak_limit and not tripped:
+                rtt = self._rtt[self._n_rtt - 1] * 1e3 if self._n_rtt else float("nan")
+                self._trip_io("late-cycles", f"{self._late_run} late cycles in a row (the "
+                              f"command reached the box after its next sample or left after "
+                              f"{DEADLINE_FRACTION * T * 1e3:g} ms); last round trip "
+                              f"{rtt:.2f} ms, cycle {T * 1e3:g} ms", t, job)
+            if job is not None:
+                if job.i >= job.n or (self.tripped and self._hold_left <= 0):
+                    self._finish(job)
+                    job = None
+            else:
+                bridge_t += T
+            k += 1
+            have = False
+        self._finish(job)
+
+    def _finish(self, job: _Job | None) -> None:
+        if job is not None:
+            job.done.set()
+        while self._queue:
+            self._queue.popleft().done.set()
+
+    def _lost_detail(self, k: int) -> str:
+        since = (clock() - self._last_frame_t) * 1e3
+        return (f"the I/O box at {self.url} stopped answering at sample {k}: no frame for "
+                f"{since:.1f} ms" + (" (its port is closed)" if self._refused else "")
+                + f"; detected {since:.1f} ms after its last frame")
+
+    def _await_frame(self, k: int, expected: float, T: float) -> tuple[pr.SensorFrame | None,
+                                                                         bool]:
+        """Wait for sensor frame ``k`` (or newer) until ``expected + LATE_FRACTION T``."""
+        self._refused = False
+        wait_until(expected - 150e-6)
+        limit = expected + LATE_FRACTION * T
+        newest = None
+        while True:
+            frame = self._recv()
+            if self._lost:
+                self._refused = True
+                return None, False
+            if isinstance(frame, pr.SensorFrame):
+                if frame.seq < k:
+                    self._counts["late_frames"] += 1
+                    continue
+                self._take(frame, clock())
+                self._seq = frame.seq
+                newest = frame
+                # drain: a newer one may be waiting too
+                continue
+            if frame is not None:
+                continue
+            now = clock()
+            if newest is not None:
+                return newest, True
+            if now > limit:
+                self._counts["lost_frames"] += 1
+                if now - self._last_frame_t > LOST_AFTER_S:
+                    self._lost = True
+                    return None, False
+                return None, True  # hold the last readings for this cycle
+
+    # ------------------------------------------------------------------ report, close
+    def report(self) -> dict[str, Any]:
+        """The ``realtime`` summary: counts, jitter and round-trip percentiles."""
+        c = self._counts
+        late_b, lost_b, bad_b = self._box_counters
+        return {
+            "io": self.url,
+            "mode": "lock-step" if self.lockstep else "paced",
+            "box_rig": self.ack.rig_id,
+            "rate_hz": round(self.ack.rate_hz, 6),
+            "cycles": int(c["cycles"]),
+            "deadline_misses": int(c["deadline_misses"]),
+            "late_frames": int(c["late_frames"] + late_b),
+            "lost_frames": int(c["lost_frames"] + lost_b),
+            "malformed_frames": int(c["malformed"] + bad_b),
+            "stale_frames": int(c["stale"]),
+            "bridge_cycles": int(c["bridge_cycles"]),
+            "resent_commands": int(c["resent"]),
+            "cycle_jitter_us": (percentiles_us(self._jitter[:self._n_jitter])
+                                if not self.lockstep else
+                                {"p50": None, "p99": None, "max": None}),
+            "round_trip_us": percentiles_us(self._rtt[:self._n_rtt]),
+            "late_streak_limit": self.late_streak_limit,
+            "scheduler": dict(self.scheduler),
+            "evaluation_channel": self.evaluation,
+        }
+
+    def close(self) -> None:
+        """Stop the worker, say BYE (the box closes its valves), restore the GC."""
+        self._stop_worker()
+        if not self._lost:
+            self._send(pr.encode_bye(self.session))
+        self.sock.close()
+        if self._gc_was_enabled:
+            gc.enable()
+
+
+class RemotePlant:
+    """What ``run --io URL`` hands the runner: loops against the box, and their report."""
+
+    def __init__(self, url: str, *, late_streak: int = DEFAULT_LATE_STREAK,
+                 connect_timeout_s: float = 5.0):
+        self.url = url
+        self.late_streak = late_streak
+        self.connect_timeout_s = connect_timeout_s
+        self.loops: list[RemoteLoop] = []
+
+    def closed_loop(self, controller: Any, *, nominal: RigParams, supervise: bool = True,
+                    hold_s: float = DEFAULT_HOLD_S) -> RemoteLoop:
+        loop = RemoteLoop(self.url, controller, nominal=nominal, supervise=supervise,
+                          hold_s=hold_s, late_streak=self.late_streak,
+                          connect_timeout_s=self.connect_timeout_s)
+        self.loops.append(loop)
+        return loop
+
+    def identify_valves(self, nominal: RigParams) -> Any:
+        raise IOError_("the valve identification does not run over the I/O link yet: give "
+                       "an identified valve map with --valves FILE (tumourmimic identify "
+                       "--out FILE)", source="--io")
+
+    def report(self) -> dict[str, Any]:
+        """Summary entries: ``realtime`` and the ``error_basis`` of a remote run."""
+        if not self.loops:
+            return {}
+        loop = self.loops[-1]
+        basis = ("end-effector |r_true - r_ref| from the true state the simulated I/O box "
+                 "sends on its evaluation channel" if loop.evaluation else
+                 "end-effector |r_meas - r_ref| from the SENSOR readings: the I/O box has no "
+                 "evaluation channel (a real rig), so the true state is unknown")
+        return {"realtime": loop.report(), "error_basis": basis}
+
+    def close(self) -> None:
+        for loop in self.loops:
+            loop.close()
+
+
