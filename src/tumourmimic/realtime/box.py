@@ -250,7 +250,7 @@ class IOBox:
         n = pr.encode_sensor_into(
             self._tx, self.session or 0, self.k, self._us(t_sample), self._status(missing),
             self._applied_seq, self._rtt_us, st["late_cmds"], st["lost_cmds"],
-            st["malformed"] + st["stale"], self._us(self._last_cmd_t) if self._armed else 0,
+            st["malformed"], self._us(self._last_cmd_t) if self._armed else 0,
             self.plant.sensors, self.plant.evaluation)
         frame = bytes(self._tx[:n])
         self._last_frame = frame
@@ -395,6 +395,8 @@ class IOBox:
                 if now >= tick or self.session is None:
                     break
                 wake = tick
+                if self._armed and not self.safe:
+                    wake = min(wake, self._last_cmd_t + self.watchdog_s)
                 if self._delayed:
                     wake = min(wake, self._delayed[0][0])
                 rest = wake - now - SPIN_S

@@ -69,7 +69,7 @@ DEFAULT_LATE_STREAK = 3
 #: Paced: no valid sensor frame for this long means the box is lost, s.
 LOST_AFTER_S = 8e-3
 #: Lock-step: resend the command after this long without an answer, s.
-RESEND_S = 0.05
+RESEND_S = 5e-3
 #: Lock-step: no answer for this long means the box is lost, s (the box is not paced).
 LOCKSTEP_LOST_AFTER_S = 2.0
 #: Paced: a command must leave this far into its cycle at the latest (fraction of T).
@@ -366,13 +366,19 @@ class RemoteLoop:
         was_tripped = self.tripped
         job = _Job(np.ascontiguousarray(ref.transpose(1, 0, 2)), self.time_s)
         if self.lockstep:
-            self._run_lockstep(job)
+            if not self._lost:
+                self._run_lockstep(job)
+        elif self._worker is None or not self._worker.is_alive():
+            if not self._lost:  # it ends only when the box is lost (or on a bug)
+                raise IOError_("the real-time worker stopped", source="--io")
         else:
             with self._cv:
                 self._queue.append(job)
                 self._cv.notify()
             while not job.done.wait(0.5):
-                if self._worker is None or not self._worker.is_alive():
+                if (self._worker is None or not self._worker.is_alive()) and not job.done.is_set():
+                    if self._lost:
+                        break
                     raise IOError_("the real-time worker stopped", source="--io")
             if job.error is not None:
                 raise job.error
@@ -481,9 +487,10 @@ class RemoteLoop:
                                   f"{(now - sent) * 1e3:.1f} ms after the last command", t,
                                   job)
                     return
-                if now > resend:
+                if now > resend:  # our command or its answer was lost: again
                     self._command(seq, enable=not tripped)
                     self._counts["resent"] += 1
+                    self._counts["lost_frames"] += 1
                     resend = now + RESEND_S
                 select.select([self.sock], [], [], min(0.01, max(0.0, resend - now)))
             self._take(frame, clock())
@@ -499,6 +506,7 @@ class RemoteLoop:
     # ------------------------------------------------------------------ paced
     def _start_worker(self) -> None:
         self._closing = False
+        self._current: _Job | None = None
         self._bridge_sensors = np.empty((1, N_SENSORS))
         self._bridge_u = np.empty((1, N_VALVE_INPUTS))
         self._bridge_diag = np.empty((1, ck.N_DIAG))
@@ -520,7 +528,8 @@ class RemoteLoop:
             self.scheduler = claim_realtime()
             self._paced_cycles()
         except BaseException as exc:  # hand it to the waiting run()
-            for job in list(self._queue):
+            jobs = list(self._queue) + ([self._current] if self._current is not None else [])
+            for job in jobs:
                 job.error = exc
                 job.done.set()
             raise
@@ -535,7 +544,7 @@ class RemoteLoop:
         have = True  # sensor frame k is in
         while not self._closing:
             if job is None and self._queue:
-                job = self._queue.popleft()
+                job = self._current = self._queue.popleft()
                 self._diag[:] = 0.0
                 t_run = job.t0
             # ---- wait for frame k (frame 0 after the handshake is already in)
@@ -590,7 +599,7 @@ class RemoteLoop:
             if job is not None:
                 if job.i >= job.n or (self.tripped and self._hold_left <= 0):
                     self._finish(job)
-                    job = None
+                    job = self._current = None
             else:
                 bridge_t += T
             k += 1

@@ -185,7 +185,8 @@ def encode_sensor_into(buf: bytearray, session: int, seq: int, box_time_us: int,
                        evaluation: np.ndarray | None = None) -> int:
     """Write a sensor frame into ``buf`` (at least :data:`SENSOR_EVAL_SIZE` bytes); its size.
 
-    Counters saturate at 2^32 - 1; times are µs of the box clock.
+    Counters saturate at 2^32 - 1; ``bad_frames`` counts the malformed datagrams the box
+    received; times are µs of the box clock.
     """
     size = SENSOR_SIZE if evaluation is None else SENSOR_EVAL_SIZE
     if evaluation is not None:
