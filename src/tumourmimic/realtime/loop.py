@@ -450,7 +450,7 @@ class RemoteLoop:
         if self.tripped:
             return
         self._rt_trip = {"name": name, "code": None, "t_s": round(t, 6), "channel": "I/O",
-                         "detail": detail}
+                         "detail": detail, "host_monotonic_s": clock()}
         if job is not None and job.k_trip is None:
             job.k_trip = job.i
 
@@ -474,7 +474,10 @@ class RemoteLoop:
                 if isinstance(frame, pr.SensorFrame) and frame.seq == seq + 1:
                     break
                 if frame is not None:
+                    # an answer we already have: our resend was for a late, not a lost, frame
                     self._counts["stale"] += 1
+                    if isinstance(frame, pr.SensorFrame) and frame.seq <= seq:
+                        self._counts["late_answers"] += 1
                     frame = None
                     continue
                 now = clock()
@@ -490,7 +493,6 @@ class RemoteLoop:
                 if now > resend:  # our command or its answer was lost: again
                     self._command(seq, enable=not tripped)
                     self._counts["resent"] += 1
-                    self._counts["lost_frames"] += 1
                     resend = now + RESEND_S
                 select.select([self.sock], [], [], min(0.01, max(0.0, resend - now)))
             self._take(frame, clock())
@@ -664,7 +666,9 @@ class RemoteLoop:
             "cycles": int(c["cycles"]),
             "deadline_misses": int(c["deadline_misses"]),
             "late_frames": int(c["late_frames"] + late_b),
-            "lost_frames": int(c["lost_frames"] + lost_b),
+            # lock-step: a resent command whose first answer never came
+            "lost_frames": int(c["lost_frames"] + lost_b
+                               + max(0, c["resent"] - c["late_answers"])),
             "malformed_frames": int(c["malformed"] + bad_b),
             "stale_frames": int(c["stale"]),
             "bridge_cycles": int(c["bridge_cycles"]),
