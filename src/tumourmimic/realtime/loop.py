@@ -42,6 +42,7 @@ import os
 import socket
 import sys
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import numba as nb
@@ -77,6 +78,27 @@ DEADLINE_FRACTION = 0.8
 #: Paced: a sensor frame that arrives this far after its expected time is late (of T).
 LATE_FRACTION = 0.5
 _STATS_CAPACITY = 1 << 21
+#: Between two runs the reference is extrapolated this long, then held, s.
+BRIDGE_EXTRAPOLATE_S = 0.02
+_BRIDGE_ROWS = 4096
+
+
+def _extrapolate(row: np.ndarray, h: float) -> np.ndarray:
+    """Flag row (4, 3) (x, x', x'', x''') carried ``h`` seconds on by its Taylor series.
+
+    Beyond :data:`BRIDGE_EXTRAPOLATE_S` the position reached there is held.
+    """
+    if h > BRIDGE_EXTRAPOLATE_S:
+        out = _extrapolate(row, BRIDGE_EXTRAPOLATE_S)
+        out[1:] = 0.0
+        return out
+    x, v, a, j = row
+    out = np.empty((4, N_CYLINDERS))
+    out[0] = x + h * (v + h * (a / 2.0 + h * j / 6.0))
+    out[1] = v + h * (a + h * j / 2.0)
+    out[2] = a + h * j
+    out[3] = j
+    return out
 
 
 class IOError_(TumourMimicError):
@@ -121,6 +143,11 @@ class _Job:
         self.diag = np.zeros((n, ck.N_DIAG))
         self.ev = np.empty((n, pr.N_EVAL))
         self.k_trip: int | None = None
+        self.step = n
+        self.k_chunk = 0
+        self.started_tripped = False
+        self.on_chunk: Any = None
+        self.views: dict[str, np.ndarray] = {}
         self.done = threading.Event()
         self.error: BaseException | None = None
 
@@ -174,6 +201,7 @@ class RemoteLoop:
         self._tx = bytearray(pr.COMMAND_SIZE)
         self._rx = bytearray(pr.MAX_DATAGRAM + 1)
         self._rt_trip: dict[str, Any] | None = None
+        self._estop_pending = False
         self._lost = False
         self._closing = False
         self._heartbeat = 0
@@ -330,6 +358,7 @@ class RemoteLoop:
         self._hold_left = self._hold_samples
         self._frozen = np.zeros((4, 1, N_CYLINDERS))
         self._rt_trip = None
+        self._estop_pending = False
         self._late_run = 0
         self._tripped_flag = False
         self.time_s = 0.0
@@ -342,8 +371,7 @@ class RemoteLoop:
     @property
     def tripped(self) -> bool:
         """True once the supervisor or the timing checks have tripped (until restart)."""
-        return (self._rt_trip is not None
-                or (self.supervise and self.supervisor_state[sv.S_TRIPPED] != 0.0))
+        return self._rt_trip is not None or self.supervisor_state[sv.S_TRIPPED] != 0.0
 
     @property
     def hold_done(self) -> bool:
@@ -354,17 +382,39 @@ class RemoteLoop:
         """What tripped: the I/O timing report, else the supervisor's."""
         if self._rt_trip is not None:
             return dict(self._rt_trip)
-        return sv.describe_trip(self.supervisor_state) if self.supervise else None
+        return sv.describe_trip(self.supervisor_state)
 
-    def run(self, ref_flag: np.ndarray) -> ClosedLoopResult:
-        """Drive the reference ``ref_flag`` (4, N, 3) on the box, continuing from now."""
+    def estop(self, t_s: float) -> None:
+        """Latch the safe state from time ``t_s`` on (code ``operator-stop``), as offline."""
+        sv.latch_operator_stop(self.supervisor_state, float(t_s))
+
+    def run(self, ref_flag: np.ndarray, *, chunk_samples: int | None = None,
+            on_chunk: Callable[[int, int, dict[str, np.ndarray]], bool] | None = None
+            ) -> ClosedLoopResult:
+        """Drive the reference ``ref_flag`` (4, N, 3) on the box, continuing from now.
+
+        ``chunk_samples`` and ``on_chunk`` as in
+        :meth:`tumourmimic.experiment.closed_loop.ClosedLoop.run`: ``on_chunk(k0, k1,
+        arrays) -> estop`` after every chunk (in paced mode from the calling thread while
+        the worker runs on); a true return latches the safe state.
+        """
         ref = np.asarray(ref_flag, dtype=np.float64)
         if ref.ndim != 3 or ref.shape[0] != 4 or ref.shape[2] != N_CYLINDERS:
             raise ValueError(f"ref_flag must have shape (4, N, 3), got {ref.shape}")
         if not np.all(np.isfinite(ref)):
             raise ValueError("ref_flag must be finite")
+        if self._estop_pending:
+            self._estop_pending = False
+            self.estop(self.time_s)
         was_tripped = self.tripped
         job = _Job(np.ascontiguousarray(ref.transpose(1, 0, 2)), self.time_s)
+        job.started_tripped = was_tripped
+        job.step = job.n if chunk_samples is None else max(1, int(chunk_samples))
+        job.on_chunk = on_chunk
+        job.views = {"x_true": job.ev[:, pr.EVAL_X:pr.EVAL_X + 3],
+                     "v_true": job.ev[:, pr.EVAL_V:pr.EVAL_V + 3],
+                     "p_true": job.ev[:, pr.EVAL_P:pr.EVAL_P + 6], "sensors": job.sensors,
+                     "u": job.u, "x_d": job.ref[:, 0]}
         if self.lockstep:
             if not self._lost:
                 self._run_lockstep(job)
@@ -372,17 +422,30 @@ class RemoteLoop:
             if not self._lost:  # it ends only when the box is lost (or on a bug)
                 raise IOError_("the real-time worker stopped", source="--io")
         else:
-            with self._cv:
-                self._queue.append(job)
-                self._cv.notify()
-            while not job.done.wait(0.5):
-                if (self._worker is None or not self._worker.is_alive()) and not job.done.is_set():
+            self._queue.append(job)
+            while True:
+                finished = job.done.wait(0.002 if on_chunk is not None else 0.5)
+                k0, k1 = job.k_chunk, job.i
+                if on_chunk is not None and (k1 - k0 >= job.step or (finished and k1 > k0)):
+                    self._chunk(job, k0, k1)
+                if finished:
+                    break
+                if self._worker is None or not self._worker.is_alive():
                     if self._lost:
                         break
                     raise IOError_("the real-time worker stopped", source="--io")
             if job.error is not None:
                 raise job.error
         return self._result(job, ref, was_tripped)
+
+    def _chunk(self, job: _Job, k0: int, k1: int) -> None:
+        """Hand samples ``k0:k1`` to the chunk hook; an e-stop it asks for is latched."""
+        job.k_chunk = k1
+        if job.on_chunk(k0, k1, job.views):
+            if k1 < job.n:
+                self.estop(job.t0 + k1 * self.dt_s)
+            elif not self.tripped:
+                self._estop_pending = True
 
     def _result(self, job: _Job, ref: np.ndarray, was_tripped: bool) -> ClosedLoopResult:
         # the bookkeeping of ClosedLoop.run: after a trip the reference is frozen
@@ -420,28 +483,34 @@ class RemoteLoop:
             diag=diag, v_true=v_true, tripped_at=tripped_at, geometry=geometry)
 
     # ------------------------------------------------------------------ one cycle
-    def _step(self, job: _Job | None, ref: np.ndarray, k: int, t: float) -> bool:
-        """Controller and supervisor on the current readings; records row ``job.i``."""
+    def _step(self, job: _Job | None, ref: np.ndarray, k: int, t: float,
+              row: int = 0) -> bool:
+        """Controller and supervisor on the current readings; records row ``job.i``.
+
+        Without a job (bridging) the row ``row`` of the bridge records is written.
+        """
         c = self.controller
         before = self.tripped
         if job is not None:
             i = job.i
+            if before and job.k_trip is None and not job.started_tripped:
+                job.k_trip = i  # latched between two samples (e-stop, I/O trip)
             job.ev[i] = self._ev
             out = (job.sensors, job.u, job.diag)
         else:
-            i = 0
+            i = row
+            self._bridge_ev[i] = self._ev
             out = (self._bridge_sensors, self._bridge_u, self._bridge_diag)
-        sv_tripped = _cycle(self._kind, c.state, c.param_vector, c.table, self._sensors, ref, k,
-                            self._u, self._diag, self.supervise, self.supervisor_state,
-                            self._sv_params, t, before, i, *out)
-        if self._rt_trip is not None:
-            self._u[:] = 0.0
-            out[1][i] = 0.0
-        tripped = sv_tripped or self._rt_trip is not None
+        tripped = _cycle(self._kind, c.state, c.param_vector, c.table, self._sensors, ref, k,
+                         self._u, self._diag, self.supervise, self.supervisor_state,
+                         self._sv_params, t, before, i, *out)
+        tripped = tripped or self.tripped
         if job is not None:
             if tripped and not before and job.k_trip is None:
                 job.k_trip = i
             job.i += 1
+        elif tripped and not before:
+            self._bridge_trip_row = row
         if tripped:
             self._hold_left -= 1
         return tripped
@@ -502,16 +571,23 @@ class RemoteLoop:
                 self._trip_io("box-safe-state", "the I/O box closed its valves on its own "
                               "(status SAFE" + (", watchdog" if frame.status & pr.ST_WATCHDOG
                                                 else "") + ")", t + dt, job)
-            if tripped and self._hold_left <= 0:
-                return
+            if job.on_chunk is not None and (job.i - job.k_chunk >= job.step or job.i == job.n):
+                self._chunk(job, job.k_chunk, job.i)
+            if self.tripped and self._hold_left <= 0:
+                break
+        if job.on_chunk is not None and job.i > job.k_chunk:
+            self._chunk(job, job.k_chunk, job.i)
 
     # ------------------------------------------------------------------ paced
     def _start_worker(self) -> None:
         self._closing = False
         self._current: _Job | None = None
-        self._bridge_sensors = np.empty((1, N_SENSORS))
-        self._bridge_u = np.empty((1, N_VALVE_INPUTS))
-        self._bridge_diag = np.empty((1, ck.N_DIAG))
+        self._bridge_sensors = np.empty((_BRIDGE_ROWS, N_SENSORS))
+        self._bridge_u = np.empty((_BRIDGE_ROWS, N_VALVE_INPUTS))
+        self._bridge_diag = np.empty((_BRIDGE_ROWS, ck.N_DIAG))
+        self._bridge_ev = np.empty((_BRIDGE_ROWS, pr.N_EVAL))
+        self._bridge_ref = np.zeros((_BRIDGE_ROWS, 4, N_CYLINDERS))
+        self._bridge_trip_row: int | None = None
         sys.setswitchinterval(1e-4)
         self._worker = threading.Thread(target=self._paced, name="tumourmimic-io", daemon=True)
         self._worker.start()
@@ -540,26 +616,29 @@ class RemoteLoop:
         T = self.dt_s
         k = self._seq
         job: _Job | None = None
-        t_run = self.time_s  # the time base of the records (s since the restart)
-        bridge_t = 0.0
+        nb_ = 0               # bridged cycles since the last job ended
+        bridge_t0 = self.time_s
+        last = self._bridge[0].copy()  # reference row the bridge extrapolates from
         self._diag[:] = 0.0
-        have = True  # sensor frame k is in
+        have = True  # sensor frame k is in (frame 0 came with the handshake)
         while not self._closing:
             if job is None and self._queue:
                 job = self._current = self._queue.popleft()
-                self._diag[:] = 0.0
-                t_run = job.t0
-            # ---- wait for frame k (frame 0 after the handshake is already in)
+                self._diag[:] = 0.0 if nb_ == 0 else self._diag
+                self._adopt_bridge(job, nb_)
+                nb_ = 0
+            # ---- wait for frame k
             expected = self._offset + (self._last_box_us * 1e-6) + (k - self._seq) * T
             if not have:
                 frame, have = self._await_frame(k, expected, T)
                 if self._lost:
-                    self._trip_io("box-lost", self._lost_detail(k), t_run, job)
+                    self._trip_io("box-lost", self._lost_detail(k),
+                                  job.t0 + job.i * T if job else bridge_t0 + nb_ * T, job)
                     self._finish(job)
                     return
                 if frame is not None and frame.seq > k:
-                    # behind: the box has moved on; follow it (the samples in between ran
-                    # on the held command)
+                    # behind: the box has moved on (the samples in between ran on the
+                    # held command); follow it
                     skipped = frame.seq - k
                     self._counts["deadline_misses"] += skipped
                     self._counts["late_frames"] += skipped
@@ -571,13 +650,16 @@ class RemoteLoop:
                 self._n_jitter += 1
             # ---- the cycle
             if job is not None:
-                t = t_run + job.i * T
+                t = job.t0 + job.i * T
                 tripped = self._step(job, job.ref, job.i, t)
-                if job.i >= 1:
-                    self._bridge[0, 0] = job.ref[job.i - 1, 0]
             else:
-                t = bridge_t
-                tripped = self._step(None, self._bridge, 0, t)
+                # between two runs: go on along the last reference (Taylor, up to
+                # BRIDGE_EXTRAPOLATE_S, then held); the next run adopts these cycles
+                row = min(nb_, _BRIDGE_ROWS - 1)
+                self._bridge_ref[row] = _extrapolate(last, (nb_ + 1) * T)
+                t = bridge_t0 + nb_ * T
+                tripped = self._step(None, self._bridge_ref, row, t, row)
+                nb_ += 1
                 self._counts["bridge_cycles"] += 1
             self._command(k, enable=not tripped)
             sent = clock()
@@ -591,22 +673,38 @@ class RemoteLoop:
             if self._last_status & pr.ST_SAFE and not tripped:
                 self._trip_io("box-safe-state", "the I/O box closed its valves on its own "
                               "(status SAFE" + (", watchdog" if self._last_status
-                                                & pr.ST_WATCHDOG else "") + ")", t, job)
+                                                & pr.ST_WATCHDOG else "") + ")", t + T, job)
             elif self._late_run >= self.late_streak_limit and not tripped:
                 rtt = self._rtt[self._n_rtt - 1] * 1e3 if self._n_rtt else float("nan")
                 self._trip_io("late-cycles", f"{self._late_run} late cycles in a row (the "
                               f"command reached the box after its next sample or left after "
                               f"{DEADLINE_FRACTION * T * 1e3:g} ms); last round trip "
-                              f"{rtt:.2f} ms, cycle {T * 1e3:g} ms", t, job)
-            if job is not None:
-                if job.i >= job.n or (self.tripped and self._hold_left <= 0):
-                    self._finish(job)
-                    job = self._current = None
-            else:
-                bridge_t += T
+                              f"{rtt:.2f} ms, cycle {T * 1e3:g} ms", t + T, job)
+            if job is not None and (job.i >= job.n or (self.tripped and self._hold_left <= 0)):
+                last = job.ref[job.i - 1].copy()
+                bridge_t0 = job.t0 + job.i * T
+                self._finish(job)
+                job = self._current = None
             k += 1
             have = False
         self._finish(job)
+
+    def _adopt_bridge(self, job: _Job, nb_: int) -> None:
+        """The cycles run between two jobs become the first rows of the new one."""
+        m = min(nb_, job.n, _BRIDGE_ROWS)
+        if m == 0:
+            return
+        job.sensors[:m] = self._bridge_sensors[:m]
+        job.u[:m] = self._bridge_u[:m]
+        job.diag[:m] = self._bridge_diag[:m]
+        job.ev[:m] = self._bridge_ev[:m]
+        job.ref[:m] = self._bridge_ref[:m]  # what was applied: the extrapolation
+        job.i = m
+        if self._bridge_trip_row is not None and self._bridge_trip_row < m \
+                and not job.started_tripped:
+            job.k_trip = self._bridge_trip_row
+        self._bridge_trip_row = None
+        self._counts["bridge_cycles_adopted"] += m
 
     def _finish(self, job: _Job | None) -> None:
         if job is not None:
