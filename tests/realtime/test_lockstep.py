@@ -117,3 +117,35 @@ def test_a_box_without_an_answer_is_a_clear_error():
                        nominal=NOMINAL, connect_timeout_s=0.3)
     finally:
         sock.close()
+
+
+def test_lockstep_chunks_and_an_estop_equal_the_offline_loop():
+    flag = _flag(1.0)
+    calls = {"offline": [], "remote": []}
+
+    def hook(name):
+        def on_chunk(k0, k1, arrays):
+            calls[name].append((k0, k1, arrays["u"][k0:k1].copy(), arrays["x_true"][k0:k1].copy()))
+            return len(calls[name]) == 3  # e-stop after the third chunk
+        return on_chunk
+
+    offline = ClosedLoop(TRUE, _controller("pid"), seed=2, nominal=NOMINAL, supervise=True,
+                         hold_s=0.1)
+    offline.restart()
+    want = offline.run(flag, chunk_samples=150, on_chunk=hook("offline"))
+    plant = SimulatedPlant(TRUE, seed=2)
+    with box_thread(plant, lockstep=True) as (url, _box):
+        remote = RemoteLoop(url, _controller("pid"), nominal=NOMINAL, hold_s=0.1)
+        try:
+            remote.restart()
+            got = remote.run(flag, chunk_samples=150, on_chunk=hook("remote"))
+        finally:
+            remote.close()
+    assert want.tripped_at == got.tripped_at == 450
+    assert remote.trip_report()["name"] == offline.trip_report()["name"] == "operator-stop"
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    assert [c[:2] for c in calls["remote"]] == [c[:2] for c in calls["offline"]]
+    for a, b in zip(calls["remote"], calls["offline"], strict=True):
+        np.testing.assert_array_equal(a[2], b[2])
+        np.testing.assert_array_equal(a[3], b[3])

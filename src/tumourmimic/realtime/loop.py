@@ -624,7 +624,6 @@ class RemoteLoop:
         while not self._closing:
             if job is None and self._queue:
                 job = self._current = self._queue.popleft()
-                self._diag[:] = 0.0 if nb_ == 0 else self._diag
                 self._adopt_bridge(job, nb_)
                 nb_ = 0
             # ---- wait for frame k
