@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from boxproc import child_env, serve
 
-from tests.realtime.boxproc import child_env, serve
 from tumourmimic.realtime import protocol as pr
 
 RUN_TIMEOUT_S = 900
@@ -110,7 +110,7 @@ def test_a_client_that_stops_sending_gets_its_valves_closed_within_5_ms():
 
 
 def test_garbage_datagrams_are_counted_and_never_stop_the_box():
-    with serve("--lockstep") as (url, proc):
+    with serve("--lockstep") as (url, _proc):
         client = RawClient(url)
         try:
             for junk in (b"", b"TMIO", b"\xff" * 3000, pr.encode_command(1, 0, [0] * 6)[:-1]):
@@ -145,8 +145,8 @@ def test_killing_the_box_mid_run_ends_the_run_on_a_lost_box_with_complete_files(
 
         plant = RemotePlant(url)
         try:
-            result = run_experiment(make_model("seppenwoolde"), nominal, settings, progress=progress,
-                                    plant=plant)
+            result = run_experiment(make_model("seppenwoolde"), nominal, settings,
+                                    progress=progress, plant=plant)
         finally:
             plant.close()
     assert result.ended_by_fault and len(result.trials) == 1

@@ -68,7 +68,7 @@ def serve(host: str, port: int, rig_path: str | None, seed: int, no_noise: bool,
                                  param_hint="--host/--port") from None
     box = IOBox(plant, sock, lockstep=lockstep, watchdog_s=watchdog_ms * 1e-3,
                 latency_s=latency_ms * 1e-3, loss=loss, rig_id=rig_identity(nominal),
-                loss_seed=seed + 1)
+                loss_seed=seed + 1, realtime=not lockstep)
     bound_host, bound_port = sock.getsockname()[:2]
     shown = f"[{bound_host}]" if ":" in bound_host else bound_host
     click.echo(f"listening on udp://{shown}:{bound_port}")
@@ -94,6 +94,9 @@ def serve(host: str, port: int, rig_path: str | None, seed: int, no_noise: bool,
     finally:
         sock.close()
     st = box.stats
+    if box.scheduler["cpu"] is not None or box.scheduler["sched_fifo"]:
+        box.log(f"twin serve: served from cpu {box.scheduler['cpu']}, SCHED_FIFO "
+                f"{'on' if box.scheduler['sched_fifo'] else 'not allowed'}")
     box.log(f"twin serve: stopped; {st['sessions']} session(s), {st['malformed']} malformed, "
             f"{st['stale']} stale, {st['late_cmds']} late and {st['lost_cmds']} lost "
             f"command frames, {st['watchdog_trips']} watchdog trip(s)")

@@ -34,7 +34,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from tumourmimic.realtime import protocol as pr
-from tumourmimic.realtime.scheduler import SPIN_S, clock
+from tumourmimic.realtime.scheduler import SPIN_S, claim_realtime, clock
 from tumourmimic.rig import kinematics
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
 from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS
@@ -49,6 +49,8 @@ DEFAULT_WATCHDOG_S = 5e-3
 #: Onset of a ``--fault`` given without ``@TIME_S``: 2 s after a one-period (4 s) lead-in,
 #: where ``tumourmimic run`` puts it for the default motion; s after the reset.
 DEFAULT_FAULT_ONSET_S = 6.0
+#: SCHED_FIFO priority of a paced box (above the host loop's: the plant's clock first).
+BOX_PRIORITY = 20
 _N_NOISE = 7
 _NOISE_BLOCK = 1024
 _RING = 256
@@ -177,6 +179,9 @@ class IOBox:
         Every sensor frame leaves this much later (fault test).
     loss : float
         Fraction of sensor frames and of command frames dropped (fault test).
+    realtime : bool
+        Paced: serve from the first core with SCHED_FIFO where allowed
+        (:func:`~tumourmimic.realtime.scheduler.claim_realtime`).
     rig_id : str
         Sent in the handshake.
     log : callable
@@ -186,7 +191,7 @@ class IOBox:
     def __init__(self, plant: SimulatedPlant, sock: socket.socket, *, lockstep: bool = False,
                  watchdog_s: float = DEFAULT_WATCHDOG_S, latency_s: float = 0.0,
                  loss: float = 0.0, rig_id: str = "", loss_seed: int = 12345,
-                 log: Callable[[str], None] | None = None):
+                 log: Callable[[str], None] | None = None, realtime: bool = False):
         self.plant = plant
         self.sock = sock
         self.sock.setblocking(False)
@@ -198,6 +203,9 @@ class IOBox:
         self._loss_rng = np.random.default_rng(loss_seed)
         self.log = log or (lambda text: print(text, file=sys.stderr, flush=True))
         self.period_s = plant.dt_s
+        #: Paced: pin the serving thread to the first core and ask for SCHED_FIFO.
+        self.realtime = bool(realtime)
+        self.scheduler: dict[str, object] = {"cpu": None, "sched_fifo": False}
         self._t_origin = clock()
         self._rx = bytearray(pr.MAX_DATAGRAM + 1)
         self._tx = bytearray(pr.SENSOR_EVAL_SIZE)
@@ -377,6 +385,8 @@ class IOBox:
                 now = clock()
 
     def _serve_paced(self, until: Callable[[], bool] | None) -> None:
+        if self.realtime:
+            self.scheduler = claim_realtime(BOX_PRIORITY, core=0)
         T = self.period_s
         tick = clock() + T
         while until is None or not until():

@@ -78,6 +78,27 @@ DEADLINE_FRACTION = 0.8
 #: Paced: a sensor frame that arrives this far after its expected time is late (of T).
 LATE_FRACTION = 0.5
 _STATS_CAPACITY = 1 << 21
+#: SCHED_FIFO priorities (where allowed): the cycle worker, and the runner's thread during
+#: a paced session (the box takes :data:`tumourmimic.realtime.box.BOX_PRIORITY`).
+WORKER_PRIORITY = 10
+MAIN_PRIORITY = 5
+
+
+def _raise_priority(priority: int) -> tuple[int, int] | None:
+    try:
+        old = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return old
+    except (AttributeError, OSError):
+        return None
+
+
+def _restore_priority(old: tuple[int, int] | None) -> None:
+    if old is not None:
+        try:
+            os.sched_setscheduler(0, old[0], os.sched_param(old[1]))
+        except (AttributeError, OSError):
+            pass
 #: Between two runs the reference is extrapolated this long, then held, s.
 BRIDGE_EXTRAPOLATE_S = 0.02
 _BRIDGE_ROWS = 4096
@@ -424,7 +445,9 @@ class RemoteLoop:
         else:
             self._queue.append(job)
             while True:
-                finished = job.done.wait(0.002 if on_chunk is not None else 0.5)
+                # wake up rarely: every wake-up takes the interpreter lock from the worker
+                finished = job.done.wait(
+                    0.5 if on_chunk is None else min(0.5, max(0.01, job.step * self.dt_s / 2)))
                 k0, k1 = job.k_chunk, job.i
                 if on_chunk is not None and (k1 - k0 >= job.step or (finished and k1 > k0)):
                     self._chunk(job, k0, k1)
@@ -589,6 +612,11 @@ class RemoteLoop:
         self._bridge_ref = np.zeros((_BRIDGE_ROWS, 4, N_CYLINDERS))
         self._bridge_trip_row: int | None = None
         sys.setswitchinterval(1e-4)
+        # The worker shares the interpreter lock with this thread: when this thread holds
+        # it and the scheduler preempts it, the worker waits. Below the worker's priority
+        # but above ordinary processes, this thread hands the lock back within the switch
+        # interval (where SCHED_FIFO is allowed; otherwise nothing changes).
+        self._main_policy = _raise_priority(MAIN_PRIORITY)
         self._worker = threading.Thread(target=self._paced, name="tumourmimic-io", daemon=True)
         self._worker.start()
 
@@ -600,10 +628,11 @@ class RemoteLoop:
             self._worker.join(5.0)
             self._worker = None
             sys.setswitchinterval(self._switch)
+            _restore_priority(self._main_policy)
 
     def _paced(self) -> None:
         try:
-            self.scheduler = claim_realtime()
+            self.scheduler = claim_realtime(WORKER_PRIORITY)
             self._paced_cycles()
         except BaseException as exc:  # hand it to the waiting run()
             jobs = list(self._queue) + ([self._current] if self._current is not None else [])

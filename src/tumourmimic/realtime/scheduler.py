@@ -31,18 +31,22 @@ def wait_until(deadline: float, spin_s: float = SPIN_S) -> float:
     return now
 
 
-def claim_realtime(priority: int = 10) -> dict[str, object]:
-    """Pin the calling thread to the last core and ask for SCHED_FIFO; what was granted.
+def claim_realtime(priority: int = 10, core: int = -1) -> dict[str, object]:
+    """Pin the calling thread to one core and ask for SCHED_FIFO; what was granted.
 
-    Returns ``{"cpu": int or None, "sched_fifo": bool}``. Nothing is raised: a machine or
-    user without the rights keeps the normal scheduler.
+    ``core`` indexes the cores the process may use (-1: the last; the I/O box takes the
+    first, the host's loop the last, so that on a two-core machine each has its own).
+    Pinning happens only where there are at least two cores. Returns ``{"cpu": int or
+    None, "sched_fifo": bool}``. Nothing is raised: a machine or user without the rights
+    keeps the normal scheduler. The waits of :func:`wait_until` sleep most of the cycle,
+    so a SCHED_FIFO loop leaves its core to others most of the time.
     """
     granted: dict[str, object] = {"cpu": None, "sched_fifo": False}
     try:
         cpus = sorted(os.sched_getaffinity(0))
         if len(cpus) > 1:
-            os.sched_setaffinity(0, {cpus[-1]})
-            granted["cpu"] = cpus[-1]
+            os.sched_setaffinity(0, {cpus[core]})
+            granted["cpu"] = cpus[core]
     except (AttributeError, OSError):
         pass
     try:
