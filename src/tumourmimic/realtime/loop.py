@@ -48,17 +48,13 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from tumourmimic._kernel_cache import guard_kernel_cache
 from tumourmimic.control import _kernels as ck
 from tumourmimic.control import supervisor as sv
 from tumourmimic.control.cascaded import D_F_U, D_P_D
 from tumourmimic.errors import TumourMimicError
-from tumourmimic.experiment.closed_loop import (
-    _KIND,
-    DEFAULT_HOLD_S,
-    ClosedLoopResult,
-    _control,
-    _flush_if_stale,
-)
+from tumourmimic.experiment import closed_loop as cl
+from tumourmimic.experiment.closed_loop import _KIND, DEFAULT_HOLD_S, ClosedLoopResult, _control
 from tumourmimic.realtime import protocol as pr
 from tumourmimic.realtime.scheduler import claim_realtime, clock, percentiles_us, wait_until
 from tumourmimic.rig import kinematics
@@ -147,7 +143,7 @@ def _cycle(kind, ctrl_state, ctrl_params, table, sensors, ref, k, u, diag, sv_on
     return tripped
 
 
-_flush_if_stale(_cycle, (ck, sv))
+guard_kernel_cache(__name__, cl, ck, sv)
 
 
 class _Job:
