@@ -20,9 +20,10 @@ from tumourmimic.cli.run_cmd import run
 from tumourmimic.cli.study_cmd import study
 from tumourmimic.cli.twin_cmd import twin
 from tumourmimic.cli.twin_play_cmd import play
+from tumourmimic.cli.twin_serve_cmd import serve as twin_serve
 
 #: Subcommands of ``tumourmimic twin``.
-TWIN_SUBCOMMANDS: list[click.Command] = [play]
+TWIN_SUBCOMMANDS: list[click.Command] = [play, twin_serve]
 
 #: Top-level commands, in the order ``tumourmimic --help`` lists them.
 ALL: list[click.Command] = [motion, twin, run, study, bench, identify,
