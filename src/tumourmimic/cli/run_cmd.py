@@ -81,6 +81,9 @@ EXIT_FAULT = 3
               "beta, default alpha), supply-loss, valve-stuck (valve 1A..3B, default 3A); "
               "TIME_S from the start of the run, default 2 s after the lead-in. A detected "
               "fault ends the run with exit status 3.")
+@click.option("--io", "io_url", metavar="udp://HOST:PORT",
+              help="Drive the plant behind this I/O box on the wall clock (tumourmimic twin "
+              "serve, or the rig's box) instead of the offline twin.")
 @click.option("--allow-late-faults", is_flag=True,
               help="Accept a --fault time in the unscored lead-out or after the end of the "
               "run (refused otherwise; one after the end is reported 'not injected').")
@@ -93,6 +96,7 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
         seed: int, no_noise: bool, no_mismatch: bool, out_dir: str | None,
         force: bool, fault_texts: tuple[str, ...], allow_late_faults: bool, as_json: bool,
         mismatch_scale: float | None = None, nominal_rig_path: str | None = None,
+        io_url: str | None = None,
         **motion_opts: Any) -> None:
     """Run the closed loop on the digital twin and report the tracking error.
 
@@ -161,6 +165,12 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
                                          n_samples=ids[2], periodic=ids[3])
         settings = replace(settings, learned_flag=stored.flag)
 
+    plant = None
+    if io_url is not None:
+        from tumourmimic.realtime.cli_support import open_remote_plant
+
+        plant = open_remote_plant(io_url, faults=faults, controller=controller,
+                                  valve_map=valve_map)
     bar = None
 
     def progress(stage: str, done: int) -> None:
@@ -179,8 +189,11 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
     guard = interrupts.active()
     try:
         result = run_experiment(choice.motion, nominal, settings, progress=progress,
-                                on_chunk=guard.chunk_hook if guard is not None else None)
+                                on_chunk=guard.chunk_hook if guard is not None else None,
+                                plant=plant)
     finally:
+        if plant is not None:
+            plant.close()
         if guard is not None:
             guard.end_of_run()
         if bar is not None:

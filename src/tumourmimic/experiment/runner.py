@@ -181,6 +181,8 @@ class RunResult:
     interrupted: dict[str, Any] | None = None
     stop_hit_speed_m_s: float | None = None
     guard_events: list[dict[str, Any]] = field(default_factory=list)
+    #: Summary entries of a remote plant (``realtime``, its ``error_basis``).
+    plant_report: dict[str, Any] | None = None
     #: A stop or e-stop the chunk hook asked for (see :mod:`tumourmimic.experiment.hooks`):
     #: ``{"action", "t_s", "piece", "trial", "trials_done", "trials_requested", "reason"}``;
     #: ``reason`` is None, for the caller to fill in (the CLI writes the signal's name).
@@ -269,6 +271,8 @@ class RunResult:
         out["fault"] = self.fault_summary()
         out["complete"] = self.complete
         out["stopped"] = self.stop
+        if self.plant_report:
+            out.update(self.plant_report)
         return out
 
 
@@ -520,7 +524,7 @@ def _series_tripped(piece: Piece, res: ClosedLoopResult, t0: float, r_ref: np.nd
 def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
                    progress: Callable[[str, int], None] | None = None,
                    on_chunk: ChunkHook | None = None,
-                   chunk_s: float = DEFAULT_CHUNK_S) -> RunResult:
+                   chunk_s: float = DEFAULT_CHUNK_S, plant: Any = None) -> RunResult:
     """Run the closed loop on the digital twin for ``settings.trials`` trials.
 
     Parameters
@@ -532,6 +536,10 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     settings : RunSettings
     progress : callable, optional
         ``progress(stage, trials_done)`` after identification and every trial.
+    plant : RemotePlant, optional
+        Run against this plant (an I/O box on the wall clock,
+        :class:`tumourmimic.realtime.loop.RemotePlant`) instead of the offline twin; the
+        caller closes it.
     on_chunk : callable, optional
         ``on_chunk(chunk) -> None | "continue" | "stop" | "estop"``, called between
         chunks of the closed loop with a :class:`~tumourmimic.experiment.hooks.Chunk`
@@ -561,16 +569,18 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     ident0 = time.perf_counter()
     valve_map = settings.valve_map
     if settings.controller == "cascaded" and valve_map is None:
-        valve_map = identify_on_twin(true_rig, ctrl_rig, seed=settings.seed).valve_map
+        valve_map = (identify_on_twin(true_rig, ctrl_rig, seed=settings.seed).valve_map
+                     if plant is None else plant.identify_valves(ctrl_rig))
     ident_s = time.perf_counter() - ident0
     if progress:
         progress("identified", 0)
 
     controller = make_controller(settings.controller, ctrl_rig, params, valve_map)
 
-    loop = ClosedLoop(true_rig, controller, seed=settings.seed,
-                      sensor_noise=settings.sensor_noise, nominal=ctrl_rig,
-                      supervise=settings.supervise, faults=faults)
+    loop = (ClosedLoop(true_rig, controller, seed=settings.seed,
+                       sensor_noise=settings.sensor_noise, nominal=ctrl_rig,
+                       supervise=settings.supervise, faults=faults) if plant is None else
+            plant.closed_loop(controller, nominal=ctrl_rig, supervise=settings.supervise))
     loop.restart()
     dt = schedule.dt_s
     n = schedule.trial_samples
@@ -729,4 +739,5 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         stop_hit_speed_m_s=(float(loop.stop_contact[1].max())
                             if loop.stop_contact[1].max() >= 0.0 else None),
         guard_events=guard_events,
+        plant_report=plant.report() if plant is not None else None,
     )
