@@ -9,6 +9,7 @@ from __future__ import annotations
 import click
 
 from tumourmimic.cli.bench_cmd import bench
+from tumourmimic.cli.console_cmd import console
 from tumourmimic.cli.identify_cmd import identify
 from tumourmimic.cli.motion_cmd import motion
 from tumourmimic.cli.report_cmd import report
@@ -21,7 +22,7 @@ TWIN_SUBCOMMANDS: list[click.Command] = []
 
 #: Top-level commands, in the order ``tumourmimic --help`` lists them.
 ALL: list[click.Command] = [motion, twin, run, study, bench, identify,
-                            report]
+                            report, console]
 
 for _sub in TWIN_SUBCOMMANDS:
     twin.add_command(_sub)

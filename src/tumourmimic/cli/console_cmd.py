@@ -1,0 +1,43 @@
+"""``tumourmimic console``: the operator console in the browser."""
+
+from __future__ import annotations
+
+import click
+
+from tumourmimic.errors import ControllerParameterError
+
+
+@click.command("console")
+@click.option("--host", default="127.0.0.1", show_default=True,
+              help="Address to bind; any other than loopback needs --token.")
+@click.option("--port", type=click.IntRange(0, 65535), default=8050, show_default=True,
+              help="Port to listen on.")
+@click.option("--results", "results_dir", default="results", show_default=True,
+              metavar="DIR", help="Results folder: every run gets a sub-folder here.")
+@click.option("--token", metavar="T", help="Shared secret the page asks for (required with "
+              "a --host other than loopback).")
+def console(host: str, port: int, results_dir: str, token: str | None) -> None:
+    """Serve the operator console (motion, run, results) on http://HOST:PORT.
+
+    Runs go to the digital twin, each in a worker process, paced to real time for the
+    display. Needs the optional extra: pip install "tumourmimic[console]".
+    """
+    from tumourmimic.console.access import needs_token
+
+    if needs_token(host) and not token:
+        raise ControllerParameterError(
+            f"binding to {host} needs --token (a shared secret the page asks for); "
+            "without it use --host 127.0.0.1", source="--host")
+    if token is not None and len(token) < 8:
+        raise ControllerParameterError("use at least 8 characters", source="--token")
+    try:
+        import nicegui  # noqa: F401
+    except ImportError:
+        raise ControllerParameterError(
+            "the console needs NiceGUI: pip install \"tumourmimic[console]\"",
+            source="console") from None
+    from tumourmimic.console.app import serve
+
+    click.echo(f"tumourmimic console on http://{host}:{port}/ (results in {results_dir}); "
+               "Ctrl-C ends it", err=True)
+    serve(results_dir, host=host, port=port, token=token)

@@ -1,0 +1,385 @@
+"""A console run: the closed loop in its own process, live data out, commands in.
+
+The web server never runs the loop itself. :class:`LiveRun` starts :func:`worker_main` in
+a separate process (``spawn``: no inherited server threads), which runs
+:func:`~tumourmimic.experiment.runner.run_experiment` with a chunk hook. After every chunk
+(:data:`CHUNK_S` of simulated time) the hook
+
+1. reads the operator's commands (pause, resume, stop, e-stop);
+2. waits until the chunk is due on the wall clock (:class:`~tumourmimic.console.pacing.Pacer`);
+3. sends a decimated copy of the chunk (:data:`DISPLAY_HZ`) to the server;
+4. at the end of a trial sends the trial's RMS and maximum error (true state, the run's
+   scored samples) and, when a pause was asked for, waits there until resumed.
+
+An e-stop sets an event the pacing wait listens to, so the hook returns ``"estop"`` at
+once; the loop goes to the safe state (all valves closed, reference frozen) from its next
+sample, at most one chunk (20 ms of simulated time) after the press. On a twin a pause
+freezes the simulation at the trial boundary (the twin waits in its exact state; no
+number changes). After the run the worker writes the results folder and its QA record
+(``report.html``), then reports the summary.
+
+A server-side reader thread drains the worker's messages into a :class:`RunState` that
+every browser tab reads: a closed tab changes nothing, two tabs see the same run.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import datetime as _dt
+import multiprocessing as mp
+import queue
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: Simulated time per chunk of the closed loop, s (also the e-stop's longest latency).
+CHUNK_S = 0.02
+#: Rate of the points sent to the browser, Hz.
+DISPLAY_HZ = 50.0
+#: Seconds of live history kept for the plots.
+HISTORY_S = 8.0
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    """What the operator asked for (motion options as the CLI's texts)."""
+
+    source: str = "seppenwoolde"
+    motion_opts: dict[str, Any] = field(default_factory=dict)
+    duration_s: float | None = None
+    controller: str = "cascaded"
+    ilc: str = "heuristic"
+    trials: int = 3
+    seed: int = 0
+    sensor_noise: bool = True
+    mismatch: bool = True
+    faults: tuple[str, ...] = ()
+    speed: float | None = 1.0
+    out_dir: str = ""
+
+
+def _bar_gauge(p_pa: np.ndarray) -> np.ndarray:
+    return (p_pa - 101325.0) * 1e-5
+
+
+def worker_main(req: RunRequest, events: Any, control: Any, estop: Any) -> None:
+    """Run ``req`` (in the worker process); every message goes to ``events``."""
+    def send(kind: str, **data: Any) -> None:
+        events.put({"type": kind, **data})
+
+    try:
+        _run(req, send, control, estop)
+    except Exception as err:  # reported to the page, not swallowed
+        from tumourmimic.errors import TumourMimicError
+
+        if isinstance(err, TumourMimicError):
+            send("error", message=str(err))
+        else:
+            send("error", message=f"internal error: {err!r}", detail=traceback.format_exc())
+
+
+def _run(req: RunRequest, send: Any, control: Any, estop: Any) -> None:
+    from tumourmimic.cli.motion_options import build_motion
+    from tumourmimic.console.pacing import Pacer
+    from tumourmimic.control.parameters import load_controller_params
+    from tumourmimic.experiment.outputs import write_run_outputs
+    from tumourmimic.experiment.runner import RunSettings, run_experiment
+    from tumourmimic.experiment.schedule import Schedule
+    from tumourmimic.report.qa import report_run
+    from tumourmimic.rig import load_rig
+    from tumourmimic.rig.mismatch import ParameterMismatch
+    from tumourmimic.twin.faults import parse_fault
+
+    send("status", text="preparing the run (valve identification on the twin)")
+    choice = build_motion(req.source, dict(req.motion_opts), req.seed)
+    nominal = load_rig()
+    params = load_controller_params()
+    settings = RunSettings(
+        controller=req.controller, ilc=req.ilc, trials=req.trials, seed=req.seed,
+        sensor_noise=req.sensor_noise,
+        mismatch=ParameterMismatch() if req.mismatch else ParameterMismatch.none(),
+        controller_params=params, start_s=choice.start_s, duration_s=req.duration_s,
+        record=True, faults=tuple(parse_fault(f) for f in req.faults))
+    schedule = Schedule(choice.motion, params.rates.control_rate_hz, req.trials,
+                        start_s=choice.start_s, duration_s=req.duration_s)
+    dt = schedule.dt_s
+    scored = schedule.trial(1).scored.astype(bool)
+    n_trial = schedule.trial_samples
+    step = max(1, round(1.0 / (DISPLAY_HZ * dt)))
+    pacer = Pacer(req.speed, wake=estop)
+    flags = {"pause": False, "stop": False}
+    acc: dict[int, list[float]] = {}  # trial -> [sum |e|^2, max |e|, samples, next index]
+
+    def read_commands() -> None:
+        while True:
+            try:
+                cmd = control.get_nowait()
+            except queue.Empty:
+                return
+            if cmd in ("pause", "resume"):
+                flags["pause"] = cmd == "pause"
+                send("status", text="pause requested: the run halts after this trial"
+                     if cmd == "pause" else "running")
+            elif cmd == "stop":
+                flags["stop"] = True
+                send("status", text="stop requested: this trial ends, then the lead-out")
+
+    def estop_now(chunk: Any, t_s: float) -> str:
+        where = f"trial {chunk.trial}" if chunk.piece == "trial" else chunk.piece
+        send("estop", t_s=t_s, where=where)
+        return "estop"
+
+    def on_chunk(chunk: Any) -> str | None:
+        read_commands()
+        t_end = float(chunk.t_s[-1]) + dt
+        if estop.is_set():
+            return estop_now(chunk, t_end)
+        late = pacer.wait_until(t_end)
+        if estop.is_set():
+            return estop_now(chunk, t_end)
+        r_true = chunk.r_true
+        r_meas = chunk.r_meas
+        sl = slice(step - 1, None, step)
+        send("chunk", t=chunk.t_s[sl].copy(), piece=chunk.piece, trial=chunk.trial,
+             r_ref=chunk.r_ref[sl] * 1e3, r_true=r_true[sl] * 1e3, r_meas=r_meas[sl] * 1e3,
+             p_bar=_bar_gauge(chunk.p_meas[sl]), u=chunk.u[sl].copy(),
+             safe_state=bool(chunk.safe_state), due_wall=time.time() - late, late_s=late)
+        if chunk.piece == "trial" and not chunk.safe_state:
+            a = acc.setdefault(chunk.trial, [0.0, 0.0, 0.0, 0.0])
+            k0 = int(a[3])
+            k1 = k0 + len(chunk.t_s)
+            use = scored[k0:k1]
+            e = np.linalg.norm(r_true - chunk.r_ref, axis=1)[use] * 1e3
+            if e.size:
+                a[0] += float(np.sum(e * e))
+                a[1] = max(a[1], float(np.max(e)))
+                a[2] += e.size
+            a[3] = k1
+            if k1 >= n_trial:
+                send("trial", trial=chunk.trial, rms_mm=float(np.sqrt(a[0] / max(a[2], 1))),
+                     max_mm=a[1])
+                if flags["pause"] and chunk.trial < req.trials and not flags["stop"]:
+                    _pause(chunk.trial)
+        if flags["stop"]:
+            return "stop"
+        return None
+
+    def _pause(trial: int) -> None:
+        send("status", text=f"paused after trial {trial}", paused=True)
+        w0 = time.monotonic()
+        while flags["pause"] and not flags["stop"] and not estop.is_set():
+            estop.wait(0.05)
+            read_commands()
+        pacer.add_pause(time.monotonic() - w0)
+        send("status", text="running", paused=False)
+
+    def progress(stage: str, done: int) -> None:
+        if stage == "identified":
+            send("status", text="running")
+
+    result = run_experiment(choice.motion, nominal, settings, progress=progress,
+                            on_chunk=on_chunk, chunk_s=CHUNK_S)
+    send("status", text="writing the results and the QA record")
+    out = Path(req.out_dir)
+    written = write_run_outputs(result, out)
+    summary = result.summary()
+    try:
+        report_run(out, out / "report.html")
+        written.append(out / "report.html")
+    except Exception as err:  # a run without scored samples still has its files
+        send("status", text=f"no QA record: {err}")
+    send("done", summary=summary, out_dir=str(out),
+         files=[p.name for p in written])
+
+
+@dataclass
+class RunState:
+    """What every tab shows about the current (or last) run; guarded by ``lock``."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    request: RunRequest | None = None
+    status: str = "idle"
+    running: bool = False
+    paused: bool = False
+    started_utc: str = ""
+    #: the last :data:`HISTORY_S` of chunks, each a dict of arrays (t, r_ref, ...)
+    history: collections.deque = field(default_factory=lambda: collections.deque(
+        maxlen=int(HISTORY_S / CHUNK_S)))
+    piece: str = ""
+    trial: int = 0
+    safe_state: bool = False
+    last_due_wall: float = 0.0
+    chunks: int = 0
+    trials: list[dict[str, Any]] = field(default_factory=list)
+    banner: str = ""
+    error: str = ""
+    summary: dict[str, Any] | None = None
+    out_dir: str = ""
+    files: list[str] = field(default_factory=list)
+
+    def snapshot(self) -> dict[str, Any]:
+        """A consistent copy for one refresh of a page (history as concatenated arrays)."""
+        with self.lock:
+            chunks = list(self.history)
+            hist = ({k: np.concatenate([c[k] for c in chunks]) for k in _SERIES}
+                    if chunks else None)
+            return {"status": self.status, "running": self.running, "paused": self.paused,
+                    "history": hist, "piece": self.piece,
+                    "trial": self.trial, "safe_state": self.safe_state,
+                    "lag_s": (time.time() - self.last_due_wall) if self.last_due_wall
+                    else None, "chunks": self.chunks, "trials": list(self.trials),
+                    "banner": self.banner, "error": self.error, "summary": self.summary,
+                    "out_dir": self.out_dir, "files": list(self.files),
+                    "request": self.request}
+
+
+class LiveRun:
+    """The server's handle on at most one run at a time (shared by every tab)."""
+
+    def __init__(self) -> None:
+        self.state = RunState()
+        self._ctx = mp.get_context("spawn")
+        self._proc: Any = None
+        self._control: Any = None
+        self._estop: Any = None
+        self._reader: threading.Thread | None = None
+
+    @property
+    def busy(self) -> bool:
+        """True while a worker runs."""
+        return self._proc is not None and self._proc.is_alive()
+
+    def start(self, req: RunRequest) -> None:
+        """Start ``req`` in a new worker process; refused while one runs."""
+        if self.busy:
+            raise RuntimeError("a run is under way")
+        events = self._ctx.Queue()
+        self._control = self._ctx.Queue()
+        self._estop = self._ctx.Event()
+        fresh = RunState(request=req, status="starting the worker", running=True,
+                         started_utc=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                         out_dir=req.out_dir)
+        self.state = fresh
+        self._proc = self._ctx.Process(target=worker_main, name="tumourmimic-console-run",
+                                       args=(req, events, self._control, self._estop),
+                                       daemon=True)
+        self._proc.start()
+        self._reader = threading.Thread(target=self._read, args=(events, self._proc, fresh),
+                                        name="tumourmimic-console-reader", daemon=True)
+        self._reader.start()
+
+    def command(self, cmd: str) -> None:
+        """``"pause"``, ``"resume"``, ``"stop"`` or ``"estop"`` to the current run."""
+        if not self.busy:
+            return
+        if cmd == "estop":
+            self._estop.set()
+            with self.state.lock:
+                self.state.banner = ("E-STOP pressed: safe state requested (all valves "
+                                     "closed, reference frozen)")
+            return
+        self._control.put(cmd)
+        if cmd in ("pause", "resume"):
+            with self.state.lock:
+                self.state.paused = cmd == "pause"
+
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        """E-stop a run still under way and wait for its worker (server shutdown)."""
+        if self.busy:
+            self._estop.set()
+            self._proc.join(timeout_s)
+            if self._proc.is_alive():
+                self._proc.terminate()
+
+    @staticmethod
+    def _read(events: Any, proc: Any, st: RunState) -> None:
+        done = False
+        while True:
+            try:
+                msg = events.get(timeout=0.25)
+            except queue.Empty:
+                if not proc.is_alive():
+                    # drain what is left, then finish
+                    with contextlib.suppress(queue.Empty):
+                        while True:
+                            _apply(st, events.get_nowait())
+                            done = done or st.summary is not None
+                    break
+                continue
+            _apply(st, msg)
+            if msg["type"] in ("done", "error"):
+                done = True
+        proc.join(5.0)
+        with st.lock:
+            st.running = False
+            st.paused = False
+            if not done and not st.error:
+                st.error = f"the run's worker ended unexpectedly (exit code {proc.exitcode})"
+                st.banner = st.banner or st.error
+            if st.status not in ("finished",) and not st.error:
+                st.status = "finished"
+
+
+_SERIES = ("t", "r_ref", "r_true", "r_meas", "p_bar", "u")
+
+
+def _apply(st: RunState, msg: dict[str, Any]) -> None:
+    kind = msg["type"]
+    with st.lock:
+        if kind == "status":
+            st.status = msg["text"]
+            if "paused" in msg:
+                st.paused = bool(msg["paused"])
+        elif kind == "chunk":
+            st.history.append({k: msg[k] for k in _SERIES})
+            st.piece, st.trial = msg["piece"], msg["trial"]
+            st.last_due_wall = msg["due_wall"]
+            st.chunks += 1
+            if msg["safe_state"] and not st.safe_state:
+                st.safe_state = True
+                st.banner = st.banner or "SAFE STATE: all valves closed, reference frozen"
+        elif kind == "estop":
+            st.safe_state = True
+            st.banner = (f"E-STOP at t = {msg['t_s']:.3f} s ({msg['where']}): SAFE STATE, all "
+                         "valves closed, reference frozen")
+        elif kind == "trial":
+            st.trials.append({"trial": msg["trial"], "rms_mm": msg["rms_mm"],
+                              "max_mm": msg["max_mm"]})
+        elif kind == "done":
+            st.summary = msg["summary"]
+            st.out_dir = msg["out_dir"]
+            st.files = msg["files"]
+            st.status = "finished"
+            st.banner = _banner(msg["summary"]) or st.banner
+        elif kind == "error":
+            st.error = msg["message"]
+            st.status = "failed"
+            st.banner = f"the run was refused or failed: {msg['message']}"
+
+
+def _banner(summary: dict[str, Any]) -> str:
+    """What ended the run early, where and when (empty for a complete run)."""
+    fault = summary.get("fault") or {}
+    det = fault.get("detected")
+    if det:
+        delay = fault.get("detection_delay_s")
+        after = f", {delay * 1e3:.0f} ms after the injection" if delay is not None else ""
+        return (f"FAULT DETECTED at t = {float(det['t_s']):.3f} s{after}: {det['name']} "
+                f"({det['channel']}): {det['detail']}. SAFE STATE: all valves closed, "
+                "reference frozen.")
+    stop = summary.get("stopped")
+    if stop:
+        if stop.get("action") == "estop":
+            return (f"E-STOP at t = {float(stop['t_s']):.3f} s in {stop['piece']}"
+                    f"{' ' + str(stop['trial']) if stop.get('trial') else ''}: SAFE STATE "
+                    f"(all valves closed, reference frozen); {stop['trials_done']} of "
+                    f"{stop['trials_requested']} trials completed")
+        return (f"stopped by the operator at t = {float(stop['t_s']):.3f} s after "
+                f"{stop['trials_done']} of {stop['trials_requested']} trials")
+    return ""
