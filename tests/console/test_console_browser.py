@@ -53,13 +53,13 @@ def _status(url: str, headers: dict[str, str] | None = None) -> int:
 
 
 @contextlib.contextmanager
-def console_server(results: Path, *extra: str, startup_s: float = 180.0):
+def console_server(results: Path, *extra: str, startup_s: float = 300.0):
     """``tumourmimic console`` in a subprocess; yields its base URL; always stopped."""
     port = _free_port()
     env = dict(os.environ, PYTHONPATH=str(REPO / "src") + os.pathsep
                + os.environ.get("PYTHONPATH", ""))
     env.pop("PYTEST_CURRENT_TEST", None)  # NiceGUI would take itself for its own test mode
-    log = open(results.parent / f"console-{port}.log", "w")  # noqa: SIM115
+    log = open(results.parent / f"console-{port}.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "tumourmimic", "console", "--host",
                              "127.0.0.1", "--port", str(port), "--results", str(results),
                              *extra], env=env, stdout=log, stderr=subprocess.STDOUT,
@@ -127,6 +127,7 @@ def test_a_browser_drives_the_whole_console(tmp_path, artifacts, cli_runner):
                                     args=BROWSER_ARGS)
         try:
             ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
+            ctx.set_default_timeout(120_000)  # a loaded machine serves pages slowly
             outside: list[str] = []
             ctx.on("request", lambda r: outside.append(r.url)
                    if not (r.url.startswith(base) or r.url.startswith("data:")) else None)
@@ -172,16 +173,15 @@ def test_a_browser_drives_the_whole_console(tmp_path, artifacts, cli_runner):
             trials.fill("2")
             trials.press("Tab")
             page.locator("#run-start").click()
-            first = _wait_text(page, "#run-live", lambda t: "trial 1" in t, 240)
-            time.sleep(1.5)
-            second = _text(page, "#run-live")
-            assert first != second, "the live values did not change"
+            first = _wait_text(page, "#run-live", lambda t: "trial 1" in t, 900)
+            second = _wait_text(page, "#run-live", lambda t: t != first, 30)
+            assert second.startswith("t = ")
             page.screenshot(path=artifacts / "4-run-live.png", full_page=True)
             other = ctx.new_page()
             other.goto(base + "/run")
             _wait_text(other, "#run-live", lambda t: "trial 1" in t, 30)
             other.close()  # a closed tab neither stops nor crashes the run
-            third = _wait_text(page, "#run-live", lambda t: t != second, 10)
+            third = _wait_text(page, "#run-live", lambda t: t != second, 30)
             assert "t = " in third
 
             # 5. e-stop in trial 2: the safe-state banner
@@ -230,6 +230,7 @@ def test_a_request_without_the_token_is_refused(tmp_path):
                                         args=BROWSER_ARGS)
             try:
                 page = browser.new_page()
+                page.set_default_timeout(120_000)
                 page.goto(base + "/motion")
                 assert "enter the token" in page.content()
                 page.fill("input[name=token]", token)

@@ -118,7 +118,7 @@ def build(console: Console, token: str | None = None) -> None:
 
     if token:
         app.add_middleware(TokenMiddleware, token=token)
-    app.on_shutdown(console.live.shutdown)
+    app.on_shutdown(lambda: console.live.shutdown())
 
     @app.get("/files/{run_name}/{file_name}")
     def _file(run_name: str, file_name: str) -> FileResponse:
@@ -420,7 +420,7 @@ def build(console: Console, token: str | None = None) -> None:
                     ui.link(f"results of {name}", f"/results/{name}").props(
                         'id="run-results-link"')
 
-        ui.timer(0.25, refresh)
+        ui.timer(0.3, refresh)
 
     # ------------------------------------------------------------------ results pages
     @ui.page("/results", title="tumourmimic: results")
@@ -523,7 +523,9 @@ def serve(results_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8050,
     console = Console(results)
     build(console, token)
     ui.run(host=host, port=port, reload=False, show=False, title="tumourmimic console",
-           favicon=None, show_welcome_message=False, uvicorn_logging_level="warning")
+           favicon=None, show_welcome_message=False, uvicorn_logging_level="warning",
+           # a busy machine may take a while to connect: reload a page only after 30 s
+           reconnect_timeout=30.0)
 
 
 __all__ = ["Console", "build", "serve"]

@@ -41,7 +41,7 @@ import numpy as np
 #: Simulated time per chunk of the closed loop, s (also the e-stop's longest latency).
 CHUNK_S = 0.02
 #: Rate of the points sent to the browser, Hz.
-DISPLAY_HZ = 50.0
+DISPLAY_HZ = 25.0
 #: Seconds of live history kept for the plots.
 HISTORY_S = 8.0
 
@@ -145,11 +145,13 @@ def _run(req: RunRequest, send: Any, control: Any, estop: Any) -> None:
             return estop_now(chunk, t_end)
         r_true = chunk.r_true
         r_meas = chunk.r_meas
-        sl = slice(step - 1, None, step)
-        send("chunk", t=chunk.t_s[sl].copy(), piece=chunk.piece, trial=chunk.trial,
-             r_ref=chunk.r_ref[sl] * 1e3, r_true=r_true[sl] * 1e3, r_meas=r_meas[sl] * 1e3,
-             p_bar=_bar_gauge(chunk.p_meas[sl]), u=chunk.u[sl].copy(),
-             safe_state=bool(chunk.safe_state), due_wall=time.time() - late, late_s=late)
+        # every step-th sample of the run (a chunk may hold none of them)
+        sl = np.flatnonzero(np.round(chunk.t_s / dt).astype(np.int64) % step == 0)
+        if sl.size:
+            send("chunk", t=chunk.t_s[sl].copy(), piece=chunk.piece, trial=chunk.trial,
+                 r_ref=chunk.r_ref[sl] * 1e3, r_true=r_true[sl] * 1e3, r_meas=r_meas[sl] * 1e3,
+                 p_bar=_bar_gauge(chunk.p_meas[sl]), u=chunk.u[sl].copy(),
+                 safe_state=bool(chunk.safe_state), due_wall=time.time() - late, late_s=late)
         if chunk.piece == "trial" and not chunk.safe_state:
             a = acc.setdefault(chunk.trial, [0.0, 0.0, 0.0, 0.0])
             k0 = int(a[3])
