@@ -172,13 +172,14 @@ def test_a_browser_drives_the_whole_console(tmp_path, artifacts, cli_runner):
             trials = page.get_by_label("trials")
             trials.fill("2")
             trials.press("Tab")
+            other = ctx.new_page()  # a second tab, opened before the run starts
+            other.goto(base + "/run")
+            _wait_text(other, "#run-status", lambda t: "status" in t, 60)
             page.locator("#run-start").click()
             first = _wait_text(page, "#run-live", lambda t: "trial 1" in t, 900)
             second = _wait_text(page, "#run-live", lambda t: t != first, 30)
             assert second.startswith("t = ")
             page.screenshot(path=artifacts / "4-run-live.png", full_page=True)
-            other = ctx.new_page()
-            other.goto(base + "/run")
             _wait_text(other, "#run-live", lambda t: "trial 1" in t, 30)
             other.close()  # a closed tab neither stops nor crashes the run
             third = _wait_text(page, "#run-live", lambda t: t != second, 30)
