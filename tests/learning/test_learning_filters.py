@@ -16,7 +16,6 @@ from tumourmimic.learning import (
     blend_flags,
     fade_flag,
     periodic_flag,
-    smoothstep_flag,
     spline_flag,
 )
 
@@ -165,18 +164,6 @@ def test_correction_flag_from_a_noisy_update_is_smooth(periodic: bool) -> None:
     spec = np.abs(np.fft.rfft(flag[3] * np.hanning(n))) ** 2
     f = np.fft.rfftfreq(n, DT)
     assert spec[f > 40.0].sum() < 1e-4 * spec.sum()
-
-
-def test_smoothstep_derivatives_match_finite_differences() -> None:
-    t = np.linspace(-0.1, 1.1, 12001)
-    w = smoothstep_flag(t, 0.0, 1.0)
-    dt = t[1] - t[0]
-    for m in range(3):
-        fd = np.gradient(w[m], dt)
-        assert np.max(np.abs(fd[1:-1] - w[m + 1, 1:-1])) < 1e-3 * max(1.0, np.abs(w[m + 1]).max())
-    for m in range(1, 4):
-        assert abs(w[m, np.searchsorted(t, 0.0)]) < 1e-6
-        assert abs(w[m, np.searchsorted(t, 1.0)]) < 1e-2
 
 
 def test_fade_makes_the_flag_start_at_zero() -> None:

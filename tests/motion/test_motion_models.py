@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 from motion_helpers import fd_mismatch
 
 from tumourmimic.errors import MotionParameterError
+from tumourmimic.flags import smoothstep, smoothstep_integral
 from tumourmimic.motion import MODEL_NAMES, SeppenwooldeModel, Waveform, make_model
-from tumourmimic.motion._calculus import cos_power_flag, smoothstep7, smoothstep7_integral
+from tumourmimic.motion._calculus import cos_power_flag
 from tumourmimic.motion.models import WAVEFORM_SHAPES, unit_waveform
 
 # Instants that avoid nothing in particular: cycle starts, quarter cycles and odd points.
@@ -94,12 +95,12 @@ def test_cos_power_derivatives(m, x):
 
 
 def test_smoothstep_is_c3_and_integrates_exactly():
-    s = smoothstep7(np.array([0.0, 1.0]))
+    s = smoothstep(np.array([0.0, 1.0]))
     np.testing.assert_allclose(s[:, 0], [0, 0, 0, 0], atol=1e-14)
     np.testing.assert_allclose(s[:, 1], [1, 0, 0, 0], atol=1e-14)
     x = np.linspace(0, 1, 20001)
-    trap = np.trapezoid(smoothstep7(x)[0], x)
-    assert smoothstep7_integral(np.array(1.0)) == pytest.approx(0.5, abs=1e-15)
+    trap = np.trapezoid(smoothstep(x)[0], x)
+    assert smoothstep_integral(np.array(1.0)) == pytest.approx(0.5, abs=1e-15)
     assert trap == pytest.approx(0.5, abs=1e-9)
 
 

@@ -7,6 +7,7 @@ import pytest
 from motion_helpers import fd_mismatch
 
 from tumourmimic.errors import MotionParameterError
+from tumourmimic.flags import window
 from tumourmimic.motion import (
     AXES,
     MotionSamples,
@@ -15,7 +16,6 @@ from tumourmimic.motion import (
     SeppenwooldeModel,
     make_model,
     prepare_run,
-    ramp_window,
 )
 
 
@@ -79,12 +79,12 @@ def test_segment_retimes_and_checks_bounds():
 
 def test_ramp_window_is_c3_with_exact_derivatives():
     t = np.linspace(-1.0, 11.0, 5001)
-    w = ramp_window(t, 10.0, 2.0, 3.0)
+    w = window(t, 10.0, 2.0, 3.0)
     assert np.all(w[0][(t >= 2) & (t <= 7)] == 1.0)
     assert np.all(w[:, (t < 0) | (t > 10)] == 0.0)
     h = 1e-6
     for j in range(3):
-        fd = (ramp_window(t + h, 10, 2, 3)[j] - ramp_window(t - h, 10, 2, 3)[j]) / (2 * h)
+        fd = (window(t + h, 10, 2, 3)[j] - window(t - h, 10, 2, 3)[j]) / (2 * h)
         assert np.max(np.abs(fd - w[j + 1])) < 1e-4 * np.max(np.abs(w[j + 1]))
 
 

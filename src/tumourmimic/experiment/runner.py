@@ -55,11 +55,11 @@ from tumourmimic.experiment.hooks import (
     ChunkHook,
     check_action,
 )
-from tumourmimic.experiment.schedule import REPLAY_RAMP_S, Piece, Schedule, smooth_window
+from tumourmimic.experiment.schedule import REPLAY_RAMP_S, Piece, Schedule
+from tumourmimic.flags import leibniz, step
 from tumourmimic.learning.guard import GuardSettings
 from tumourmimic.learning.session import ILCLearner, ILCSettings
 from tumourmimic.motion import FeasibilityLimits, Motion, MotionSamples, check_feasibility
-from tumourmimic.motion._calculus import leibniz
 from tumourmimic.report.metrics import TrackingMetrics, tracking_metrics
 from tumourmimic.report.valve_activity import valve_activity
 from tumourmimic.rig import kinematics
@@ -649,7 +649,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     # lead-in, with a loaded correction faded in on periodic runs
     delta = None
     if learner is not None and schedule.periodic and settings.learned_flag is not None:
-        w = smooth_window(np.arange(n) * dt, schedule.lead_s)[:, :, None]
+        w = step(np.arange(n) * dt, schedule.lead_s)[:, :, None]
         delta = leibniz(w, correction(0))
     t0 = loop.time_s
     res, x_ref, x_d = run_piece(lead, delta)
@@ -683,7 +683,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     if lead_out is not None and not loop.tripped:
         delta = None
         if learner is not None:
-            w = smooth_window(np.arange(n) * dt, schedule.trial_s)
+            w = step(np.arange(n) * dt, schedule.trial_s)
             w = -w
             w[0] += 1.0
             delta = leibniz(w[:, :, None], correction(len(trials)))

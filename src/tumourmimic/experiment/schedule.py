@@ -18,7 +18,7 @@ reference (one period of ``m``), which is what the ILC needs.
     approach [0, T_a):   home -> p = m(t_0), a C3 rest-to-rest move, not scored
     replay j [0, D):     r(t) = p + w(t) (m(t_0 + t) - p),   w ramps in/out over R
 
-``w`` is the C3 ramp window of :func:`tumourmimic.motion.ramp_window`, so each replay
+``w`` is the C3 ramp window of :func:`tumourmimic.flags.window`, so each replay
 starts and ends at rest at ``p``; only ``[R, D - R]`` of a replay is scored.
 
 Everything here is in the end-effector frame, mm, with derivatives to jerk; the runner
@@ -33,8 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tumourmimic.errors import MotionParameterError
-from tumourmimic.motion import Motion, ramp_window
-from tumourmimic.motion._calculus import leibniz, smoothstep7
+from tumourmimic.flags import leibniz, step, window
+from tumourmimic.motion import Motion
 
 #: Length of the ramp-in and ramp-out of every trace replay, s (not scored).
 REPLAY_RAMP_S = 2.0
@@ -44,12 +44,6 @@ MIN_APPROACH_S = 2.0
 APPROACH_SPEED_MM_S = 10.0
 #: Segment length of a trace replay when the user gives none, s.
 DEFAULT_SEGMENT_S = 60.0
-
-
-def smooth_window(t_s: np.ndarray, length_s: float) -> np.ndarray:
-    """Flag (4, N) of ``S(t / L)``: 0 before 0, 1 after ``L``, C3 in between (1/s^j)."""
-    s = smoothstep7(np.asarray(t_s, dtype=float) / length_s)
-    return s / length_s ** np.arange(4)[:, None]
 
 
 @dataclass(frozen=True)
@@ -160,10 +154,10 @@ class Schedule:
         n_lead = round(self.lead_s * self.rate_hz)
         t = np.arange(n_lead) * self.dt_s
         if self.periodic:
-            w = smooth_window(t, self.lead_s)[:, :, None]
+            w = step(t, self.lead_s)[:, :, None]
             flag = leibniz(w, self.motion.flag_at(t))
             return Piece("lead-in", 0, flag, np.zeros(n_lead, dtype=bool))
-        w = smooth_window(t, self.lead_s)[:, :, None]
+        w = step(t, self.lead_s)[:, :, None]
         flag = w * self.rest_mm[None, None, :]
         return Piece("approach", 0, flag, np.zeros(n_lead, dtype=bool))
 
@@ -174,7 +168,7 @@ class Schedule:
             flag = self.motion.flag_at(t)
             return Piece("trial", j, flag, np.ones(self.trial_samples, dtype=bool))
         t = np.arange(self.trial_samples) * self.dt_s
-        w = ramp_window(t, self.trial_s, REPLAY_RAMP_S, REPLAY_RAMP_S)[:, :, None]
+        w = window(t, self.trial_s, REPLAY_RAMP_S, REPLAY_RAMP_S)[:, :, None]
         dev = self._motion_flag(self._segment_times())
         dev[0] -= self.rest_mm
         flag = leibniz(w, dev)
@@ -188,7 +182,7 @@ class Schedule:
             return None
         t0 = self.lead_s + self.trials * self.trial_s
         t = np.arange(self.trial_samples) * self.dt_s
-        w = smooth_window(t, self.trial_s)
+        w = step(t, self.trial_s)
         w = -w
         w[0] += 1.0
         flag = leibniz(w[:, :, None], self.motion.flag_at(t0 + t))

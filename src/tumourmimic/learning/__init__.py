@@ -30,7 +30,6 @@ from tumourmimic.learning.filters import (
     default_knot_spacing,
     fade_flag,
     periodic_flag,
-    smoothstep_flag,
     spline_flag,
 )
 from tumourmimic.learning.guard import Guard, GuardSettings, LearningEvent, bound_scale
@@ -105,6 +104,5 @@ __all__ = [
     "phase_lead",
     "read_correction",
     "save_correction",
-    "smoothstep_flag",
     "spline_flag",
 ]

@@ -31,13 +31,10 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import interpolate, signal
 
 from tumourmimic.errors import ControllerParameterError
+from tumourmimic.flags import ORDERS, leibniz, step, window
 
-N_FLAG = 4
-"""Entries of a correction flag: Delta, Delta', Delta'', Delta'''."""
-
-# Septic "smootherstep": p(0) = 0, p(1) = 1, p', p'', p''' vanish at both ends, so a
-# blend or fade built from it keeps a flag continuous up to the third derivative.
-_SMOOTHSTEP = np.polynomial.Polynomial([0.0, 0.0, 0.0, 0.0, 35.0, -84.0, 70.0, -20.0])
+#: Entries of a correction flag, Delta to Delta''' (:data:`tumourmimic.flags.ORDERS`).
+N_FLAG = ORDERS
 
 
 def butterworth_sos(cutoff_hz: float, dt: float, order: int = 4) -> NDArray[np.float64]:
@@ -289,73 +286,6 @@ def spline_flag(x: ArrayLike, dt: float, knot_spacing_s: float, *, degree: int =
     return out
 
 
-def smoothstep_flag(t: ArrayLike, t0: float, duration: float,
-                    n_derivatives: int = 3) -> NDArray[np.float64]:
-    r"""A C^3 step from 0 to 1 over ``[t0, t0 + duration]`` and its time derivatives.
-
-    .. math::
-
-        w(t) = p(s),\quad s = (t - t_0)/T,\quad p(s) = 35 s^4 - 84 s^5 + 70 s^6 - 20 s^7,
-
-    with ``w = 0`` before and ``1`` after; ``w', w'', w'''`` vanish at both ends.
-
-    Parameters
-    ----------
-    t : array-like, shape (N,), s
-    t0 : float, s
-        Start of the transition.
-    duration : float, s
-        Length ``T`` of the transition; 0 gives a unit step at ``t0``.
-    n_derivatives : int
-        Highest derivative order.
-
-    Returns
-    -------
-    w : ndarray, shape (n_derivatives + 1, N)
-        ``w[m]`` in 1/s^m.
-    """
-    t = np.asarray(t, dtype=float)
-    out = np.zeros((n_derivatives + 1, t.size))
-    if duration <= 0.0:
-        out[0] = (t >= t0).astype(float)
-        return out
-    s = (t - t0) / duration
-    inside = (s > 0.0) & (s < 1.0)
-    out[0] = np.where(s >= 1.0, 1.0, 0.0)
-    out[0, inside] = _SMOOTHSTEP(s[inside])
-    poly = _SMOOTHSTEP
-    for m in range(1, n_derivatives + 1):
-        poly = poly.deriv()
-        out[m, inside] = poly(s[inside]) / duration**m
-    return out
-
-
-def flag_product(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
-    r"""Flag of a product by Leibniz' rule.
-
-    .. math::
-
-        (ab)^{(m)} = \sum_{i=0}^{m} \binom{m}{i} a^{(i)} b^{(m-i)}
-
-    Parameters
-    ----------
-    a, b : array-like, shape (M, N, ...)
-        Flags with the same number ``M`` of entries; they broadcast over trailing axes.
-
-    Returns
-    -------
-    ab : ndarray, shape (M, N, ...)
-    """
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    m_max = a.shape[0]
-    out = np.zeros(np.broadcast_shapes(a.shape, b.shape))
-    for m in range(m_max):
-        for i in range(m + 1):
-            out[m] += math.comb(m, i) * a[i] * b[m - i]
-    return out
-
-
 def _trailing(w: NDArray[np.float64], ndim: int) -> NDArray[np.float64]:
     """Reshape a window flag (M, N) to broadcast against a flag (M, N, ...) of ``ndim`` dims."""
     return w.reshape(w.shape + (1,) * (ndim - 2))
@@ -370,7 +300,8 @@ def fade_flag(flag: ArrayLike, dt: float, fade_in_s: float,
         \Delta_f(t) = w(t)\,\Delta(t),\qquad
         w(t) = p(t/T_{in})\,p((t_{end} - t)/T_{out}),
 
-    (``p`` of :func:`smoothstep_flag`, a factor 1 where a length is 0), so ``Delta_f`` and
+    (``p`` the smoothstep of :func:`tumourmimic.flags.window`, a factor 1 where a
+    length is 0), so ``Delta_f`` and
     its first three derivatives are exactly zero at ``t = 0`` (and at ``t_end`` with a
     fade-out): a replay that starts from rest at ``x_ref(0)`` sees no step in ``x_d``.
 
@@ -393,22 +324,15 @@ def fade_flag(flag: ArrayLike, dt: float, fade_in_s: float,
     n = flag.shape[1]
     t = np.arange(n) * dt
     t_end = t[-1]
-    m = flag.shape[0] - 1
-    w = np.zeros((m + 1, n))
-    w[0] = 1.0
-    if fade_in_s > 0.0:
-        w = flag_product(w, smoothstep_flag(t, 0.0, min(fade_in_s, 0.5 * t_end), m))
-    if fade_out_s > 0.0:
-        w_out = smoothstep_flag(t_end - t, 0.0, min(fade_out_s, 0.5 * t_end), m)
-        w_out[1::2] *= -1.0  # d/dt of a function of (t_end - t)
-        w = flag_product(w, w_out)
-    return flag_product(_trailing(w, flag.ndim), flag)
+    w = window(t, t_end, min(max(fade_in_s, 0.0), 0.5 * t_end),
+               min(max(fade_out_s, 0.0), 0.5 * t_end))
+    return leibniz(flag, _trailing(w, flag.ndim))
 
 
 @functools.lru_cache(maxsize=8)
 def _blend_window(n: int, dt: float, length: float, n_derivatives: int) -> NDArray[np.float64]:
     # The same window serves every period boundary of a run: computed once, read-only.
-    w = smoothstep_flag(np.arange(n) * dt, 0.0, length, n_derivatives)
+    w = step(np.arange(n) * dt, length, n_derivatives=n_derivatives)
     w.setflags(write=False)
     return w
 
@@ -443,7 +367,7 @@ def blend_flags(old: ArrayLike, new: ArrayLike, dt: float, blend_s: float) -> ND
     if blend_s <= 0.0:
         return new.copy()
     w = _blend_window(n, float(dt), min(blend_s, n * dt), old.shape[0] - 1)
-    return old + flag_product(_trailing(w, old.ndim), new - old)
+    return old + leibniz(new - old, _trailing(w, old.ndim))
 
 
 def correction_flag(delta: ArrayLike, dt: float, *, periodic: bool,

@@ -30,7 +30,7 @@ from tumourmimic.motion.models import (
     make_model,
     unit_waveform,
 )
-from tumourmimic.motion.ramps import Ramped, prepare_run, ramp_window
+from tumourmimic.motion.ramps import Ramped, prepare_run
 from tumourmimic.motion.traces import Trace, load_trace, parse_axis_map, write_samples_csv
 from tumourmimic.motion.trajectory import AXES, AXIS_INDEX, Motion, MotionSamples, Segment
 
@@ -53,7 +53,6 @@ __all__ = [
     "make_model",
     "parse_axis_map",
     "prepare_run",
-    "ramp_window",
     "unit_waveform",
     "write_samples_csv",
 ]

@@ -28,14 +28,8 @@ from numpy.typing import ArrayLike
 from scipy.optimize import brentq
 
 from tumourmimic.errors import MotionParameterError
-from tumourmimic.motion._calculus import (
-    chain,
-    cos_power_flag,
-    leibniz,
-    sine_flag,
-    smoothstep7,
-    smoothstep7_integral,
-)
+from tumourmimic.flags import chain, leibniz, smoothstep, smoothstep_integral
+from tumourmimic.motion._calculus import cos_power_flag, sine_flag
 from tumourmimic.motion.trajectory import Motion, as_times
 
 #: Names accepted by :func:`make_model` (and the CLI's SOURCE).
@@ -167,7 +161,7 @@ def _knot_flag(t: np.ndarray, h: float, values: np.ndarray) -> np.ndarray:
     pos = t / h
     i = np.clip(np.floor(pos).astype(np.int64), 0, values.shape[0] - 2)
     x = pos - i
-    s = smoothstep7(x)
+    s = smoothstep(x)
     v0 = values[i]
     dv = values[i + 1] - v0
     extra = (slice(None),) + (None,) * (values.ndim - 1)
@@ -188,7 +182,7 @@ def _knot_integral(t: np.ndarray, h: float, values: np.ndarray) -> np.ndarray:
     pos = t / h
     i = np.clip(np.floor(pos).astype(np.int64), 0, values.size - 2)
     x = np.clip(pos - i, 0.0, None)
-    partial = h * (values[i] * x + (values[i + 1] - values[i]) * smoothstep7_integral(x))
+    partial = h * (values[i] * x + (values[i + 1] - values[i]) * smoothstep_integral(x))
     return np.where(t < 0, values[0] * t, cum[i] + partial)
 
 
@@ -411,7 +405,7 @@ def _sawtooth_raw(u: np.ndarray, eps: float) -> np.ndarray:
     # Linear rise u minus a smoothstep fall over the last eps of the cycle: equivalent to
     # convolving the ideal sawtooth with the C2 kernel S'(x)/eps, hence C3.
     up = np.mod(u, 1.0)
-    s = smoothstep7((up - (1.0 - eps)) / eps)
+    s = smoothstep((up - (1.0 - eps)) / eps)
     return np.stack([up - s[0], 1.0 - s[1] / eps, -s[2] / eps**2, -s[3] / eps**3])
 
 
@@ -466,7 +460,7 @@ def _sharkfin_raw(u: np.ndarray, eps: float, k: float) -> np.ndarray:
 
     y0 = k * math.exp(-k) * float(jay(np.array([1.0]))[0]) / (1.0 - math.exp(-k))
     y = np.exp(-k * up) * (y0 + k * jay(up))
-    sq = smoothstep7(up / eps) - smoothstep7((up - 0.5) / eps)
+    sq = smoothstep(up / eps) - smoothstep((up - 0.5) / eps)
     for j in (1, 2, 3):
         sq[j] /= eps**j
     y1 = k * (sq[0] - y)

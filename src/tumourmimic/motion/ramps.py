@@ -1,7 +1,8 @@
 r"""Start and end ramps, so that a run begins and ends at rest.
 
-A ramped motion blends the deviation from a rest point in and out with the C3
-smoothstep :math:`S(x) = 35x^4 - 84x^5 + 70x^6 - 20x^7`:
+A ramped motion blends the deviation from a rest point in and out with the C3 window
+:func:`tumourmimic.flags.window` built from the smoothstep
+:math:`S(x) = 35x^4 - 84x^5 + 70x^6 - 20x^7`:
 
 .. math::
 
@@ -27,43 +28,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tumourmimic.errors import MotionParameterError
-from tumourmimic.motion._calculus import leibniz, smoothstep7
+from tumourmimic.flags import leibniz, window
 from tumourmimic.motion.trajectory import Motion, Segment, as_times
-
-
-def ramp_window(
-    t_s: ArrayLike, duration_s: float, ramp_in_s: float, ramp_out_s: float
-) -> np.ndarray:
-    r"""The window :math:`w(t)` of the module docstring and its derivatives.
-
-    Parameters
-    ----------
-    t_s : array-like, shape (N,)
-        Instants, s.
-    duration_s : float
-        Run length :math:`D`, s.
-    ramp_in_s, ramp_out_s : float
-        Ramp lengths :math:`T_\mathrm{in}, T_\mathrm{out}`, s (0: no ramp).
-
-    Returns
-    -------
-    ndarray, shape (4, N)
-        :math:`w, w', w'', w'''` in 1, 1/s, 1/s^2, 1/s^3.
-    """
-    t = as_times(t_s)
-    out = np.zeros((4, t.size))
-    out[0] = ((t >= 0) & (t <= duration_s)).astype(float)
-    if ramp_in_s > 0:
-        rising = t < ramp_in_s
-        s = smoothstep7(t[rising] / ramp_in_s)
-        out[:, rising] = s / ramp_in_s ** np.arange(4)[:, None]
-    if ramp_out_s > 0:
-        falling = t > duration_s - ramp_out_s
-        s = smoothstep7((duration_s - t[falling]) / ramp_out_s)
-        # d/dt of S((D - t)/T) brings (-1/T)^j; a window shorter than both ramps together
-        # is rejected by Ramped, so the two pieces never overlap.
-        out[:, falling] = s * ((-1.0 / ramp_out_s) ** np.arange(4))[:, None]
-    return out
 
 
 class Ramped(Motion):
@@ -137,7 +103,7 @@ class Ramped(Motion):
 
     def flag_at(self, t_s: ArrayLike) -> np.ndarray:
         t = as_times(t_s)
-        w = ramp_window(t, self._duration_s, self.ramp_in_s, self.ramp_out_s)
+        w = window(t, self._duration_s, self.ramp_in_s, self.ramp_out_s)
         out = np.zeros((4, t.size, 3))
         out[0] = self.rest_mm
         # Only instants inside the run touch the source, so a trace is never asked for a

@@ -51,13 +51,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from tumourmimic.errors import RigParameterError
+from tumourmimic.flags import ORDERS
 from tumourmimic.rig.params import Geometry, RigParams
 
 #: The crank must stay this far (rad) from its dead points gamma = 0, pi: there
 #: d theta / d x_C and the cylinder force that holds a load grow like 1 / sin(gamma).
 MIN_CRANK_DEAD_POINT_DISTANCE_RAD = math.radians(5.0)
-
-_FLAG_ORDER = 4  # position and three time derivatives
 
 FloatArray = NDArray[np.float64]
 
@@ -588,14 +587,14 @@ def _jet_sin_cos(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _flag(flag: ArrayLike, name: str) -> tuple[np.ndarray, int]:
     """The flag padded to order 3 (zeros above what was given) and its given order."""
     arr = np.asarray(flag, dtype=np.float64)
-    if arr.ndim < 2 or arr.shape[-1] != 3 or not 1 <= arr.shape[0] <= _FLAG_ORDER:
+    if arr.ndim < 2 or arr.shape[-1] != 3 or not 1 <= arr.shape[0] <= ORDERS:
         raise ValueError(
             f"{name} must have shape (K, N, 3) or (K, 3) with 1 <= K <= 4 (position and up "
             f"to three derivatives), got {arr.shape}"
         )
     k = arr.shape[0]
-    if k < _FLAG_ORDER:
-        arr = np.concatenate([arr, np.zeros((_FLAG_ORDER - k, *arr.shape[1:]))])
+    if k < ORDERS:
+        arr = np.concatenate([arr, np.zeros((ORDERS - k, *arr.shape[1:]))])
     return arr, k
 
 
