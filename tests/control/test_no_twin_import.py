@@ -1,4 +1,4 @@
-"""The architecture rule: nothing under control/ imports twin/ (DESIGN, ARCHITECTURE)."""
+"""The architecture rule: nothing under control/ imports twin/ (docs/ARCHITECTURE.md)."""
 
 from __future__ import annotations
 

@@ -37,7 +37,7 @@ def test_cascaded_tracks_the_default_motion(valve_map):
     """6 s of the default motion, judged after the first period on the TRUE end effector.
 
     A short run (the shipped figures come from 'tumourmimic run'); it must already be well
-    inside the issue-4 target of 0.1 mm RMS / 0.3 mm maximum.
+    inside the target of 0.1 mm RMS / 0.3 mm maximum.
     """
     res = simulate_closed_loop(TRUE, CascadedController(NOMINAL, valve_map), _flag(6.0),
                                seed=0)

@@ -108,7 +108,7 @@ def test_end_stops_hold_the_piston_on_both_sides(rig):
 
 
 def test_blocked_piston_pressure_rise_follows_the_valve_flow(rig):
-    # m' = V p' / (n R T) with the piston held, the identification experiment of DESIGN.
+    # m' = V p' / (n R T) with the piston held, the valve identification experiment.
     twin = Twin(rig, sensor_noise=False)
     twin.clamp_piston(1)
     u = np.zeros(6)

@@ -30,7 +30,7 @@ def test_rk4_matches_radau_short(rig):
 
 @pytest.mark.slow
 def test_rk4_matches_radau_2s_open_loop_sequence(rig):
-    """Issue 3: 2 s open-loop valve sequence, 1 ms samples, within 1 um and 100 Pa."""
+    """A 2 s open-loop valve sequence, 1 ms samples, within 1 um and 100 Pa."""
     dx, dp = _compare(rig, 2000)
     assert dx < 1e-6, f"position differs by {dx * 1e6:.4f} um"
     assert dp < 100.0, f"pressure differs by {dp:.3f} Pa"

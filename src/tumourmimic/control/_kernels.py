@@ -191,8 +191,8 @@ PID_NSTATE = N_PS * N_CYL
 
 
 # The controller's kernels allocate nothing: compiled without the numba runtime
-# (_nrt=False), calls between them pass arrays without atomic reference counting (measured
-# 0.66 -> 0.39 us per 1 kHz step); a kernel that allocated would not compile.
+# (_nrt=False), calls between them pass arrays without atomic reference counting (the
+# largest cost of a step otherwise); a kernel that allocated would not compile.
 _noalloc = nb.njit(cache=True, _nrt=False)
 _noalloc_inline = nb.njit(cache=True, inline="always", _nrt=False)
 

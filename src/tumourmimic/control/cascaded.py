@@ -1,4 +1,4 @@
-r"""The cascaded flatness-based controller of the three cylinders (DESIGN, "The controller").
+r"""The cascaded flatness-based controller of the three cylinders (``docs/MODEL.md``, section 7).
 
 Per cylinder ``i`` and control sample ``k`` (rate ``1/T``, default 1 kHz):
 
@@ -15,8 +15,8 @@ Per cylinder ``i`` and control sample ``k`` (rate ``1/T``, default 1 kHz):
    estimate, :math:`\Delta F_d(t) = \Delta F_{d,k} + (t - t_k) \Delta\dot F_{d,k}
    + \hat F_U(t) - \hat F_U(t_k)`, and is allocated again (without it the desired
    pressures move on along their rates, a first-order hold). The observer runs at the
-   control rate anyway; holding its compensation for a whole outer sample was what
-   limited the outer bandwidth to about 30 Hz;
+   control rate anyway; holding its compensation for a whole outer sample would limit
+   the outer bandwidth to about 30 Hz;
 5. per chamber the inverse pressure dynamics, the inverse valve map and the spool
    feedback (:mod:`tumourmimic.control.pressure_loop`), giving ``u`` in [-1, 1].
 
@@ -26,8 +26,8 @@ friction model and the position law compensates its friction estimate along with
 follows the change of that sum.
 
 An optional friction feed-forward (nominal Coulomb, viscous and Stribeck force along the
-reference velocity) is off by default: on the twin it did not pay (the observer already
-carries the friction).
+reference velocity) is off by default: on the twin it does not lower the error (the
+observer already carries the friction).
 
 Everything runs in one numba kernel :func:`cascaded_step` over float64 arrays; the class
 :class:`CascadedController` builds the arrays from the nominal rig, the identified valve

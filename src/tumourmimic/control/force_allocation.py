@@ -1,6 +1,6 @@
 r"""Force allocation: desired piston force -> desired chamber pressures (and their rates).
 
-Two conditions fix the two pressures of a cylinder: the force (paper eq. 4),
+Two conditions fix the two pressures of a cylinder: the force (``docs/MODEL.md`` eq. (4)),
 
 .. math::
 

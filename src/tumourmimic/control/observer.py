@@ -1,6 +1,6 @@
 r"""Discrete disturbance observer of one cylinder: position, velocity, lumped force F_U.
 
-Model (paper eq. 4 with the lumped disturbance as a constant-in-the-sample state):
+Model (``docs/MODEL.md`` eq. (4) with the lumped disturbance as a constant-in-the-sample state):
 
 .. math::
 
@@ -64,7 +64,7 @@ measurements (:math:`H = (1, 0, 0)`, update :math:`K = \bar P H^T / (H \bar P H^
   corrects nothing: between two count changes the estimate runs on the model. Reading it
   as a fresh measurement of the cell centre every sample (variance :math:`q^2/12`) is
   what the linear observer does in effect; bounding :math:`P_{xx}` by the cell's
-  variance that way was tried and made every estimate worse (the repeated centre
+  variance that way makes every estimate worse (the repeated centre
   updates pull the estimate away from the edge it has just crossed). Only when
   :math:`\bar P_{xx}` grows beyond :math:`(\beta q)^2` (a long standstill;
   :math:`\beta` = ``cell_bound_cells``) the cell centre corrects with

@@ -1,7 +1,7 @@
 r"""Flatness-based position loop of one cylinder (outer loop), with integral action.
 
-The cylinder position :math:`x_C` is a flat output of eq. (4): given its reference flag
-:math:`(x_d, \dot x_d, \ddot x_d, \dddot x_d)` the force that produces it is
+The cylinder position :math:`x_C` is a flat output of ``docs/MODEL.md`` eq. (4): given
+its reference flag :math:`(x_d, \dot x_d, \ddot x_d, \dddot x_d)` the force that produces it is
 :math:`m \ddot x_d + F_U`. With the observer's estimates :math:`\hat x, \hat v, \hat F_U`
 the control law is
 
@@ -17,8 +17,8 @@ reference (the reference jerk):
 
     \Delta\dot F_d = \hat m\, \dddot x_d .
 
-(Differentiating the feedback terms as well, along the estimated motion, was tried: the
-estimated acceleration it needs is too noisy and it made tracking worse.)
+(The feedback terms are not differentiated along the estimated motion: the estimated
+acceleration that would need is too noisy and makes tracking worse.)
 
 With a perfect force and disturbance estimate the tracking error
 :math:`e = x - x_d` obeys :math:`\dddot e + k_1 \ddot e + k_0 \dot e + k_I e = 0`; the gains

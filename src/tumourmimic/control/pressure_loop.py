@@ -1,6 +1,6 @@
 r"""Inner pressure loop of one chamber: inverse pressure dynamics, inverse valve map, spool.
 
-The polytropic chamber (the twin's and the paper's model) with volume ``V`` and volume rate
+The polytropic chamber (``docs/MODEL.md`` eq. (6)) with volume ``V`` and volume rate
 ``V'`` (``V' = A_A x'`` for chamber A, ``V' = -A_B x'`` for chamber B):
 
 .. math::
@@ -17,7 +17,7 @@ is inverted for the mass flow that gives the commanded pressure rate
 so that, with an exact valve inverse and an instantaneous valve, the pressure error would
 decay as :math:`\dot e_p = -k_p e_p`. For chamber A this is
 :math:`\dot m_{A,d} = \frac{V_A}{nRT}\dot p_{A,cmd} + \frac{p_A A_A \dot x}{RT}`, for
-chamber B the last term is :math:`-\frac{p_B A_B \dot x}{RT}` (DESIGN, "The controller").
+chamber B the last term is :math:`-\frac{p_B A_B \dot x}{RT}` (``docs/MODEL.md`` eq. (13)).
 The desired spool position is :math:`s_d = f^{-1}(\dot m_d, p)` (identified valve map).
 
 Spool lag: the valve's spool follows its input with a first-order lag of nominal time

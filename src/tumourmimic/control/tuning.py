@@ -1,6 +1,6 @@
 r"""Tuning of the controllers on a plant: the default motion and documented gain searches.
 
-The default motion (DESIGN, "Motion"): Seppenwoolde's model per end-effector axis,
+The default motion: Seppenwoolde's model per end-effector axis,
 
 .. math::
 

@@ -1,4 +1,4 @@
-r"""Speed benchmark (issue 6): the compiled closed loop, a scipy baseline, the controller, start-up.
+r"""Speed benchmark: the compiled closed loop, a scipy baseline, the controller, start-up.
 
 :func:`run_bench` measures, in one process pinned to ONE core (:func:`pin_to_one_core`):
 
@@ -58,7 +58,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-#: Issue 6 targets on the 2-core reference machine: key -> (comparison, value).
+#: Targets on the 2-core reference machine: key -> (comparison, value).
 TARGETS: dict[str, tuple[str, float]] = {
     "realtime_factor": (">=", 150.0),
     "scipy_speedup": (">=", 50.0),
@@ -674,7 +674,7 @@ def run_bench(settings: BenchSettings | None = None,
               progress: Progress | None = None) -> dict[str, Any]:
     """Every measurement of the module docstring; a JSON-ready dict.
 
-    The keys of issue 6 (``realtime_factor``, ``scipy_speedup``, ``controller_step_us``,
+    The target keys (``realtime_factor``, ``scipy_speedup``, ``controller_step_us``,
     ``cold_start_s``, ``warm_start_s``, ``position_difference_um``) come first; the rest
     explains them. ``cold_start_s`` is None when the cold start was skipped.
     """
@@ -719,7 +719,7 @@ def run_bench(settings: BenchSettings | None = None,
 
 
 def target_met(key: str, value: float | None) -> bool | None:
-    """Whether ``value`` meets the issue-6 target of ``key`` (None: not measured)."""
+    """Whether ``value`` meets the target of ``key`` (None: not measured)."""
     if value is None or key not in TARGETS:
         return None
     op, target = TARGETS[key]

@@ -8,14 +8,14 @@
 2. the valves are identified on the twin (blocked-piston experiment), unless a valve map
    is given, as on a real rig's commissioning;
 3. the end-effector reference of the run (:class:`~tumourmimic.experiment.schedule.Schedule`)
-   is checked against the rig's limits, then mapped to cylinder space (eq. 3 and its
-   derivatives);
+   is checked against the rig's limits, then mapped to cylinder space (MODEL.md eq. (3)
+   and its derivatives);
 4. lead-in, trials and lead-out run as ONE continuous closed loop (the rig never stops
    between periods); between trials the ILC, if on, computes the next correction from
    the measured cylinder positions;
 5. every trial is judged on the twin's TRUE end-effector position against the reference.
 
-Safety (issue 7): every cylinder-space reference chunk, the ILC-corrected ``x_d``
+Safety: every cylinder-space reference chunk, the ILC-corrected ``x_d``
 included, passes :func:`guard_reference` before the controller sees it (strokes with
 :data:`GUARD_STROKE_MARGIN_M`, speed and valve-flow limits; clipped, with an event); the
 ILC correction is bounded (:func:`_bounded_guard`: ``|Delta| <= ILC_MAX_ABS_M``,

@@ -16,7 +16,7 @@ to the third derivative. Two trial kinds exist:
   derivatives.
 
 A *flag* is the stack ``flag[m] = d^m Delta / dt^m``, ``m = 0..3``, shape ``(4, N, ...)``
-in m, m/s, m/s^2, m/s^3 (STYLE: the flat-output flag of python-control).
+in m, m/s, m/s^2, m/s^3 (the flat-output flag, as in python-control's ``flatsys``).
 """
 
 from __future__ import annotations

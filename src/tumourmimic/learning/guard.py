@@ -13,9 +13,9 @@ the per-axis RMS by a relative standard deviation of 3-14 % from one period to t
 cylinder axis, the lag-1 correlation within +-0.3, i.e. close to independent). A rule on
 single values ("two growths by more than 2 % and 1.5 x the best trial") is then met by
 the noise alone: the best of 30 trials lies about two standard deviations below the level,
-and two successive rises happen in one trial of six. It rolled back healthy learnings 1-4
-times per 30-trial run. A gain that is really too high, in contrast, makes the error grow
-geometrically, ``rms_j ~ rho^j`` with ``rho > 1``: a straight line in ``ln rms``.
+and two successive rises happen in one trial of six, so such a rule rolls back healthy
+learnings 1-4 times per 30-trial run. A gain that is really too high, in contrast, makes
+the error grow geometrically, ``rms_j ~ rho^j`` with ``rho > 1``: a straight line in ``ln rms``.
 
 The test
 --------
@@ -50,12 +50,12 @@ scatter ``n_j`` of standard deviation ``sigma``.
    is standard normal when the level is flat. The guard acts when ``t_j > z``
    (:attr:`GuardSettings.alarm_z`, default 4: one-sided ``P = 3.2e-5`` per trial and
    axis for a known ``sigma``), *and* the error rose on each of the last
-   ``growth_trials`` trials (the issue's "grew over two trials"), *and* the fitted level
+   ``growth_trials`` trials, *and* the fitted level
    at ``j``, ``exp(x_mean + beta (j - i_mean))``, exceeds ``best_margin`` times the best
    RMS (the growth must matter, not only be significant; with ``Q < 1`` a learning may
    pass *below* its limit and settle back onto it, a rise no rollback should undo).
    The window does not start at the best trial: that trial is a selected low value, and
-   a slope measured from it is biased upwards (it tripled the false alarms).
+   a slope measured from it is biased upwards (it triples the false alarms).
 
 False alarms: for a flat level, Gaussian scatter and a known ``sigma`` the conditions
 together happen in fewer than ``3.2e-5`` of the trials. The estimated ``sigma`` is the

@@ -1,4 +1,4 @@
-"""Reference-update ILC with phase lead (the learning law of the seed paper), one axis.
+"""Reference-update ILC with phase lead (``docs/MODEL.md`` eq. (14)), one axis.
 
 .. math::
 

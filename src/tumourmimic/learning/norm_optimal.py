@@ -1,4 +1,4 @@
-"""Norm-optimal ILC over the lifted model of one axis.
+"""Norm-optimal ILC over the lifted model of one axis (``docs/MODEL.md`` eq. (15)).
 
 The next correction minimises, for the lifted prediction
 ``e^(j+1) = e^(j) - G (Delta^(j+1) - Delta^(j))`` (see :mod:`tumourmimic.learning.lifted`),

@@ -106,8 +106,8 @@ band, Hz   cyl. 1 (AP)  cyl. 2 (LR)  cyl. 3 (CC)
 
 so ``R / V`` falls below 1/8 at about 8 Hz on cylinder 1, 5 Hz on cylinder 2 and 8-9 Hz on
 cylinder 3, and the -6 dB points of the zero-phase Q sit there. The friction observer
-removed about half of the non-repeating error below 3 Hz on cylinders 1 and 2; before it
-(same method) the crossings were at 2.5, 1.5 and 8 Hz. On the faster motion (2.5 s,
+removes about half of the non-repeating error below 3 Hz on cylinders 1 and 2; without
+it (same method) the crossings are at 2.5, 1.5 and 8 Hz. On the faster motion (2.5 s,
 2/5/16 mm) the band reaches higher (about 12, 8 and 13 Hz): these cutoffs are on the safe
 side for it. Chaos-free replay of the recorded ILC-off trials through the learner
 (``x_meas + G Delta`` with the identified FIR models), mean RMS of trials 8-10 over ILC

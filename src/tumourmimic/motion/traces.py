@@ -32,7 +32,7 @@ quintic interpolating B-spline (``scipy.interpolate.make_interp_spline``, k = 5,
 not-a-knot ends): C4, so velocity, acceleration and jerk are continuous and are the
 spline's exact derivatives. For a 5 Hz sine of period 4 s the relative RMS error of the
 derivatives, away from the ends, is about 5e-7 (velocity), 1e-5 (acceleration) and 2e-4
-(jerk); see ``tests/motion/test_traces.py``. A smoothing spline (``smoothing_mm``) is
+(jerk); see ``tests/motion/test_motion_traces.py``. A smoothing spline (``smoothing_mm``) is
 available for noisy traces.
 """
 

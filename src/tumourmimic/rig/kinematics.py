@@ -1,4 +1,4 @@
-r"""Kinematics of the 3-axis mimic mechanism (paper eq. 1-3), vectorised over points.
+r"""Kinematics of the 3-axis mimic mechanism (``docs/MODEL.md`` eq. (1)-(3)), vectorised.
 
 Three coordinate sets, all SI:
 
@@ -113,7 +113,7 @@ def _crank_derivatives(gamma: FloatArray, a: float, r: float
 
 
 def t1(x_c: ArrayLike, geometry: Geometry) -> FloatArray:
-    r"""Generalised coordinates from cylinder positions, paper eq. (1).
+    r"""Generalised coordinates from cylinder positions, MODEL.md eq. (1).
 
     .. math::
 
@@ -424,7 +424,7 @@ def end_effector_from_cylinders(x_c: ArrayLike, geometry: Geometry) -> FloatArra
 
 
 def cylinders_from_end_effector(r_ee: ArrayLike, geometry: Geometry) -> FloatArray:
-    r"""Cylinder positions from the end-effector position, paper eq. (3).
+    r"""Cylinder positions from the end-effector position, MODEL.md eq. (3).
 
     .. math::
 

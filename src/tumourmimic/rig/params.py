@@ -57,7 +57,7 @@ class Geometry:
 class CylinderParams:
     """One double-acting cylinder with LuGre friction and end stops.
 
-    Mechanics (paper eq. 4 with the friction and load written out)::
+    Mechanics (``docs/MODEL.md`` eq. (4), friction eq. (5))::
 
         m x'' = A_A p_A - A_B p_B - p_0 (A_A - A_B) - F_fric - F_load - F_stop
 

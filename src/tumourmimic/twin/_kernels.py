@@ -285,14 +285,13 @@ _jit_exact = numba.njit(cache=True)
 # The integrator's kernels allocate nothing; without the numba runtime (_nrt=False) a call
 # between them passes its arrays without the atomic reference-count increments and
 # decrements numba adds otherwise (about 500 per simulated millisecond, the largest cost
-# of the loop; measured 6.6 -> 3.8 us per ms, results bit-identical). A kernel that
+# of the loop otherwise; the arithmetic is unchanged). A kernel that
 # allocated would fail to compile with this flag, so it also guards the "no allocation"
 # rule of the hot loop.
 _jit_noalloc = numba.njit(cache=True, fastmath=FASTMATH, _nrt=False)
 # The integrator's inner functions (rhs, the gravity load, the RK4 stage, the step loop)
 # are inlined at numba level into advance_work / advance_contacts: one function per
-# sample for LLVM, no call with a dozen array structs per right-hand side (measured
-# 5.7 -> 4.7 us per simulated ms of the closed loop, results bit-identical). numba
+# sample for LLVM, no call with a dozen array structs per right-hand side. numba
 # compiles inlined code with the CALLER's flags, so they are only inlined into kernels
 # with the same FASTMATH flags; kernels without fast-math call advance_work.
 _jit_noalloc_inline = numba.njit(cache=True, fastmath=FASTMATH, _nrt=False, inline="always")
