@@ -1,18 +1,12 @@
 r"""Start and end ramps, so that a run begins and ends at rest.
 
 A ramped motion blends the deviation from a rest point in and out with the C3 window
-:func:`tumourmimic.flags.window` built from the smoothstep
-:math:`S(x) = 35x^4 - 84x^5 + 70x^6 - 20x^7`:
+:math:`w(t)` of :func:`tumourmimic.flags.window` (smoothstep ramps of
+:math:`T_\mathrm{in}` and :math:`T_\mathrm{out}` at the ends of a run of :math:`D`):
 
 .. math::
 
-    r_\mathrm{ramp}(t) = p + w(t)\,\bigl(r(t) - p\bigr), \qquad
-    w(t) = \begin{cases}
-        S(t / T_\mathrm{in})            & 0 \le t < T_\mathrm{in} \\
-        1                               & T_\mathrm{in} \le t \le D - T_\mathrm{out} \\
-        S((D - t) / T_\mathrm{out})     & D - T_\mathrm{out} < t \le D \\
-        0                               & \text{outside } [0, D]
-    \end{cases}
+    r_\mathrm{ramp}(t) = p + w(t)\,\bigl(r(t) - p\bigr).
 
 Derivatives follow exactly by the product rule,
 :math:`r_\mathrm{ramp}^{(k)} = \sum_j \binom{k}{j} w^{(j)} (r - p)^{(k-j)}`. Because
