@@ -197,13 +197,29 @@ _noalloc = nb.njit(cache=True, _nrt=False)
 _noalloc_inline = nb.njit(cache=True, inline="always", _nrt=False)
 
 
+# Packed valve map (tumourmimic.control.valve_map.ValveMap.packed): a header, then the
+# input grid, the pressure grid and the flows of the six valves, each (N_p, N_u) row-major.
+_vt = Slots("VT_")
+VT_NU = _vt()            # N_u, points of the input grid
+VT_NP = _vt()            # N_p, points of the pressure grid
+N_VT = _vt.size          # the input grid starts here
+
+
+@_noalloc_inline
+def _table_rows(table: np.ndarray, valve: int) -> tuple[int, int, int]:
+    # N_u, N_p and the start of the valve's flow rows in the packed map.
+    nu = int(table[VT_NU])
+    npr = int(table[VT_NP])
+    return nu, npr, N_VT + nu + npr + valve * npr * nu
+
+
 @_noalloc_inline
 def _pressure_cell(table: np.ndarray, p: float) -> tuple[int, float]:
     # Row j and weight w with p = (1-w) p_j + w p_{j+1} on the uniform pressure grid.
-    nu = int(table[0])
-    npr = int(table[1])
-    p0 = table[2 + nu]
-    dp = table[3 + nu] - p0
+    nu = int(table[VT_NU])
+    npr = int(table[VT_NP])
+    p0 = table[N_VT + nu]
+    dp = table[N_VT + nu + 1] - p0
     s = (p - p0) / dp
     if s <= 0.0:
         return 0, 0.0
@@ -218,10 +234,8 @@ def _pressure_cell(table: np.ndarray, p: float) -> tuple[int, float]:
 @_noalloc
 def valve_flow(table: np.ndarray, valve: int, u: float, p: float) -> float:
     """Mass flow ``f_k(u, p)``, kg/s, bilinear on the packed table (inputs clamped)."""
-    nu = int(table[0])
-    npr = int(table[1])
-    ug = 2
-    fo = 2 + nu + npr + valve * npr * nu
+    nu, _, fo = _table_rows(table, valve)
+    ug = N_VT
     j, w = _pressure_cell(table, p)
     if u <= table[ug]:
         i = 0
@@ -250,10 +264,8 @@ def valve_flow(table: np.ndarray, valve: int, u: float, p: float) -> float:
 @_noalloc
 def valve_inverse(table: np.ndarray, valve: int, mdot: float, p: float) -> float:
     """Valve input ``u = f_k^-1(m'_d, p)`` on the packed table; saturates at the grid ends."""
-    nu = int(table[0])
-    npr = int(table[1])
-    ug = 2
-    fo = 2 + nu + npr + valve * npr * nu
+    nu, _, fo = _table_rows(table, valve)
+    ug = N_VT
     j, w = _pressure_cell(table, p)
     r0 = fo + j * nu
     r1 = r0 + nu
