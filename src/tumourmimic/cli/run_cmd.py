@@ -60,6 +60,11 @@ EXIT_FAULT = 3
 @click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
 @click.option("--no-mismatch", is_flag=True,
               help="Let the twin be exactly the nominal rig (no parameter mismatch).")
+@click.option("--mismatch-scale", "mismatch_scale", metavar="K",
+              help="The default mismatch ranges times K (default 1).")
+@click.option("--nominal-rig", "nominal_rig_path", metavar="FILE",
+              help="Rig TOML the controller and its valve inverse take as nominal (e.g. "
+              "from 'tumourmimic calibrate'); the twin stays as --rig/--seed choose it.")
 @click.option("--out", "out_dir", metavar="DIR",
               help="Write results.h5, metrics.csv, summary.json and figures as this new "
               "folder (it appears only when complete).")
@@ -71,6 +76,9 @@ EXIT_FAULT = 3
               "beta, default alpha), supply-loss, valve-stuck (valve 1A..3B, default 3A); "
               "TIME_S from the start of the run, default 2 s after the lead-in. A detected "
               "fault ends the run with exit status 3.")
+@click.option("--io", "io_url", metavar="udp://HOST:PORT",
+              help="Drive the plant behind this I/O box on the wall clock (tumourmimic twin "
+              "serve, or the rig's box) instead of the offline twin.")
 @click.option("--allow-late-faults", is_flag=True,
               help="Accept a --fault time in the unscored lead-out or after the end of the "
               "run (refused otherwise; one after the end is reported 'not injected').")
@@ -82,6 +90,8 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
         valves_path: str | None, save_learned: str | None, learned_path: str | None,
         seed: str | None, no_noise: bool, no_mismatch: bool, out_dir: str | None,
         force: bool, fault_texts: tuple[str, ...], allow_late_faults: bool, as_json: bool,
+        mismatch_scale: str | None = None, nominal_rig_path: str | None = None,
+        io_url: str | None = None,
         **motion_opts: Any) -> None:
     """Run the closed loop on the digital twin and report the tracking error.
 
@@ -133,7 +143,10 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
     settings = RunSettings(
         controller=controller, ilc=ilc, trials=n_trials, seed=seed_n,
         sensor_noise=not no_noise,
-        mismatch=ParameterMismatch.none() if no_mismatch else ParameterMismatch(),
+        mismatch=ParameterMismatch.none() if no_mismatch else ParameterMismatch().scaled(
+            parse_number(mismatch_scale, "--mismatch-scale", nonneg=True)
+            if mismatch_scale is not None else 1.0),
+        controller_rig=load_rig(nominal_rig_path) if nominal_rig_path else None,
         controller_params=params, valve_map=valve_map, start_s=choice.start_s,
         duration_s=duration_s, record=out_dir is not None, faults=faults,
         allow_late_faults=allow_late_faults,
@@ -148,6 +161,12 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
                                          n_samples=ids[2], periodic=ids[3])
         settings = replace(settings, learned_flag=stored.flag)
 
+    plant = None
+    if io_url is not None:
+        from tumourmimic.realtime.cli_support import open_remote_plant
+
+        plant = open_remote_plant(io_url, faults=faults, controller=controller,
+                                  valve_map=valve_map)
     bar = None
     if not as_json:
         bar = click.progressbar(length=n_trials + 1, label="running", file=sys.stderr,
@@ -162,8 +181,11 @@ def run(source: str, duration: str | None, controller: str, ilc: str, trials: st
     guard = interrupts.active()
     try:
         result = run_experiment(choice.motion, nominal, settings, progress=progress,
-                                on_chunk=guard.chunk_hook if guard is not None else None)
+                                on_chunk=guard.chunk_hook if guard is not None else None,
+                                plant=plant)
     finally:
+        if plant is not None:
+            plant.close()
         if guard is not None:
             guard.end_of_run()
         if bar is not None:

@@ -120,6 +120,8 @@ class RunSettings:
     allow_late_faults : accept faults whose onset is at or after the end of the last
         scored sample (in the unscored lead-out, or after the end of the run, where they
         never fire and are reported "not injected"); refused otherwise
+    controller_rig : the controller's (and the valve inverse's) nominal rig when it is not
+        the rig the twin is drawn from (``run --nominal-rig``, e.g. a calibrated rig)
     """
 
     controller: str = "cascaded"
@@ -133,6 +135,7 @@ class RunSettings:
     valve_map: ValveMap | None = None
     start_s: float = 0.0
     duration_s: float | None = None
+    controller_rig: RigParams | None = None
     learned_flag: np.ndarray | None = None
     record: bool = True
     faults: tuple[FaultSpec, ...] = ()
@@ -180,6 +183,8 @@ class RunResult:
     interrupted: dict[str, Any] | None = None
     stop_hit_speed_m_s: float | None = None
     guard_events: list[dict[str, Any]] = field(default_factory=list)
+    #: Summary entries of a remote plant (``realtime``, its ``error_basis``).
+    plant_report: dict[str, Any] | None = None
     #: A stop or e-stop the chunk hook asked for (see :mod:`tumourmimic.experiment.hooks`):
     #: ``{"action", "t_s", "piece", "trial", "trials_done", "trials_requested", "reason"}``;
     #: ``reason`` is None, for the caller to fill in (the CLI writes the signal's name).
@@ -268,6 +273,8 @@ class RunResult:
         out["fault"] = self.fault_summary()
         out["complete"] = self.complete
         out["stopped"] = self.stop
+        if self.plant_report:
+            out.update(self.plant_report)
         return out
 
 
@@ -436,12 +443,32 @@ def guard_reference(x_d: np.ndarray, rig: RigParams, *, t0_s: float = 0.0,
     return out, events
 
 
+def _view(a: np.ndarray, k0: int, k1: int) -> np.ndarray:
+    """Rows ``k0:k1`` of ``a`` as a read-only view."""
+    v = a[k0:k1]
+    v.flags.writeable = False
+    return v
+
+
 def _bounded_guard(guard: GuardSettings) -> GuardSettings:
     """The learner's guard with its correction bounds set and at most the run's bounds."""
     abs_m = ILC_MAX_ABS_M if guard.max_abs_m is None else min(guard.max_abs_m, ILC_MAX_ABS_M)
     rate = (ILC_MAX_RATE_M_S if guard.max_rate_m_s is None
             else min(guard.max_rate_m_s, ILC_MAX_RATE_M_S))
     return replace(guard, max_abs_m=abs_m, max_rate_m_s=rate)
+
+
+def learner_settings(ilc: str, periodic: bool, base: ILCSettings | None = None) -> ILCSettings:
+    """The ILC settings a run gives its learner (also what ``tumourmimic learn`` uses).
+
+    ``base`` (default :class:`ILCSettings()`) with the algorithm, the kind of trial, the
+    run's correction bounds and, for replays, the fade-in and fade-out over the ramps.
+    """
+    base = base or ILCSettings()
+    out = replace(base, algorithm=ilc, periodic=periodic, guard=_bounded_guard(base.guard))
+    if not periodic:
+        out = replace(out, fade_in_s=REPLAY_RAMP_S, fade_out_s=REPLAY_RAMP_S)
+    return out
 
 
 def _cylinder_flag(flag_mm: np.ndarray, rig: RigParams) -> np.ndarray:
@@ -499,7 +526,7 @@ def _series_tripped(piece: Piece, res: ClosedLoopResult, t0: float, r_ref: np.nd
 def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
                    progress: Callable[[str, int], None] | None = None,
                    on_chunk: ChunkHook | None = None,
-                   chunk_s: float = DEFAULT_CHUNK_S) -> RunResult:
+                   chunk_s: float = DEFAULT_CHUNK_S, plant: Any = None) -> RunResult:
     """Run the closed loop on the digital twin for ``settings.trials`` trials.
 
     Parameters
@@ -511,6 +538,10 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     settings : RunSettings
     progress : callable, optional
         ``progress(stage, trials_done)`` after identification and every trial.
+    plant : RemotePlant, optional
+        Run against this plant (an I/O box on the wall clock,
+        :class:`tumourmimic.realtime.loop.RemotePlant`) instead of the offline twin; the
+        caller closes it.
     on_chunk : callable, optional
         ``on_chunk(chunk) -> None | "continue" | "stop" | "estop"``, called between
         chunks of the closed loop with a :class:`~tumourmimic.experiment.hooks.Chunk`
@@ -536,32 +567,30 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     if not settings.allow_late_faults:
         check_faults_can_act(faults, schedule)
 
+    ctrl_rig = settings.controller_rig or nominal
     ident0 = time.perf_counter()
     valve_map = settings.valve_map
     if settings.controller == "cascaded" and valve_map is None:
-        valve_map = identify_on_twin(true_rig, nominal, seed=settings.seed).valve_map
+        valve_map = (identify_on_twin(true_rig, ctrl_rig, seed=settings.seed).valve_map
+                     if plant is None else plant.identify_valves(ctrl_rig))
     ident_s = time.perf_counter() - ident0
     if progress:
         progress("identified", 0)
 
-    controller = make_controller(settings.controller, nominal, params, valve_map)
+    controller = make_controller(settings.controller, ctrl_rig, params, valve_map)
 
-    loop = ClosedLoop(true_rig, controller, seed=settings.seed,
-                      sensor_noise=settings.sensor_noise, nominal=nominal,
-                      supervise=settings.supervise, faults=faults)
+    loop = (ClosedLoop(true_rig, controller, seed=settings.seed,
+                       sensor_noise=settings.sensor_noise, nominal=ctrl_rig,
+                       supervise=settings.supervise, faults=faults) if plant is None else
+            plant.closed_loop(controller, nominal=ctrl_rig, supervise=settings.supervise))
     loop.restart()
     dt = schedule.dt_s
     n = schedule.trial_samples
 
     learner = None
     if settings.ilc != "off":
-        base = settings.ilc_settings or ILCSettings()
-        ilc_settings = replace(base, algorithm=settings.ilc, periodic=schedule.periodic,
-                               guard=_bounded_guard(base.guard))
-        if not schedule.periodic:
-            ilc_settings = replace(ilc_settings, fade_in_s=REPLAY_RAMP_S,
-                                   fade_out_s=REPLAY_RAMP_S)
-        learner = ILCLearner(n, dt, ilc_settings)
+        learner = ILCLearner(n, dt, learner_settings(settings.ilc, schedule.periodic,
+                                                     settings.ilc_settings))
         if settings.learned_flag is not None:
             learner.load_correction(settings.learned_flag)
 
@@ -587,15 +616,12 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         def hook(k0: int, k1: int, a: dict[str, np.ndarray]) -> bool:
             nonlocal stop
             assert on_chunk is not None
-            sensors = a["sensors"][k0:k1]
-            x_meas = kinematics.t1_inverse(sensors[:, :3].copy(), geometry)
-            x_meas[:, 2] = sensors[:, 2]
             chunk = Chunk(piece=piece.kind, trial=piece.trial,
-                          t_s=t0 + np.arange(k0, k1) * dt, r_ref=r_ref_piece[k0:k1].copy(),
-                          x_d=a["x_d"][k0:k1].copy(), x_meas=x_meas,
-                          p_meas=sensors[:, 3:].copy(), u=a["u"][k0:k1].copy(),
-                          x_true=a["x_true"][k0:k1].copy(), p_true=a["p_true"][k0:k1].copy(),
-                          safe_state=loop.tripped, geometry=geometry)
+                          t_s=t0 + np.arange(k0, k1) * dt, r_ref=_view(r_ref_piece, k0, k1),
+                          x_d=_view(a["x_d"], k0, k1), sensors=_view(a["sensors"], k0, k1),
+                          u=_view(a["u"], k0, k1), x_true=_view(a["x_true"], k0, k1),
+                          p_true=_view(a["p_true"], k0, k1), safe_state=loop.tripped,
+                          geometry=geometry)
             action = check_action(on_chunk(chunk))
             if action in (STOP, ESTOP) and (stop is None or
                                             (action == ESTOP and stop["action"] == STOP)):
@@ -715,4 +741,5 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         stop_hit_speed_m_s=(float(loop.stop_contact[1].max())
                             if loop.stop_contact[1].max() >= 0.0 else None),
         guard_events=guard_events,
+        plant_report=plant.report() if plant is not None else None,
     )
