@@ -29,8 +29,7 @@ from tumourmimic.control.valve_map import ValveMap
 from tumourmimic.errors import TumourMimicError
 from tumourmimic.experiment.closed_loop import ClosedLoop, identify_on_twin, make_controller
 from tumourmimic.experiment.runner import guard_reference, reference_limits
-from tumourmimic.experiment.schedule import smooth_window
-from tumourmimic.motion._calculus import leibniz
+from tumourmimic.flags import leibniz, step
 from tumourmimic.report.metrics import tracking_metrics
 from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
 from tumourmimic.rig.params import RigParams
@@ -83,9 +82,9 @@ def play_trial(plan: Any, x_d: np.ndarray, trial: int, nominal: RigParams,
     delta = x_d - plan.x_ref
     approach, back = plan.approach, plan.back
     if plan.periodic:
-        w = smooth_window(np.arange(approach.shape[1]) * dt, approach.shape[1] * dt)
+        w = step(np.arange(approach.shape[1]) * dt, approach.shape[1] * dt)
         approach = approach + leibniz(w[:, :, None], delta[:, :approach.shape[1]])
-        w = smooth_window(np.arange(back.shape[1]) * dt, back.shape[1] * dt)
+        w = step(np.arange(back.shape[1]) * dt, back.shape[1] * dt)
         w = -w
         w[0] += 1.0
         back = back + leibniz(w[:, :, None], delta[:, :back.shape[1]])

@@ -23,9 +23,10 @@ A float64 array of shape ``(3, NSTATE)``, one row per cylinder (cylinder 1, 2, 3
 Parameters
 ----------
 :func:`pack_params` flattens a :class:`~tumourmimic.rig.params.RigParams` into one float64
-vector with named indices: global entries ``G_*``, one block per cylinder at
-``G_CYL + N_TC * i`` with offsets ``C_*``, one block per valve at
-``G_VALVE + N_TV * k`` with offsets ``K_*`` (valve order 1A, 1B, 2A, 2B, 3A, 3B).
+vector with named slots (:class:`tumourmimic._layout.Slots`): top-level entries ``G_*``,
+the mechanism block at ``G_KIN`` (``KN_*`` of :mod:`tumourmimic.rig._kinematics_kernels`),
+one block per cylinder at ``G_CYL + N_TC * i`` with offsets ``TC_*``, one block per valve
+at ``G_VALVE + N_TV * k`` with offsets ``TV_*`` (valve order 1A, 1B, 2A, 2B, 3A, 3B).
 Every constant the right-hand side needs is precomputed there (reciprocals,
 ``C_max rho_0 sqrt(T_0/T_S)``, the laminar-region coefficients), so the kernels do no
 setup work and never allocate inside their loops.
