@@ -129,3 +129,21 @@ def test_cli_errors_are_one_line(tmp_path):
     res = runner.invoke(main, ["commission", "--out", str(tmp_path / "y"), "--io",
                                "udp://127.0.0.1:9"])
     assert res.exit_code == 2 and "--io" in res.output
+
+
+def test_nominal_rig_changes_the_controller_not_the_twin(nominal):
+    """run --nominal-rig: the twin (true rig) stays as --seed/--mismatch-scale draw it, the
+    controller gets the given rig; here the true rig itself (the ideal calibration)."""
+    from tumourmimic.experiment.runner import RunSettings, run_experiment
+    from tumourmimic.motion import make_model
+
+    motion = make_model("seppenwoolde")
+    mm = ParameterMismatch().scaled(2.0)
+    true = apply_mismatch(nominal, mm, 11)
+    base = RunSettings(ilc="off", trials=1, seed=11, mismatch=mm, sensor_noise=False,
+                       record=False)
+    plain = run_experiment(motion, nominal, base)
+    told = run_experiment(motion, nominal, replace(base, controller_rig=true))
+    assert told.true_rig == plain.true_rig == true
+    a, b = plain.trials[0].metrics.rms_mm, told.trials[0].metrics.rms_mm
+    assert a != b  # the controller (and its valve inverse) did get the other rig
