@@ -48,8 +48,12 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
                           text=True, env=env, check=False)
 
 
-def one_twin(seed: int, out: Path, scale: float, trials: int) -> dict:
+def one_twin(seed: int, out: Path, scale: float, trials: int,
+             previous: dict | None = None) -> dict:
+    """Commission (unless done), calibrate, run; runs of an earlier call are reused when
+    what they depend on is unchanged (the twin, and for 'calibrated' the rig file)."""
     d = out / f"seed_{seed}"
+    old_rig = (d / "rig.toml").read_text() if (d / "rig.toml").is_file() else None
     t0 = time.perf_counter()
     if not (d / "commission.h5").is_file():
         r = _cli("commission", "--seed", str(seed), "--mismatch-scale", str(scale),
@@ -70,8 +74,13 @@ def one_twin(seed: int, out: Path, scale: float, trials: int) -> dict:
     doc.pop("evaluation_only", None)
     (d / "true_rig.toml").write_text(tomli_w.dumps(doc))
     runs = {}
+    same_rig = old_rig is not None and old_rig == (d / "rig.toml").read_text()
     for name, extra in (("default", []), ("calibrated", ["--nominal-rig", str(d / "rig.toml")]),
                         ("true", ["--nominal-rig", str(d / "true_rig.toml")])):
+        kept = (previous or {}).get("runs", {}).get(name)
+        if kept and "error" not in kept and (name != "calibrated" or same_rig):
+            runs[name] = kept
+            continue
         r = _cli("run", "--ilc", "off", "--trials", str(trials), "--seed", str(seed),
                  "--mismatch-scale", str(scale), "--json", *extra)
         if r.returncode not in (0, 3):
@@ -138,9 +147,13 @@ def main() -> None:
     lo, _, hi = args.seeds.partition("-")
     seeds = list(range(int(lo), int(hi or lo) + 1))
     args.out.mkdir(parents=True, exist_ok=True)
+    previous: dict[int, dict] = {}
+    if (args.out / "results.json").is_file():
+        previous = {r["seed"]: r for r in json.loads((args.out / "results.json").read_text())}
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(one_twin, seeds, [args.out] * len(seeds),
-                                [args.scale] * len(seeds), [args.trials] * len(seeds)))
+                                [args.scale] * len(seeds), [args.trials] * len(seeds),
+                                [previous.get(sd) for sd in seeds]))
     (args.out / "results.json").write_text(json.dumps(results, indent=2))
     text = tables(results)
     (args.out / "table.md").write_text(text + "\n")
