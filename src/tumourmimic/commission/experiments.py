@@ -100,7 +100,7 @@ class CommissionSettings:
     charge_s: float = 0.3
     sweep_vent_inputs: tuple[float, ...] = (0.064, 0.07, 0.08, 0.095, 0.12)
     sweep_max_s: float = 6.0
-    breakaway_input: float = 0.065
+    breakaway_input: float = 0.07
     breakaway_move_m: float = 1.0e-4
     step_vent_input: float = 0.08
     step_input: float = 0.4
@@ -359,13 +359,19 @@ class Session:
         self.hold(np.zeros(N_VALVE_INPUTS), 0.1, where=where, window=self.full_window)
 
     def to_mid_pressure(self, *, where: str, max_s: float = 1.0) -> None:
-        """Pistons held: bring every chamber to the middle of ``[p_0, p_S]`` (within 5 kPa),
-        so that releasing the pistons does not throw them."""
+        """Pistons held: chamber B to the middle of ``[p_0, p_S]``, chamber A to the pressure
+        that balances it (within 5 kPa), so that releasing the pistons does not throw them."""
         pn = self.nominal.pneumatics
         mid = 0.5 * (pn.supply_pressure_pa + pn.ambient_pressure_pa)
+        # B at mid-range, A where the pneumatic force is zero: A_A p_A - A_B p_B
+        # - p_0 (A_A - A_B) = 0 (a released piston is then not thrown)
+        target = np.full(2 * N_CYLINDERS, mid)
+        for i, c in enumerate(self.nominal.cylinders):
+            target[2 * i] = (c.area_b_m2 * mid + pn.ambient_pressure_pa
+                             * (c.area_a_m2 - c.area_b_m2)) / c.area_a_m2
         t = 0.0
         while t < max_s:
-            e = mid - self.sensors[SENSOR_PRESSURE0:]
+            e = target - self.sensors[SENSOR_PRESSURE0:]
             if np.all(np.abs(e) < 5e3):
                 break
             u = np.where(np.abs(e) < 5e3, 0.0, np.sign(e) * 0.12)
@@ -579,12 +585,12 @@ def exp_breakaway(s: Session) -> None:
             u = np.zeros(N_VALVE_INPUTS)
             u[2 * i if direction > 0 else 2 * i + 1] = st.breakaway_input
             rec = s.record(f"breakaway_c{i + 1}_{'p' if direction > 0 else 'n'}", "breakaway",
-                           [(u, 4.0)], where=where, until=moved,
+                           [(u, 8.0)], where=where, until=moved,
                            meta={"cylinder": i, "direction": direction})
             if abs(s.x(rec.sensors[-1])[i] - x0) < s.settings.breakaway_move_m:
                 s.safe_state()
                 raise CommissioningError(
-                    f"cylinder {i + 1} did not break away within 4 s of a slow fill "
+                    f"cylinder {i + 1} did not break away within 8 s of a slow fill "
                     "(stuck piston or no air); valves closed", source=where,
                     records=s.records)
             s.hold(np.zeros(N_VALVE_INPUTS), 0.1, where=where)
@@ -604,13 +610,14 @@ def exp_step(s: Session) -> None:
             s.move_to(np.where(np.arange(N_CYLINDERS) == i, start, s.x()), where=where)
             pulse_input = st.step_input
             for attempt in range(3):
-                if attempt:
-                    s.move_to(np.where(np.arange(N_CYLINDERS) == i, start, s.x()),
-                              where=where)
-                s.balance_chambers(i, where=where)
-                base = s.valves_for(i, 1.0, st.step_vent_input, direction)
-                pulse = s.valves_for(i, 1.0, pulse_input, direction)
+                n_before = len(s.records)
                 try:
+                    if attempt:
+                        s.move_to(np.where(np.arange(N_CYLINDERS) == i, start, s.x()),
+                                  where=where)
+                    s.balance_chambers(i, where=where)
+                    base = s.valves_for(i, 1.0, st.step_vent_input, direction)
+                    pulse = s.valves_for(i, 1.0, pulse_input, direction)
                     s.record(f"step_c{i + 1}_{'p' if direction > 0 else 'n'}", "step",
                              [(base, st.step_lead_s), (pulse, st.step_on_s),
                               (base, st.step_record_s)],
@@ -622,17 +629,16 @@ def exp_step(s: Session) -> None:
                 except CommissioningError as err:
                     if err.check != "speed":
                         raise
+                    if len(s.records) > n_before:
+                        s.records[-1].meta["tripped"] = str(err)
+                        s.records[-1].kind = "step_tripped"
                     if attempt == 2:
                         # Still too fast: this direction gives no step; the record stays
                         # (marked) and the mass is fitted from the other direction.
-                        s.records[-1].meta["tripped"] = str(err)
-                        s.records[-1].kind = "step_tripped"
                         s.say(f"{where}: {err.message}; step dropped")
                         break
                     # Too fast for the limit (a light or free-running piston): the
                     # supervisor closed the valves; the step is repeated smaller.
-                    s.records[-1].meta["tripped"] = str(err)
-                    s.records[-1].kind = "step_tripped"
                     pulse_input = st.step_vent_input + 0.5 * (pulse_input - st.step_vent_input)
                     s.say(f"{where}: {err.message}; repeated with vent input "
                           f"{pulse_input:.3f}")
