@@ -219,6 +219,7 @@ class RemoteLoop:
         self._rx = bytearray(pr.MAX_DATAGRAM + 1)
         self._rt_trip: dict[str, Any] | None = None
         self._estop_pending = False
+        self._started = False
         self._lost = False
         self._closing = False
         self._heartbeat = 0
@@ -382,8 +383,10 @@ class RemoteLoop:
         home = np.asarray(self.nominal.geometry.home_cylinder_position_m, dtype=float)
         self._bridge = np.zeros((1, 4, N_CYLINDERS))
         self._bridge[0, 0] = home
-        if not self.lockstep:
-            self._start_worker()
+        # paced: the worker starts with the first run, so that the runner's preparations
+        # (imports, loading compiled kernels: the interpreter lock held for tens of ms)
+        # are done; until then the box ticks with its valves closed and no watchdog armed
+        self._started = False
 
     @property
     def tripped(self) -> bool:
@@ -435,27 +438,35 @@ class RemoteLoop:
         if self.lockstep:
             if not self._lost:
                 self._run_lockstep(job)
+        elif self._worker is None and not self._lost and not self._started:
+            self._queue.append(job)
+            self._start_worker()
+            self._wait(job, on_chunk)
         elif self._worker is None or not self._worker.is_alive():
             if not self._lost:  # it ends only when the box is lost (or on a bug)
                 raise IOError_("the real-time worker stopped", source="--io")
         else:
             self._queue.append(job)
-            while True:
-                # wake up rarely: every wake-up takes the interpreter lock from the worker
-                finished = job.done.wait(
-                    0.5 if on_chunk is None else min(0.5, max(0.01, job.step * self.dt_s / 2)))
-                k0, k1 = job.k_chunk, job.i
-                if on_chunk is not None and (k1 - k0 >= job.step or (finished and k1 > k0)):
-                    self._chunk(job, k0, k1)
-                if finished:
-                    break
-                if self._worker is None or not self._worker.is_alive():
-                    if self._lost:
-                        break
-                    raise IOError_("the real-time worker stopped", source="--io")
-            if job.error is not None:
-                raise job.error
+            self._wait(job, on_chunk)
         return self._result(job, ref, was_tripped)
+
+    def _wait(self, job: _Job, on_chunk: Any) -> None:
+        """Wait for the worker to finish ``job``, handing its chunks to ``on_chunk``."""
+        while True:
+            # wake up rarely: every wake-up takes the interpreter lock from the worker
+            finished = job.done.wait(
+                0.5 if on_chunk is None else min(0.5, max(0.01, job.step * self.dt_s / 2)))
+            k0, k1 = job.k_chunk, job.i
+            if on_chunk is not None and (k1 - k0 >= job.step or (finished and k1 > k0)):
+                self._chunk(job, k0, k1)
+            if finished:
+                break
+            if self._worker is None or not self._worker.is_alive():
+                if self._lost:
+                    break
+                raise IOError_("the real-time worker stopped", source="--io")
+        if job.error is not None:
+            raise job.error
 
     def _chunk(self, job: _Job, k0: int, k1: int) -> None:
         """Hand samples ``k0:k1`` to the chunk hook; an e-stop it asks for is latched."""
@@ -599,6 +610,7 @@ class RemoteLoop:
 
     # ------------------------------------------------------------------ paced
     def _start_worker(self) -> None:
+        self._started = True
         self._closing = False
         self._current: _Job | None = None
         self._bridge_sensors = np.empty((_BRIDGE_ROWS, N_SENSORS))
@@ -645,12 +657,27 @@ class RemoteLoop:
         bridge_t0 = self.time_s
         last = self._bridge[0].copy()  # reference row the bridge extrapolates from
         self._diag[:] = 0.0
-        have = True  # sensor frame k is in (frame 0 came with the handshake)
+        # the box has ticked since the reset: start on its newest frame (the plant sat at
+        # rest, valves closed, so the controller's reset state still holds)
+        while True:
+            frame = self._recv()
+            if frame is None:
+                break
+            if isinstance(frame, pr.SensorFrame) and frame.seq >= self._seq:
+                self._take(frame, clock())
+                self._seq = frame.seq
+        k = self._seq
+        have = True
         while not self._closing:
             if job is None and self._queue:
                 job = self._current = self._queue.popleft()
                 self._adopt_bridge(job, nb_)
                 nb_ = 0
+                if job.i >= job.n:  # the bridge outlasted the whole run
+                    last = job.ref[job.n - 1].copy()
+                    bridge_t0 = job.t0 + job.n * T
+                    self._finish(job)
+                    job = self._current = None
             # ---- wait for frame k
             expected = self._offset + (self._last_box_us * 1e-6) + (k - self._seq) * T
             if not have:
@@ -658,7 +685,7 @@ class RemoteLoop:
                 if self._lost:
                     self._trip_io("box-lost", self._lost_detail(k),
                                   job.t0 + job.i * T if job else bridge_t0 + nb_ * T, job)
-                    self._finish(job)
+                    self._finish(job, all_jobs=True)
                     return
                 if frame is not None and frame.seq > k:
                     # behind: the box has moved on (the samples in between ran on the
@@ -711,7 +738,7 @@ class RemoteLoop:
                 job = self._current = None
             k += 1
             have = False
-        self._finish(job)
+        self._finish(job, all_jobs=True)
 
     def _adopt_bridge(self, job: _Job, nb_: int) -> None:
         """The cycles run between two jobs become the first rows of the new one."""
@@ -730,10 +757,10 @@ class RemoteLoop:
         self._bridge_trip_row = None
         self._counts["bridge_cycles_adopted"] += m
 
-    def _finish(self, job: _Job | None) -> None:
+    def _finish(self, job: _Job | None, *, all_jobs: bool = False) -> None:
         if job is not None:
             job.done.set()
-        while self._queue:
+        while all_jobs and self._queue:
             self._queue.popleft().done.set()
 
     def _lost_detail(self, k: int) -> str:
