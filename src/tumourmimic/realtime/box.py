@@ -399,6 +399,10 @@ class IOBox:
                 continue
             # wait for the next tick, taking commands as they come
             while True:
+                # take every waiting datagram before judging the watchdog: after a stall of
+                # the box itself the client's commands are in the socket, not missing
+                while self._receive(clock()):
+                    pass
                 now = clock()
                 self._flush_delayed(now)
                 self._check_watchdog(now)
