@@ -191,19 +191,35 @@ PID_NSTATE = N_PS * N_CYL
 
 
 # The controller's kernels allocate nothing: compiled without the numba runtime
-# (_nrt=False), calls between them pass arrays without atomic reference counting (measured
-# 0.66 -> 0.39 us per 1 kHz step); a kernel that allocated would not compile.
+# (_nrt=False), calls between them pass arrays without atomic reference counting (the
+# largest cost of a step otherwise); a kernel that allocated would not compile.
 _noalloc = nb.njit(cache=True, _nrt=False)
 _noalloc_inline = nb.njit(cache=True, inline="always", _nrt=False)
+
+
+# Packed valve map (tumourmimic.control.valve_map.ValveMap.packed): a header, then the
+# input grid, the pressure grid and the flows of the six valves, each (N_p, N_u) row-major.
+_vt = Slots("VT_")
+VT_NU = _vt()            # N_u, points of the input grid
+VT_NP = _vt()            # N_p, points of the pressure grid
+N_VT = _vt.size          # the input grid starts here
+
+
+@_noalloc_inline
+def _table_rows(table: np.ndarray, valve: int) -> tuple[int, int, int]:
+    # N_u, N_p and the start of the valve's flow rows in the packed map.
+    nu = int(table[VT_NU])
+    npr = int(table[VT_NP])
+    return nu, npr, N_VT + nu + npr + valve * npr * nu
 
 
 @_noalloc_inline
 def _pressure_cell(table: np.ndarray, p: float) -> tuple[int, float]:
     # Row j and weight w with p = (1-w) p_j + w p_{j+1} on the uniform pressure grid.
-    nu = int(table[0])
-    npr = int(table[1])
-    p0 = table[2 + nu]
-    dp = table[3 + nu] - p0
+    nu = int(table[VT_NU])
+    npr = int(table[VT_NP])
+    p0 = table[N_VT + nu]
+    dp = table[N_VT + nu + 1] - p0
     s = (p - p0) / dp
     if s <= 0.0:
         return 0, 0.0
@@ -218,10 +234,8 @@ def _pressure_cell(table: np.ndarray, p: float) -> tuple[int, float]:
 @_noalloc
 def valve_flow(table: np.ndarray, valve: int, u: float, p: float) -> float:
     """Mass flow ``f_k(u, p)``, kg/s, bilinear on the packed table (inputs clamped)."""
-    nu = int(table[0])
-    npr = int(table[1])
-    ug = 2
-    fo = 2 + nu + npr + valve * npr * nu
+    nu, _, fo = _table_rows(table, valve)
+    ug = N_VT
     j, w = _pressure_cell(table, p)
     if u <= table[ug]:
         i = 0
@@ -250,10 +264,8 @@ def valve_flow(table: np.ndarray, valve: int, u: float, p: float) -> float:
 @_noalloc
 def valve_inverse(table: np.ndarray, valve: int, mdot: float, p: float) -> float:
     """Valve input ``u = f_k^-1(m'_d, p)`` on the packed table; saturates at the grid ends."""
-    nu = int(table[0])
-    npr = int(table[1])
-    ug = 2
-    fo = 2 + nu + npr + valve * npr * nu
+    nu, _, fo = _table_rows(table, valve)
+    ug = N_VT
     j, w = _pressure_cell(table, p)
     r0 = fo + j * nu
     r1 = r0 + nu
@@ -936,6 +948,64 @@ def pid_step(state: np.ndarray, params: np.ndarray, table: np.ndarray, sensors: 
         diag[D_X_HAT + i] = y
         diag[D_V_HAT + i] = state[s + PS_DY_FILT]
         diag[D_SAT + i] = sat
+
+
+# ====================================================================== feedforward
+
+
+@_noalloc
+def feedforward_along(params: np.ndarray, table: np.ndarray, ref: np.ndarray,
+                      f_load: np.ndarray, force: np.ndarray, p_d: np.ndarray,
+                      dp_d: np.ndarray, u: np.ndarray, sat: np.ndarray,
+                      s_hat: np.ndarray) -> None:
+    """The cascaded law along a reference with the state on it (see
+    :mod:`tumourmimic.control.feedforward`), in place.
+
+    ``ref`` (N, 4, 3) cylinder flag, ``f_load`` (N, 3) nominal disturbance, outputs
+    ``force`` (N, 3), ``p_d``, ``dp_d``, ``u`` (N, 6), ``sat`` (N, 3); ``s_hat`` (6,) the
+    spool models, zero at the start.
+    """
+    n = ref.shape[0]
+    for j in range(n):
+        r = ref[j]
+        for i in range(N_CYL):
+            o = CP_CYL + N_CC * i
+            f_d, df_d = position_law(r[0, i], r[1, i], f_load[j, i], r, i, 0.0,
+                                     params[o + CC_MASS], params[o + CC_K0],
+                                     params[o + CC_K1], params[o + CC_KI])
+            f_ff, df_ff = friction_feedforward(r[1, i], r[2, i], params, o,
+                                               params[CP_FRIC_VEL])
+            f_d += f_ff
+            df_d += df_ff
+            area_a = params[o + CC_AREA_A]
+            area_b = params[o + CC_AREA_B]
+            pa, pb, dpa, dpb, s = allocate(f_d, df_d, area_a, area_b, params[CP_P_AMB],
+                                           params[o + CC_LEVEL_SUM], params[CP_P_LO],
+                                           params[CP_P_HI])
+            force[j, i] = f_d
+            sat[j, i] = s
+            stroke = params[o + CC_STROKE]
+            x_v = min(stroke, max(0.0, r[0, i]))
+            for ch in range(2):
+                kv = 2 * i + ch
+                v = CP_VALVE + N_CV * kv
+                if ch == 0:
+                    p, dp = pa, dpa
+                    vol = params[o + CC_VA0] + area_a * x_v
+                    vol_rate = area_a * r[1, i]
+                else:
+                    p, dp = pb, dpb
+                    vol = params[o + CC_VB0] + area_b * (stroke - x_v)
+                    vol_rate = -area_b * r[1, i]
+                uk, s_new = chamber_command(table, kv, p, dp, p, vol, vol_rate,
+                                            params[v + CV_KP], params[v + CV_SPOOL_GAIN],
+                                            s_hat[kv], params[v + CV_SPOOL_A],
+                                            params[CP_N_POLY], params[CP_RT],
+                                            params[CP_DZ_FRACTION])
+                s_hat[kv] = s_new
+                p_d[j, kv] = p
+                dp_d[j, kv] = dp
+                u[j, kv] = uk
 
 
 guard_kernel_cache(__name__, _kinematics_kernels, ports, rig_params)

@@ -8,14 +8,14 @@
 2. the valves are identified on the twin (blocked-piston experiment), unless a valve map
    is given, as on a real rig's commissioning;
 3. the end-effector reference of the run (:class:`~tumourmimic.experiment.schedule.Schedule`)
-   is checked against the rig's limits, then mapped to cylinder space (eq. 3 and its
-   derivatives);
+   is checked against the rig's limits, then mapped to cylinder space (MODEL.md eq. (3)
+   and its derivatives);
 4. lead-in, trials and lead-out run as ONE continuous closed loop (the rig never stops
    between periods); between trials the ILC, if on, computes the next correction from
    the measured cylinder positions;
 5. every trial is judged on the twin's TRUE end-effector position against the reference.
 
-Safety (issue 7): every cylinder-space reference chunk, the ILC-corrected ``x_d``
+Safety: every cylinder-space reference chunk, the ILC-corrected ``x_d``
 included, passes :func:`guard_reference` before the controller sees it (strokes with
 :data:`GUARD_STROKE_MARGIN_M`, speed and valve-flow limits; clipped, with an event); the
 ILC correction is bounded (:func:`_bounded_guard`: ``|Delta| <= ILC_MAX_ABS_M``,
@@ -55,11 +55,11 @@ from tumourmimic.experiment.hooks import (
     ChunkHook,
     check_action,
 )
-from tumourmimic.experiment.schedule import REPLAY_RAMP_S, Piece, Schedule, smooth_window
+from tumourmimic.experiment.schedule import REPLAY_RAMP_S, Piece, Schedule
+from tumourmimic.flags import leibniz, step
 from tumourmimic.learning.guard import GuardSettings
 from tumourmimic.learning.session import ILCLearner, ILCSettings
 from tumourmimic.motion import FeasibilityLimits, Motion, MotionSamples, check_feasibility
-from tumourmimic.motion._calculus import leibniz
 from tumourmimic.report.metrics import TrackingMetrics, tracking_metrics
 from tumourmimic.report.valve_activity import valve_activity
 from tumourmimic.rig import kinematics
@@ -120,6 +120,8 @@ class RunSettings:
     allow_late_faults : accept faults whose onset is at or after the end of the last
         scored sample (in the unscored lead-out, or after the end of the run, where they
         never fire and are reported "not injected"); refused otherwise
+    controller_rig : the controller's (and the valve inverse's) nominal rig when it is not
+        the rig the twin is drawn from (``run --nominal-rig``, e.g. a calibrated rig)
     """
 
     controller: str = "cascaded"
@@ -133,6 +135,7 @@ class RunSettings:
     valve_map: ValveMap | None = None
     start_s: float = 0.0
     duration_s: float | None = None
+    controller_rig: RigParams | None = None
     learned_flag: np.ndarray | None = None
     record: bool = True
     faults: tuple[FaultSpec, ...] = ()
@@ -180,6 +183,8 @@ class RunResult:
     interrupted: dict[str, Any] | None = None
     stop_hit_speed_m_s: float | None = None
     guard_events: list[dict[str, Any]] = field(default_factory=list)
+    #: Summary entries of a remote plant (``realtime``, its ``error_basis``).
+    plant_report: dict[str, Any] | None = None
     #: A stop or e-stop the chunk hook asked for (see :mod:`tumourmimic.experiment.hooks`):
     #: ``{"action", "t_s", "piece", "trial", "trials_done", "trials_requested", "reason"}``;
     #: ``reason`` is None, for the caller to fill in (the CLI writes the signal's name).
@@ -268,6 +273,8 @@ class RunResult:
         out["fault"] = self.fault_summary()
         out["complete"] = self.complete
         out["stopped"] = self.stop
+        if self.plant_report:
+            out.update(self.plant_report)
         return out
 
 
@@ -451,6 +458,19 @@ def _bounded_guard(guard: GuardSettings) -> GuardSettings:
     return replace(guard, max_abs_m=abs_m, max_rate_m_s=rate)
 
 
+def learner_settings(ilc: str, periodic: bool, base: ILCSettings | None = None) -> ILCSettings:
+    """The ILC settings a run gives its learner (also what ``tumourmimic learn`` uses).
+
+    ``base`` (default :class:`ILCSettings()`) with the algorithm, the kind of trial, the
+    run's correction bounds and, for replays, the fade-in and fade-out over the ramps.
+    """
+    base = base or ILCSettings()
+    out = replace(base, algorithm=ilc, periodic=periodic, guard=_bounded_guard(base.guard))
+    if not periodic:
+        out = replace(out, fade_in_s=REPLAY_RAMP_S, fade_out_s=REPLAY_RAMP_S)
+    return out
+
+
 def _cylinder_flag(flag_mm: np.ndarray, rig: RigParams) -> np.ndarray:
     return kinematics.cylinder_flag_from_end_effector(flag_mm * 1e-3, rig.geometry)
 
@@ -506,7 +526,7 @@ def _series_tripped(piece: Piece, res: ClosedLoopResult, t0: float, r_ref: np.nd
 def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
                    progress: Callable[[str, int], None] | None = None,
                    on_chunk: ChunkHook | None = None,
-                   chunk_s: float = DEFAULT_CHUNK_S) -> RunResult:
+                   chunk_s: float = DEFAULT_CHUNK_S, plant: Any = None) -> RunResult:
     """Run the closed loop on the digital twin for ``settings.trials`` trials.
 
     Parameters
@@ -518,6 +538,10 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     settings : RunSettings
     progress : callable, optional
         ``progress(stage, trials_done)`` after identification and every trial.
+    plant : RemotePlant, optional
+        Run against this plant (an I/O box on the wall clock,
+        :class:`tumourmimic.realtime.loop.RemotePlant`) instead of the offline twin; the
+        caller closes it.
     on_chunk : callable, optional
         ``on_chunk(chunk) -> None | "continue" | "stop" | "estop"``, called between
         chunks of the closed loop with a :class:`~tumourmimic.experiment.hooks.Chunk`
@@ -543,32 +567,30 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     if not settings.allow_late_faults:
         check_faults_can_act(faults, schedule)
 
+    ctrl_rig = settings.controller_rig or nominal
     ident0 = time.perf_counter()
     valve_map = settings.valve_map
     if settings.controller == "cascaded" and valve_map is None:
-        valve_map = identify_on_twin(true_rig, nominal, seed=settings.seed).valve_map
+        valve_map = (identify_on_twin(true_rig, ctrl_rig, seed=settings.seed).valve_map
+                     if plant is None else plant.identify_valves(ctrl_rig))
     ident_s = time.perf_counter() - ident0
     if progress:
         progress("identified", 0)
 
-    controller = make_controller(settings.controller, nominal, params, valve_map)
+    controller = make_controller(settings.controller, ctrl_rig, params, valve_map)
 
-    loop = ClosedLoop(true_rig, controller, seed=settings.seed,
-                      sensor_noise=settings.sensor_noise, nominal=nominal,
-                      supervise=settings.supervise, faults=faults)
+    loop = (ClosedLoop(true_rig, controller, seed=settings.seed,
+                       sensor_noise=settings.sensor_noise, nominal=ctrl_rig,
+                       supervise=settings.supervise, faults=faults) if plant is None else
+            plant.closed_loop(controller, nominal=ctrl_rig, supervise=settings.supervise))
     loop.restart()
     dt = schedule.dt_s
     n = schedule.trial_samples
 
     learner = None
     if settings.ilc != "off":
-        base = settings.ilc_settings or ILCSettings()
-        ilc_settings = replace(base, algorithm=settings.ilc, periodic=schedule.periodic,
-                               guard=_bounded_guard(base.guard))
-        if not schedule.periodic:
-            ilc_settings = replace(ilc_settings, fade_in_s=REPLAY_RAMP_S,
-                                   fade_out_s=REPLAY_RAMP_S)
-        learner = ILCLearner(n, dt, ilc_settings)
+        learner = ILCLearner(n, dt, learner_settings(settings.ilc, schedule.periodic,
+                                                     settings.ilc_settings))
         if settings.learned_flag is not None:
             learner.load_correction(settings.learned_flag)
 
@@ -653,7 +675,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     # lead-in, with a loaded correction faded in on periodic runs
     delta = None
     if learner is not None and schedule.periodic and settings.learned_flag is not None:
-        w = smooth_window(np.arange(n) * dt, schedule.lead_s)[:, :, None]
+        w = step(np.arange(n) * dt, schedule.lead_s)[:, :, None]
         delta = leibniz(w, correction(0))
     t0 = loop.time_s
     res, x_ref, x_d = run_piece(lead, delta)
@@ -687,7 +709,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     if lead_out is not None and not loop.tripped:
         delta = None
         if learner is not None:
-            w = smooth_window(np.arange(n) * dt, schedule.trial_s)
+            w = step(np.arange(n) * dt, schedule.trial_s)
             w = -w
             w[0] += 1.0
             delta = leibniz(w[:, :, None], correction(len(trials)))
@@ -719,4 +741,5 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         stop_hit_speed_m_s=(float(loop.stop_contact[1].max())
                             if loop.stop_contact[1].max() >= 0.0 else None),
         guard_events=guard_events,
+        plant_report=plant.report() if plant is not None else None,
     )

@@ -23,9 +23,10 @@ A float64 array of shape ``(3, NSTATE)``, one row per cylinder (cylinder 1, 2, 3
 Parameters
 ----------
 :func:`pack_params` flattens a :class:`~tumourmimic.rig.params.RigParams` into one float64
-vector with named indices: global entries ``G_*``, one block per cylinder at
-``G_CYL + N_TC * i`` with offsets ``C_*``, one block per valve at
-``G_VALVE + N_TV * k`` with offsets ``K_*`` (valve order 1A, 1B, 2A, 2B, 3A, 3B).
+vector with named slots (:class:`tumourmimic._layout.Slots`): top-level entries ``G_*``,
+the mechanism block at ``G_KIN`` (``KN_*`` of :mod:`tumourmimic.rig._kinematics_kernels`),
+one block per cylinder at ``G_CYL + N_TC * i`` with offsets ``TC_*``, one block per valve
+at ``G_VALVE + N_TV * k`` with offsets ``TV_*`` (valve order 1A, 1B, 2A, 2B, 3A, 3B).
 Every constant the right-hand side needs is precomputed there (reciprocals,
 ``C_max rho_0 sqrt(T_0/T_S)``, the laminar-region coefficients), so the kernels do no
 setup work and never allocate inside their loops.
@@ -285,14 +286,13 @@ _jit_exact = numba.njit(cache=True)
 # The integrator's kernels allocate nothing; without the numba runtime (_nrt=False) a call
 # between them passes its arrays without the atomic reference-count increments and
 # decrements numba adds otherwise (about 500 per simulated millisecond, the largest cost
-# of the loop; measured 6.6 -> 3.8 us per ms, results bit-identical). A kernel that
+# of the loop otherwise; the arithmetic is unchanged). A kernel that
 # allocated would fail to compile with this flag, so it also guards the "no allocation"
 # rule of the hot loop.
 _jit_noalloc = numba.njit(cache=True, fastmath=FASTMATH, _nrt=False)
 # The integrator's inner functions (rhs, the gravity load, the RK4 stage, the step loop)
 # are inlined at numba level into advance_work / advance_contacts: one function per
-# sample for LLVM, no call with a dozen array structs per right-hand side (measured
-# 5.7 -> 4.7 us per simulated ms of the closed loop, results bit-identical). numba
+# sample for LLVM, no call with a dozen array structs per right-hand side. numba
 # compiles inlined code with the CALLER's flags, so they are only inlined into kernels
 # with the same FASTMATH flags; kernels without fast-math call advance_work.
 _jit_noalloc_inline = numba.njit(cache=True, fastmath=FASTMATH, _nrt=False, inline="always")
