@@ -11,6 +11,7 @@ import click
 from tumourmimic.cli.bench_cmd import bench
 from tumourmimic.cli.calibrate_cmd import calibrate
 from tumourmimic.cli.commission_cmd import commission
+from tumourmimic.cli.console_cmd import console
 from tumourmimic.cli.identify_cmd import identify
 from tumourmimic.cli.learn_cmd import learn
 from tumourmimic.cli.motion_cmd import motion
@@ -30,6 +31,7 @@ ALL: list[click.Command] = [motion, twin, run, study, bench, identify,
                             report]
 ALL += [commission, calibrate]
 ALL += [plan, learn]
+ALL += [console]
 
 for _sub in TWIN_SUBCOMMANDS:
     twin.add_command(_sub)

@@ -8,14 +8,14 @@
 2. the valves are identified on the twin (blocked-piston experiment), unless a valve map
    is given, as on a real rig's commissioning;
 3. the end-effector reference of the run (:class:`~tumourmimic.experiment.schedule.Schedule`)
-   is checked against the rig's limits, then mapped to cylinder space (eq. 3 and its
-   derivatives);
+   is checked against the rig's limits, then mapped to cylinder space (MODEL.md eq. (3)
+   and its derivatives);
 4. lead-in, trials and lead-out run as ONE continuous closed loop (the rig never stops
    between periods); between trials the ILC, if on, computes the next correction from
    the measured cylinder positions;
 5. every trial is judged on the twin's TRUE end-effector position against the reference.
 
-Safety (issue 7): every cylinder-space reference chunk, the ILC-corrected ``x_d``
+Safety: every cylinder-space reference chunk, the ILC-corrected ``x_d``
 included, passes :func:`guard_reference` before the controller sees it (strokes with
 :data:`GUARD_STROKE_MARGIN_M`, speed and valve-flow limits; clipped, with an event); the
 ILC correction is bounded (:func:`_bounded_guard`: ``|Delta| <= ILC_MAX_ABS_M``,
@@ -56,11 +56,11 @@ from tumourmimic.experiment.hooks import (
     ChunkHook,
     check_action,
 )
-from tumourmimic.experiment.schedule import REPLAY_RAMP_S, Piece, Schedule, smooth_window
+from tumourmimic.experiment.schedule import REPLAY_RAMP_S, Piece, Schedule
+from tumourmimic.flags import leibniz, step
 from tumourmimic.learning.guard import GuardSettings
 from tumourmimic.learning.session import ILCLearner, ILCSettings
 from tumourmimic.motion import FeasibilityLimits, Motion, MotionSamples, check_feasibility
-from tumourmimic.motion._calculus import leibniz
 from tumourmimic.report.metrics import TrackingMetrics, tracking_metrics
 from tumourmimic.report.valve_activity import valve_activity
 from tumourmimic.rig import kinematics
@@ -673,7 +673,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     # lead-in, with a loaded correction faded in on periodic runs
     delta = None
     if learner is not None and schedule.periodic and settings.learned_flag is not None:
-        w = smooth_window(np.arange(n) * dt, schedule.lead_s)[:, :, None]
+        w = step(np.arange(n) * dt, schedule.lead_s)[:, :, None]
         delta = leibniz(w, correction(0))
     t0 = loop.time_s
     res, x_ref, x_d = run_piece(lead, delta)
@@ -707,7 +707,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     if lead_out is not None and not loop.tripped:
         delta = None
         if learner is not None:
-            w = smooth_window(np.arange(n) * dt, schedule.trial_s)
+            w = step(np.arange(n) * dt, schedule.trial_s)
             w = -w
             w[0] += 1.0
             delta = leibniz(w[:, :, None], correction(len(trials)))
