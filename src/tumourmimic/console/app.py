@@ -401,8 +401,10 @@ def build(console: Console, token: str | None = None) -> None:
                 u_c.update()
                 e3 = float(np.linalg.norm(err[-1]))
                 where = (f"trial {s['trial']}" if s["piece"] == "trial" else s["piece"])
-                lag = "" if s["lag_s"] is None or not s["running"] else \
-                    f", display lag {s['lag_s'] * 1e3:.0f} ms"
+                # the lag of the last chunk, while chunks still come (not while the
+                # worker writes the results)
+                lag = ("" if s["lag_s"] is None or s["status"] != "running" else
+                       f", display lag {s['lag_s'] * 1e3:.0f} ms")
                 livevals.set_text(f"t = {t[-1]:.2f} s, {where}, |e| = {e3:.3f} mm, "
                                   f"CC = {h['r_true'][-1, 2]:.2f} mm{lag}")
             if s["trials"]:
