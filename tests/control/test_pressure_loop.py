@@ -35,10 +35,10 @@ def test_pressure_step(identified, true_rig, nominal):
     s_hat = np.zeros(6)
     gains = []
     for v in nominal.valves:
-        kp, g = pressure_loop_gains(dt, v.spool_time_constant_s,
+        kp, g = pressure_loop_gains(dt, v.spool_lag_s,
                                     settings.cascaded.pressure_time_constant_s,
                                     settings.cascaded.spool_pole_s)
-        gains.append((kp, g, math.exp(-dt / v.spool_time_constant_s)))
+        gains.append((kp, g, math.exp(-dt / v.spool_lag_s)))
     p_start = sensors[3:9].copy()
     n_pre, n = 50, 200
     true_p = np.empty((n, 6))

@@ -66,3 +66,50 @@ def test_rejects_bad_input(bad):
 def test_rejects_bad_dt():
     with pytest.raises(ValueError):
         valve_activity(np.zeros(10), 0.0)
+
+
+# ---------------------------------------------------------------- the valve-duty budget
+
+def test_budget_on_signals_with_known_answers():
+    from tumourmimic.report.valve_activity import budget_check
+    from tumourmimic.rig.params import ValveBudget
+    budget = ValveBudget()
+    t = np.arange(4000) * DT
+    slow = 0.5 * np.sin(2 * np.pi * 0.25 * t)                      # breathing-like: quiet
+    # + a 100 Hz sine of amplitude 0.2: RMS above 20 Hz = 0.2 / sqrt(2) = 0.141 (inside)
+    ok = slow + 0.2 * np.sin(2 * np.pi * 100.0 * t)
+    # amplitude 0.25: 0.177 (outside)
+    loud = slow + 0.25 * np.sin(2 * np.pi * 100.0 * t)
+    a_ok = valve_activity(np.stack([slow, ok], axis=1), DT)
+    a_loud = valve_activity(loud, DT)
+    assert a_ok.hf_rms[0] < 1e-3
+    assert a_ok.hf_rms[1] == pytest.approx(0.2 / np.sqrt(2), rel=1e-6)
+    assert a_loud.hf_rms[0] == pytest.approx(0.25 / np.sqrt(2), rel=1e-6)
+    r_ok = budget_check(a_ok, budget)
+    assert r_ok["within_budget"] is True
+    assert r_ok["hf_rms"] == pytest.approx(0.2 / np.sqrt(2), rel=1e-6)   # the worst valve
+    assert r_ok["hf_rms_max"] == 0.15 and r_ok["reversals_per_s_max"] == 50.0
+    assert budget_check(a_loud, budget)["within_budget"] is False
+
+
+def test_budget_counts_reversals():
+    from tumourmimic.report.valve_activity import budget_check
+    from tumourmimic.rig.params import ValveBudget
+    # A square wave of +-0.5 at f Hz reverses 2 f times per second; at 10 Hz (20/s) within
+    # the budget on reversals, at 30 Hz (60/s) not. Its content above 20 Hz is kept out of
+    # the way by a budget with a generous hf limit (square waves have odd harmonics).
+    t = np.arange(2000) * DT
+    budget = ValveBudget(hf_rms_max=1.0)
+    for f, n_rev, ok in ((10.0, 20.0, True), (30.0, 60.0, False)):
+        u = 0.5 * np.sign(np.sin(2 * np.pi * f * (t + 0.25 * DT)))
+        a = valve_activity(u, DT)
+        assert a.reversals_per_s[0] == pytest.approx(n_rev, abs=0.5 + 1e-9)
+        assert budget_check(a, budget)["within_budget"] is ok
+
+
+def test_budget_cutoff_must_match():
+    from tumourmimic.report.valve_activity import budget_check
+    from tumourmimic.rig.params import ValveBudget
+    a = valve_activity(np.zeros(100), DT, cutoff_hz=10.0)
+    with pytest.raises(ValueError, match="20 Hz"):
+        budget_check(a, ValveBudget())

@@ -25,10 +25,12 @@ from tumourmimic.twin.model import chamber_volumes
 
 
 def test_air_mass_changes_by_the_integrated_valve_flow(rig):
-    # Record every 0.1 ms RK4 step, evaluate the valve flows from the recorded spools and
-    # pressures with the numpy model, integrate them by Simpson's rule.
-    u = np.repeat(valve_sequence(400), 10, axis=0)
-    res = simulate_valve_sequence(rig, u, 1e-4, step_s=1e-4, sensor_noise=False)
+    # Record every 0.05 ms RK4 step, evaluate the valve flows from the recorded spools and
+    # pressures with the numpy model, integrate them by Simpson's rule. (The flow has a
+    # kink where the spool leaves the dead zone, so both the quadrature and RK4 are only
+    # second order there: 0.1 ms records leave 1.5e-6 of the flow, 0.05 ms 3e-7.)
+    u = np.repeat(valve_sequence(400), 20, axis=0)
+    res = simulate_valve_sequence(rig, u, 5e-5, step_s=5e-5, sensor_noise=False)
     flows = np.array([valve_flows(s, rig) for s in res.states])          # (N+1, 3, 2)
     integral = simpson(flows, x=res.t_s, axis=0)
     delta = res.states[-1][:, [M_A, M_B]] - res.states[0][:, [M_A, M_B]]

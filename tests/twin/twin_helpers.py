@@ -35,8 +35,10 @@ def valve_sequence(n: int, dt: float = 1e-3) -> np.ndarray:
     return u
 
 
-# Absolute tolerances per state column (X, V, Z, P_A, P_B, M_A, M_B, SPOOL_A, SPOOL_B).
-ATOL = np.tile(np.array([1e-12, 1e-10, 1e-14, 1e-6, 1e-6, 1e-17, 1e-17, 1e-12, 1e-12]), 3)
+# Absolute tolerances per state column (X, V, Z, P_A, P_B, M_A, M_B, SPOOL_A, SPOOL_B,
+# SPOOL_VA, SPOOL_VB).
+ATOL = np.tile(np.array([1e-12, 1e-10, 1e-14, 1e-6, 1e-6, 1e-17, 1e-17, 1e-12, 1e-12, 1e-9,
+                         1e-9]), 3)
 
 
 def radau_reference(rig: RigParams, state0: np.ndarray, u: np.ndarray, dt: float

@@ -49,7 +49,7 @@ def _demo_figure(result, cylinder: int, chamber: int, valve: str, u_step: float,
                                                                               + chamber]]])
     ax_u.step(t, u_cmd, where="post", color="0.5", lw=1.2, label=f"input u_{valve}")
     ax_u.plot(t, st[:, SPOOL_A if chamber == 0 else SPOOL_B], color="C3", lw=1.5,
-              label=f"spool {valve} (lag)")
+              label=f"spool {valve}")
     ax_u.set_ylabel("valve input (-)")
     ax_u.set_ylim(-0.1, max(1.0, u_step) * 1.1 if u_step >= 0 else 0.1)
     ax_u.legend(loc="center right", fontsize=9)

@@ -267,9 +267,11 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
     for kv, v in enumerate(nominal.valves):
         c = c_all.for_cylinder(kv // 2)  # valves 2 i, 2 i + 1 feed cylinder i
         o = VALVE0 + NVALVE_PAR * kv
-        p[o + V_SPOOL_A] = math.exp(-dt / v.spool_time_constant_s)
+        # The spool as a first-order lag of the same low-frequency phase (the second-order
+        # spool's 2 zeta / w_n): what a 1 kHz pressure loop can model of a 100 Hz spool.
+        p[o + V_SPOOL_A] = math.exp(-dt / v.spool_lag_s)
         p[o + V_KP], p[o + V_SPOOL_GAIN] = pressure_loop_gains(
-            dt, v.spool_time_constant_s, c.pressure_time_constant_s, c.spool_pole_s)
+            dt, v.spool_lag_s, c.pressure_time_constant_s, c.spool_pole_s)
     return p
 
 

@@ -320,7 +320,7 @@ def run_sweeps(plant: Plant, nominal: RigParams,
     pn = nominal.pneumatics
     p_0, p_s = pn.ambient_pressure_pa, pn.supply_pressure_pa
     span = settings.range_fraction * (p_s - p_0)
-    tau = max(v.spool_time_constant_s for v in nominal.valves)
+    tau = max(v.spool_lag_s for v in nominal.valves)
     n_settle = math.ceil(settings.settle_spools * tau / dt)
     n_pre = math.ceil(settings.precondition_s / dt)
     n_max = math.ceil(settings.max_sweep_s / dt)
@@ -358,7 +358,7 @@ def fit_valve_map(sweeps: tuple[SweepRecord, ...], volumes_m3: np.ndarray,
     """Fit the ISO 6358 structure to the sweeps (steps 3-4 of the module docstring)."""
     pn = nominal.pneumatics
     n_rt = pn.polytropic_exponent * pn.gas_constant_j_kg_k * pn.supply_temperature_k
-    tau = max(v.spool_time_constant_s for v in nominal.valves)
+    tau = max(v.spool_lag_s for v in nominal.valves)
     p_0, p_s = pn.ambient_pressure_pa, pn.supply_pressure_pa
     u_grid = np.unique([s.u for s in sweeps])
     nu = u_grid.size

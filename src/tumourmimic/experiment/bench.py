@@ -67,11 +67,12 @@ TARGETS: dict[str, tuple[str, float]] = {
 }
 
 #: Typical magnitude of each twin state (layout of :mod:`tumourmimic.twin._kernels`:
-#: X m, V m/s, Z m, P_A Pa, P_B Pa, M_A kg, M_B kg, SPOOL_A, SPOOL_B); the scipy
+#: X m, V m/s, Z m, P_A Pa, P_B Pa, M_A kg, M_B kg, SPOOL_A, SPOOL_B, SPOOL_VA 1/s,
+#: SPOOL_VB 1/s); the scipy
 #: baseline's absolute tolerance is ``rtol`` times these, so every state is held to about
 #: the same relative accuracy (a chamber holds some 1e-8 kg of air, a bristle deflects
 #: some 1e-5 m).
-STATE_SCALE = (1e-2, 1e-2, 1e-5, 1e5, 1e5, 1e-8, 1e-8, 1.0, 1.0)
+STATE_SCALE = (1e-2, 1e-2, 1e-5, 1e5, 1e5, 1e-8, 1e-8, 1.0, 1.0, 1e2, 1e2)
 
 #: s, stretch at the start of the scipy comparison over which the position difference
 #: counts: before the closed loop's stick-slip amplifies the integrators' differences.
@@ -524,7 +525,8 @@ def measure_scipy(setup: BenchSetup, settings: BenchSettings,
         "compiled_rhs_evaluations_per_ms": 4 * round(dt / DEFAULT_STEP_S),
         "scipy_horizon_s": horizon,
         "scipy_method": f"RK45, rtol {settings.rtol:g}, atol rtol * {list(STATE_SCALE)} "
-                        "(X, V, Z, P_A, P_B, M_A, M_B, SPOOL_A, SPOOL_B per cylinder)",
+                        "(X, V, Z, P_A, P_B, M_A, M_B, SPOOL_A, SPOOL_B, SPOOL_VA, "
+                        "SPOOL_VB per cylinder)",
         "accuracy_window_s": window * dt,
         "position_difference_um": _max_difference_um(ideal_scipy.x_true, ideal_compiled.x_true),
         "position_difference_quantised_um": _max_difference_um(result.x_true,

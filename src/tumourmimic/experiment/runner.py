@@ -52,8 +52,13 @@ from tumourmimic.learning.guard import GuardSettings
 from tumourmimic.learning.session import ILCLearner, ILCSettings
 from tumourmimic.motion import FeasibilityLimits, Motion, MotionSamples, check_feasibility
 from tumourmimic.motion._calculus import leibniz
-from tumourmimic.report.metrics import TrackingMetrics, tracking_metrics
-from tumourmimic.report.valve_activity import valve_activity
+from tumourmimic.report.metrics import (
+    REPEATABLE_TRIALS,
+    TrackingMetrics,
+    repeatable_rms_mm,
+    tracking_metrics,
+)
+from tumourmimic.report.valve_activity import budget_check, valve_activity
 from tumourmimic.rig import kinematics
 from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
@@ -168,6 +173,7 @@ class RunResult:
     interrupted: dict[str, Any] | None = None
     stop_hit_speed_m_s: float | None = None
     guard_events: list[dict[str, Any]] = field(default_factory=list)
+    repeatable: dict[str, Any] | None = None
 
     @property
     def ended_by_fault(self) -> bool:
@@ -226,6 +232,10 @@ class RunResult:
         if self.ilc_summary is not None:
             out["ilc_detail"] = {k: v for k, v in self.ilc_summary.items()
                                  if k not in ("trials", "events")}
+        if self.repeatable is not None:
+            # periodic motion: the repeating error part of the last trials (what ILC can
+            # remove), next to their mean RMS; see report.metrics.repeatable_rms_mm
+            out.update(_rounded(self.repeatable))
         out["ilc_events"] = self.events
         # What the guard did (roll-back, freeze) and corrections it bounded; "kappa",
         # "model" and "loaded" are learning bookkeeping, not guard actions.
@@ -496,6 +506,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
 
     unscored: list[dict[str, np.ndarray]] = []
     trials: list[TrialResult] = []
+    scored_errors: list[np.ndarray] = []  # periodic motion: the last trials' errors, mm
     guard_events: list[dict[str, Any]] = []
     interrupted: dict[str, Any] | None = None
 
@@ -569,8 +580,12 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         if learner is not None:
             learner.update(j - 1, x_ref[0], res.x_meas)
         series = _series(piece, res, t0, r_ref, x_ref[0], x_d[0]) if settings.record else None
-        activity = (valve_activity(res.u, dt, dead_zone=nominal.valves[0].dead_zone).summary()
+        activity = (budget_check(valve_activity(res.u, dt, dead_zone=nominal.valves[0].dead_zone,
+                                                cutoff_hz=nominal.valve_budget.hf_cutoff_hz),
+                                 nominal.valve_budget)
                     if j == schedule.trials or settings.record else None)
+        if schedule.periodic and j > schedule.trials - REPEATABLE_TRIALS:
+            scored_errors.append((res.r_true - r_ref)[piece.scored] * 1e3)
         trials.append(TrialResult(j, metrics, series, activity))
         if progress:
             progress("trial", j)
@@ -603,4 +618,15 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         stop_hit_speed_m_s=(float(loop.stop_contact[1].max())
                             if loop.stop_contact[1].max() >= 0.0 else None),
         guard_events=guard_events,
+        repeatable=_repeatable(trials, scored_errors),
     )
+
+
+def _repeatable(trials: list[TrialResult], errors: list[np.ndarray]) -> dict[str, Any] | None:
+    # The error part common to the last REPEATABLE_TRIALS trials of a periodic motion.
+    if len(errors) != REPEATABLE_TRIALS or len({e.shape for e in errors}) != 1:
+        return None
+    last = trials[-REPEATABLE_TRIALS:]
+    return {"repeatable_rms_mm": repeatable_rms_mm(np.stack(errors)),
+            "repeatable_trials": [t.trial for t in last],
+            "repeatable_trials_mean_rms_mm": float(np.mean([t.metrics.rms_mm for t in last]))}

@@ -69,3 +69,43 @@ def tracking_metrics(r_ref_m: np.ndarray, r_true_m: np.ndarray,
         max_axis_mm={a: float(v) for a, v in zip(AXES, max_axis, strict=True)},
         samples=int(err.shape[0]),
     )
+
+
+#: Trials whose common error :func:`repeatable_rms_mm` measures: the last three.
+REPEATABLE_TRIALS = 3
+
+
+def repeatable_rms_mm(errors_mm: np.ndarray) -> float:
+    r"""3D RMS of the part of the error common to ``K`` trials of a periodic motion, mm.
+
+    With the errors :math:`e_{k}(t_i)` (trial ``k`` of ``K``, sample ``i`` of ``N``, 3D),
+    their mean :math:`\bar e(t_i)` and sample variance summed over the axes
+    :math:`s^2(t_i) = \frac{1}{K - 1} \sum_k |e_k(t_i) - \bar e(t_i)|^2`:
+
+    .. math::
+
+        \mathrm{RMS}_{rep} = \sqrt{\max\left(0, \frac1N \sum_i
+            \left(|\bar e(t_i)|^2 - \frac{s^2(t_i)}{K}\right)\right)}.
+
+    The mean of ``K`` trials still carries :math:`1/K` of the non-repeating part's
+    variance; subtracting :math:`s^2/K` removes that bias (an unbiased estimate of
+    :math:`|e_{rep}|^2` when the non-repeating parts are independent from trial to trial),
+    so noise alone gives about 0, not :math:`\sigma/\sqrt K`.
+
+    Parameters
+    ----------
+    errors_mm : array, shape (K, N, 3), K >= 2, the scored errors of K trials sampled at
+        the same phase of the period, mm
+
+    Returns
+    -------
+    float, mm
+    """
+    e = np.asarray(errors_mm, dtype=float)
+    if e.ndim != 3 or e.shape[0] < 2 or e.shape[2] != 3 or e.shape[1] == 0:
+        raise ValueError(f"errors must have shape (K >= 2, N >= 1, 3), got {e.shape}")
+    k = e.shape[0]
+    mean = e.mean(axis=0)
+    s2 = np.sum(np.var(e, axis=0, ddof=1), axis=1)
+    energy = np.mean(np.sum(mean**2, axis=1) - s2 / k)
+    return float(np.sqrt(max(0.0, energy)))

@@ -28,18 +28,27 @@ For the valve inputs :math:`u_{k,j}` (sample ``k`` at the control rate :math:`1/
       u_{hf,j} = \sqrt{\frac{1}{N^2}\sum_{|f_m| > f_c} |U_{m,j}|^2}
       \quad\text{(Parseval: the RMS of the high-passed signal).}
 
-:data:`DEFAULT_LIMIT` is the one limit both controllers are tuned under
-(:mod:`tumourmimic.control.tuning`): :math:`\max_j \overline{|\Delta u|}_j` at most 0.02
+:data:`DEFAULT_LIMIT` is the older mean-increment limit of the searches in
+:mod:`tumourmimic.control.tuning`: :math:`\max_j \overline{|\Delta u|}_j` at most 0.02
 per sample at 1 kHz.
+
+The valve-duty budget (:class:`~tumourmimic.rig.params.ValveBudget`, the rig file's
+``[valve_budget]``) bounds the worst valve:
+:math:`\max_j u_{hf,j} \le u_{hf,max}` (0.15 above 20 Hz) and
+:math:`\max_j R_j \le R_{max}` (50 full reversals per second); :func:`budget_check`
+reports both and whether the run is ``within_budget``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-__all__ = ["DEFAULT_LIMIT", "ValveActivity", "valve_activity"]
+from tumourmimic.rig.params import ValveBudget
+
+__all__ = ["DEFAULT_LIMIT", "ValveActivity", "budget_check", "valve_activity"]
 
 #: Limit on the largest per-valve mean ``|u_k - u_{k-1}|`` at 1 kHz (see
 #: :func:`tumourmimic.control.tuning.activity_penalised`).
@@ -123,3 +132,28 @@ def valve_activity(u: np.ndarray, dt_s: float, *, dead_zone: float = 0.05,
     hf = np.sqrt(np.sum(w[:, None] * np.abs(spec) ** 2, axis=0)) / n
     return ValveActivity(mean_abs_du=mean_du, reversals_per_s=reversals / (n * dt_s),
                          hf_rms=hf, cutoff_hz=float(cutoff_hz), dead_zone=float(dead_zone))
+
+
+def budget_check(activity: ValveActivity, budget: ValveBudget) -> dict[str, Any]:
+    """The worst valve's figures next to the budget's limits, and ``within_budget``.
+
+    ``activity`` must have been computed with the budget's cut-off
+    (``valve_activity(..., cutoff_hz=budget.hf_cutoff_hz)``).
+
+    Returns
+    -------
+    dict
+        ``mean_abs_du``, ``reversals_per_s``, ``hf_rms`` (worst valve each),
+        ``hf_cutoff_hz``, ``hf_rms_max``, ``reversals_per_s_max`` and ``within_budget``
+        (both figures at or below their limits).
+    """
+    if not np.isclose(activity.cutoff_hz, budget.hf_cutoff_hz):
+        raise ValueError(f"activity computed above {activity.cutoff_hz:g} Hz, the budget "
+                         f"counts above {budget.hf_cutoff_hz:g} Hz")
+    worst = activity.summary()
+    ok = (worst["hf_rms"] <= budget.hf_rms_max
+          and worst["reversals_per_s"] <= budget.reversals_per_s_max)
+    return {**worst, "hf_cutoff_hz": float(budget.hf_cutoff_hz),
+            "hf_rms_max": float(budget.hf_rms_max),
+            "reversals_per_s_max": float(budget.reversals_per_s_max),
+            "within_budget": bool(ok)}

@@ -25,6 +25,8 @@ from tumourmimic.io.text_files import read_user_text
 
 N_CYLINDERS = 3
 N_VALVES = 6
+#: Spool models of a valve (:class:`ValveParams`).
+SPOOL_MODELS = ("second-order", "first-order")
 VALVE_NAMES = ("1A", "1B", "2A", "2B", "3A", "3B")
 
 
@@ -99,6 +101,16 @@ class ValveParams:
 
     ``m' = C(u) rho_0 p_up sqrt(T_0/T_up) psi(p_dn/p_up)`` with
     ``psi = 1`` for ``r <= b`` else ``sqrt(1 - ((r - b)/(1 - b))^2)``.
+
+    The spool (``spool_model``):
+
+    - ``"second-order"``: position-controlled, a velocity loop behind a saturated position
+      loop, ``s'' = 2 zeta w_n (sat(k e, v_max) - s')`` with ``e = u - s``,
+      ``k = w_n / (2 zeta)``: below the slew limit the standard second-order system of
+      natural frequency ``w_n = 2 pi f_n`` (``spool_bandwidth_hz``; at damping 0.7 also
+      its -3 dB bandwidth) and damping ``zeta``; the spool speed never exceeds
+      ``v_max = 2 / t_stroke`` (``spool_full_stroke_s``: the shortest time from -1 to +1);
+    - ``"first-order"``: ``s' = (u - s) / tau`` (``spool_time_constant_s``), no slew limit.
     """
 
     sonic_conductance_max_m3_s_pa: float
@@ -106,6 +118,17 @@ class ValveParams:
     spool_time_constant_s: float
     dead_zone: float
     leakage_fraction: float
+    spool_model: str = "second-order"
+    spool_bandwidth_hz: float = 100.0
+    spool_damping: float = 0.7
+    spool_full_stroke_s: float = 3e-3
+
+    @property
+    def spool_lag_s(self) -> float:
+        """s, the first-order lag with the spool's low-frequency phase: ``tau`` or ``2 zeta / w_n``."""
+        if self.spool_model == "first-order":
+            return self.spool_time_constant_s
+        return 2.0 * self.spool_damping / (2.0 * math.pi * self.spool_bandwidth_hz)
 
 
 @dataclass(frozen=True)
@@ -153,6 +176,22 @@ class WorkspaceParams:
 
 
 @dataclass(frozen=True)
+class ValveBudget:
+    """The valve-duty budget every controller profile must respect (:mod:`tumourmimic.report.valve_activity`).
+
+    Attributes
+    ----------
+    hf_rms_max : float, largest RMS of a valve's command above ``hf_cutoff_hz``
+    hf_cutoff_hz : float, Hz
+    reversals_per_s_max : float, largest number of full supply/exhaust reversals per second
+    """
+
+    hf_rms_max: float = 0.15
+    hf_cutoff_hz: float = 20.0
+    reversals_per_s_max: float = 50.0
+
+
+@dataclass(frozen=True)
 class RigParams:
     """All parameters of one rig; immutable, SI units.
 
@@ -169,6 +208,7 @@ class RigParams:
     sensors: SensorParams
     workspace: WorkspaceParams
     source: str = "<default rig>"
+    valve_budget: ValveBudget = ValveBudget()
 
     def valve(self, cylinder: int, chamber: str) -> ValveParams:
         """The valve of ``cylinder`` (0, 1, 2) feeding ``chamber`` ("A" or "B")."""
@@ -252,7 +292,8 @@ def _parse(doc: dict[str, Any], source: str) -> RigParams:
     name = top.raw("name")
     if not isinstance(name, str):
         raise RigParameterError("expected a string", source=top.where("name"))
-    for key in ("geometry", "cylinders", "valves", "pneumatics", "load", "sensors", "workspace"):
+    for key in ("geometry", "cylinders", "valves", "pneumatics", "load", "sensors", "workspace",
+                "valve_budget"):
         top.used.add(key)
     top.finish()
     mm = 1e-3
@@ -323,6 +364,18 @@ def _parse(doc: dict[str, Any], source: str) -> RigParams:
     cmax = v.numbers("sonic_conductance_max_m3_s_pa", m, low=0)
     b = v.numbers("critical_pressure_ratio", m, low=0, high=0.999)
     tau = v.numbers("spool_time_constant_ms", m, low=0)
+    model = v.raw("spool_model") if "spool_model" in v.data else "second-order"
+    v.used.add("spool_model")
+    if model not in SPOOL_MODELS:
+        raise RigParameterError(f"expected one of {', '.join(SPOOL_MODELS)}, got {model!r}",
+                                source=v.where("spool_model"))
+    optional = {"spool_bandwidth_hz": 100.0, "spool_damping": 0.7, "spool_full_stroke_ms": 3.0}
+    for key, default in optional.items():
+        if key not in v.data:
+            v.data = {**v.data, key: default}
+    f_n = v.numbers("spool_bandwidth_hz", m, low=0, high=2000.0)
+    zeta = v.numbers("spool_damping", m, low=0.2, high=2.0, low_open=False)
+    stroke_t = v.numbers("spool_full_stroke_ms", m, low=0, high=100.0)
     dz = v.numbers("dead_zone", m, low=0, high=0.5, low_open=False)
     leak = v.numbers("leakage_fraction", m, low=0, high=0.1, low_open=False)
     v.finish()
@@ -330,6 +383,8 @@ def _parse(doc: dict[str, Any], source: str) -> RigParams:
         ValveParams(
             sonic_conductance_max_m3_s_pa=cmax[k], critical_pressure_ratio=b[k],
             spool_time_constant_s=tau[k] * 1e-3, dead_zone=dz[k], leakage_fraction=leak[k],
+            spool_model=model, spool_bandwidth_hz=f_n[k], spool_damping=zeta[k],
+            spool_full_stroke_s=stroke_t[k] * 1e-3,
         )
         for k in range(m)
     )
@@ -398,9 +453,18 @@ def _parse(doc: dict[str, Any], source: str) -> RigParams:
     )
     w.finish()
 
+    budget = ValveBudget()
+    if "valve_budget" in doc:
+        b = _table(doc, "valve_budget", source)
+        budget = ValveBudget(hf_rms_max=b.number("hf_rms_max", low=0, high=0.15),
+                             hf_cutoff_hz=b.number("hf_cutoff_hz", low=0, high=20.0),
+                             reversals_per_s_max=b.number("reversals_per_s_max", low=0,
+                                                          high=50.0))
+        b.finish()
     return RigParams(
         name=name, geometry=geometry, cylinders=cylinders, valves=valves,  # type: ignore[arg-type]
         pneumatics=pneumatics, load=load, sensors=sensors, workspace=workspace, source=source,
+        valve_budget=budget,
     )
 
 

@@ -17,6 +17,8 @@ A float64 array of shape ``(3, NSTATE)``, one row per cylinder (cylinder 1, 2, 3
     M_B      kg     air mass in chamber B
     SPOOL_A  1      spool position of valve A (lagged, saturated input), in [-1, 1]
     SPOOL_B  1      spool position of valve B
+    SPOOL_VA 1/s    spool velocity of valve A (0 with the first-order spool)
+    SPOOL_VB 1/s    spool velocity of valve B
 
 Parameters
 ----------
@@ -40,7 +42,16 @@ Model (per cylinder i, see :func:`rhs`)
         V_A = V_{A0} + A_A x \\
     \dot p_B &= \frac{n}{V_B} (R T_S \dot m_B + p_B A_B \dot x), \quad
         V_B = V_{B0} + A_B (L - x) \\
-    \dot s &= (\mathrm{sat}(u) - s) / \tau
+    \ddot s &= 2 \zeta \omega_n \left(\mathrm{sat}_{v_{max}}\big(\tfrac{\omega_n}{2\zeta}
+        (\mathrm{sat}(u) - s)\big) - \dot s\right)
+        \quad \text{(second-order spool; first-order: } \dot s = (\mathrm{sat}(u) - s) / \tau)
+
+The second-order spool is a velocity loop (rate :math:`2\zeta\omega_n`) behind a
+position loop (gain :math:`\omega_n / 2\zeta`) whose velocity demand saturates at
+:math:`v_{max}`: linearised, :math:`\ddot s + 2\zeta\omega_n \dot s + \omega_n^2 s =
+\omega_n^2 u`; and :math:`|\dot s| \le v_{max}` always (a first-order response to a
+bounded demand), so a full stroke takes at least :math:`2 / v_{max}`. The orifice opening
+saturates at a fully open spool (the overshoot of a step past :math:`|s| = 1` adds no flow).
 
 with the valve mass flows of :func:`valve_mass_flow` and the gravity load of
 :func:`gravity_loads`.
@@ -56,9 +67,10 @@ import numpy as np
 from tumourmimic.rig.params import N_CYLINDERS, N_VALVES, RigParams
 
 # ------------------------------------------------------------------ per-cylinder state
-X, V, Z, P_A, P_B, M_A, M_B, SPOOL_A, SPOOL_B = range(9)
-NSTATE = 9
-STATE_NAMES = ("X", "V", "Z", "P_A", "P_B", "M_A", "M_B", "SPOOL_A", "SPOOL_B")
+X, V, Z, P_A, P_B, M_A, M_B, SPOOL_A, SPOOL_B, SPOOL_VA, SPOOL_VB = range(11)
+NSTATE = 11
+STATE_NAMES = ("X", "V", "Z", "P_A", "P_B", "M_A", "M_B", "SPOOL_A", "SPOOL_B", "SPOOL_VA",
+               "SPOOL_VB")
 
 # ------------------------------------------------------------------ global parameters
 (
@@ -125,11 +137,15 @@ CYL0 = NGLOBAL
     K_R_LAM,         # 1, pressure ratio where the laminar region begins
     K_LAM_C1,        # 1, psi = c1 w + c2 w^2 for w = 1 - r < 1 - r_lam
     K_LAM_C2,        # 1
-    K_INV_TAU,       # 1/s, 1 / spool time constant
+    K_INV_TAU,       # 1/s, 1 / spool time constant (first-order spool)
     K_DEAD,          # 1, dead zone d
     K_INV_1MD,       # 1, 1 / (1 - d)
-) = range(10)
-NVALVE_PAR = 10
+    K_SPOOL_ORDER2,  # 1.0: second-order spool, 0.0: first-order
+    K_SPOOL_RATE,    # 1/s, 2 zeta w_n, the spool's velocity-loop rate
+    K_SPOOL_KPOS,    # 1/s, w_n / (2 zeta), its position-loop gain
+    K_SPOOL_VMAX,    # 1/s, slew limit 2 / full-stroke time
+) = range(14)
+NVALVE_PAR = 14
 VALVE0 = CYL0 + NCYL_PAR * N_CYLINDERS
 NPARAM = VALVE0 + NVALVE_PAR * N_VALVES
 
@@ -248,6 +264,11 @@ def pack_params(params: RigParams) -> np.ndarray:
         p[o + K_INV_1MB] = 1.0 / (1.0 - b)
         p[o + K_R_LAM], p[o + K_LAM_C1], p[o + K_LAM_C2] = laminar_coefficients(b)
         p[o + K_INV_TAU] = 1.0 / v.spool_time_constant_s
+        omega = 2.0 * math.pi * v.spool_bandwidth_hz
+        p[o + K_SPOOL_ORDER2] = 1.0 if v.spool_model == "second-order" else 0.0
+        p[o + K_SPOOL_RATE] = 2.0 * v.spool_damping * omega
+        p[o + K_SPOOL_KPOS] = omega / (2.0 * v.spool_damping)
+        p[o + K_SPOOL_VMAX] = 2.0 / v.spool_full_stroke_s
         p[o + K_DEAD] = v.dead_zone
         p[o + K_INV_1MD] = 1.0 / (1.0 - v.dead_zone)
     return p
@@ -400,7 +421,7 @@ def _valve_flow(spool: float, p_chamber: float, p_supply: float, p_amb: float,
     # and exhaust-side ISO 6358 flows share one reciprocal of the chamber pressure; the
     # upstream side of each is whichever pressure is higher (back flow is possible when
     # the piston compresses a chamber above supply).
-    a = abs(spool)
+    a = min(abs(spool), 1.0)
     opening = (a - dead) * inv_1md if a > dead else 0.0
     c_open = c_rho * opening
     c_supply = c_leak
@@ -430,7 +451,7 @@ def valve_mass_flow(spool: float, p_chamber: float, p: np.ndarray, k: int) -> fl
 
     .. math::
 
-        a &= \max(0, (|s| - d) / (1 - d)) \quad \text{(dead zone, opening rescaled)} \\
+        a &= \max(0, (\min(|s|, 1) - d) / (1 - d)) \quad \text{(dead zone, opening rescaled)} \\
         \dot m &= (C_{leak} + C_{max} a [s > 0]) \rho_0 \sqrt{T_0/T_S}\,
                     q(p_S, p) - (C_{leak} + C_{max} a [s < 0]) \rho_0 \sqrt{T_0/T_S}\,
                     q(p, p_0), \\
@@ -485,12 +506,21 @@ def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> No
         area_b = p[o + C_AREA_B]
         stroke = p[o + C_STROKE]
         dspool = (0.0, 0.0)
+        dvspool = (0.0, 0.0)
         mdot = (0.0, 0.0)
         for ch in range(2):
             kv = VALVE0 + NVALVE_PAR * (2 * i + ch)
             spool = state[i, SPOOL_A + ch]
             u = min(1.0, max(-1.0, u6[2 * i + ch]))
-            ds = (u - spool) * p[kv + K_INV_TAU]
+            if p[kv + K_SPOOL_ORDER2] != 0.0:
+                w = state[i, SPOOL_VA + ch]
+                vmax = p[kv + K_SPOOL_VMAX]
+                demand = min(vmax, max(-vmax, p[kv + K_SPOOL_KPOS] * (u - spool)))
+                ds = w
+                dw = p[kv + K_SPOOL_RATE] * (demand - w)
+            else:
+                ds = (u - spool) * p[kv + K_INV_TAU]
+                dw = 0.0
             md = _valve_flow(spool, p_a if ch == 0 else p_b, p_supply, p_amb, inv_p_supply,
                              inv_p_amb,
                              p[kv + K_C_RHO], p[kv + K_C_LEAK], p[kv + K_DEAD],
@@ -498,9 +528,11 @@ def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> No
                              p[kv + K_R_LAM], p[kv + K_LAM_C1], p[kv + K_LAM_C2])
             if ch == 0:
                 dspool = (ds, dspool[1])
+                dvspool = (dw, dvspool[1])
                 mdot = (md, mdot[1])
             else:
                 dspool = (dspool[0], ds)
+                dvspool = (dvspool[0], dw)
                 mdot = (mdot[0], md)
 
         if p[o + C_CLAMPED] != 0.0:
@@ -536,6 +568,8 @@ def rhs(state: np.ndarray, u6: np.ndarray, p: np.ndarray, out: np.ndarray) -> No
         out[i, M_B] = mdot[1]
         out[i, SPOOL_A] = dspool[0]
         out[i, SPOOL_B] = dspool[1]
+        out[i, SPOOL_VA] = dvspool[0]
+        out[i, SPOOL_VB] = dvspool[1]
 
 
 @_jit_noalloc_inline

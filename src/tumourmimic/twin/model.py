@@ -16,8 +16,11 @@ Per cylinder (state layout of :mod:`tumourmimic.twin._kernels`):
         \quad F_{fric} = \sigma_0 z + \sigma_1 \dot z + \sigma_2 v \\
     \dot p_A &= \frac{n}{V_A} (R T_S \dot m_A - p_A A_A \dot x), \qquad
     \dot p_B = \frac{n}{V_B} (R T_S \dot m_B + p_B A_B \dot x) \\
-    \dot m_A &= \dot m_{valve A}(s_A, p_A), \quad \dot s_A = (\mathrm{sat}(u_A) - s_A)/\tau_A
-    \quad \text{(B likewise)}
+    \dot m_A &= \dot m_{valve A}(s_A, p_A), \quad
+    \ddot s_A = 2\zeta\omega_n\,(\mathrm{clip}(\tfrac{\omega_n}{2\zeta}(\mathrm{sat}(u_A) - s_A),
+    \pm v_{max}) - \dot s_A) \quad \text{(B likewise)}
+
+(a first-order spool: :math:`\dot s_A = (\mathrm{sat}(u_A) - s_A)/\tau_A`).
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ from tumourmimic.twin._kernels import (
     P_B,
     SPOOL_A,
     SPOOL_B,
+    SPOOL_VA,
+    SPOOL_VB,
     STOP_DAMPING_RAMP_M,
     V,
     X,
@@ -54,6 +59,10 @@ class _Valve:
     lam_c2: float
     tau: float          # s
     dead: float
+    second_order: bool
+    omega_n: float      # rad/s
+    zeta: float
+    v_max: float        # 1/s
 
 
 _VALVE_CACHE: dict[int, tuple[RigParams, tuple[_Valve, ...]]] = {}
@@ -75,7 +84,9 @@ def _valves(params: RigParams) -> tuple[_Valve, ...]:
         r_lam, c1, c2 = laminar_coefficients(v.critical_pressure_ratio)
         c_rho = v.sonic_conductance_max_m3_s_pa * factor
         out.append(_Valve(c_rho, v.leakage_fraction * c_rho, v.critical_pressure_ratio,
-                          r_lam, c1, c2, v.spool_time_constant_s, v.dead_zone))
+                          r_lam, c1, c2, v.spool_time_constant_s, v.dead_zone,
+                          v.spool_model == "second-order", 2.0 * math.pi * v.spool_bandwidth_hz,
+                          v.spool_damping, 2.0 / v.spool_full_stroke_s))
     valves = tuple(out)
     _VALVE_CACHE[id(params)] = (params, valves)
     return valves
@@ -117,7 +128,7 @@ def valve_flows(state: np.ndarray, params: RigParams) -> np.ndarray:
 
         \dot m = (C_{leak} + C_{max} a [s > 0]) \rho_0 \sqrt{T_0/T_S}\, q(p_S, p)
                - (C_{leak} + C_{max} a [s < 0]) \rho_0 \sqrt{T_0/T_S}\, q(p, p_0),
-        \quad a = \max(0, (|s| - d)/(1 - d))
+        \quad a = \max(0, (\min(|s|, 1) - d)/(1 - d))
 
     with :math:`q(p_1, p_2) = p_1 \psi(p_2/p_1)` for :math:`p_1 \ge p_2`, else
     :math:`-p_2 \psi(p_1/p_2)`.
@@ -140,7 +151,7 @@ def valve_flows(state: np.ndarray, params: RigParams) -> np.ndarray:
             v = valves[2 * i + ch]
             s = float(state[i, col_s])
             pc = float(state[i, col_p])
-            opening = max(0.0, (abs(s) - v.dead) / (1.0 - v.dead))
+            opening = max(0.0, (min(abs(s), 1.0) - v.dead) / (1.0 - v.dead))
             c_sup = v.c_leak + (v.c_rho * opening if s > 0 else 0.0)
             c_exh = v.c_leak + (v.c_rho * opening if s <= 0 else 0.0)
             out[i, ch] = c_sup * _signed_flow(ps, pc, v) - c_exh * _signed_flow(pc, p0, v)
@@ -211,8 +222,16 @@ def state_derivative(state: np.ndarray, u6: np.ndarray, params: RigParams, *,
     for i, c in enumerate(params.cylinders):
         x, v, z, pa, pb = (float(state[i, j]) for j in (X, V, Z, P_A, P_B))
         aa, ab, stroke = c.area_a_m2, c.area_b_m2, c.stroke_m
-        d[i, SPOOL_A] = (u[2 * i] - state[i, SPOOL_A]) / valves[2 * i].tau
-        d[i, SPOOL_B] = (u[2 * i + 1] - state[i, SPOOL_B]) / valves[2 * i + 1].tau
+        for ch, (col_s, col_w) in enumerate(((SPOOL_A, SPOOL_VA), (SPOOL_B, SPOOL_VB))):
+            valve = valves[2 * i + ch]
+            error = u[2 * i + ch] - state[i, col_s]
+            if valve.second_order:
+                demand = np.clip(valve.omega_n / (2.0 * valve.zeta) * error,
+                                 -valve.v_max, valve.v_max)
+                d[i, col_s] = state[i, col_w]
+                d[i, col_w] = 2.0 * valve.zeta * valve.omega_n * (demand - state[i, col_w])
+            else:
+                d[i, col_s] = error / valve.tau
         d[i, M_A], d[i, M_B] = flows[i]
         if clamped[i]:
             v = 0.0
