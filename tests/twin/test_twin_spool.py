@@ -55,7 +55,7 @@ def test_small_step_follows_the_linear_second_order_response(rig):
 def test_small_sine_gain_and_phase(rig, f_hz):
     # A small sine about 0.3: amplitude ratio and phase of the spool after the transient,
     # against the transfer function; at 100 Hz (the bandwidth) -3 dB and -90 degrees.
-    n = int(round(0.2 / DT))
+    n = round(0.2 / DT)
     tt = np.arange(n) * DT
     u = 0.3 + 0.05 * np.sin(2 * math.pi * f_hz * (tt + 0.5 * DT))
     t, s, _ = _spool_response(rig, u, s0=0.3)

@@ -125,7 +125,10 @@ class ValveParams:
 
     @property
     def spool_lag_s(self) -> float:
-        """s, the first-order lag with the spool's low-frequency phase: ``tau`` or ``2 zeta / w_n``."""
+        """s, the first-order lag with the spool's low-frequency phase.
+
+        ``tau`` for the first-order spool, ``2 zeta / w_n`` for the second-order one.
+        """
         if self.spool_model == "first-order":
             return self.spool_time_constant_s
         return 2.0 * self.spool_damping / (2.0 * math.pi * self.spool_bandwidth_hz)
@@ -177,7 +180,9 @@ class WorkspaceParams:
 
 @dataclass(frozen=True)
 class ValveBudget:
-    """The valve-duty budget every controller profile must respect (:mod:`tumourmimic.report.valve_activity`).
+    """The valve-duty budget every controller profile must respect.
+
+    Checked by :func:`tumourmimic.report.valve_activity.budget_check`.
 
     Attributes
     ----------

@@ -9,7 +9,8 @@ LuGre friction, configuration-dependent gravity load and end stops, and the sens
 - :func:`simulate_valve_sequence`: an open-loop valve sequence in one compiled loop.
 - :func:`state_derivative`: the same model in plain numpy, the reference for scipy.
 - :func:`pack_params` and the state layout names ``X, V, Z, P_A, P_B, M_A, M_B, SPOOL_A,
-  SPOOL_B, SPOOL_VA, SPOOL_VB`` for compiled loops that call the kernels in :mod:`tumourmimic.twin._kernels`.
+  SPOOL_B, SPOOL_VA, SPOOL_VB`` for compiled loops that call the kernels in
+  :mod:`tumourmimic.twin._kernels`.
 
 This package never imports :mod:`tumourmimic.control` or :mod:`tumourmimic.learning`.
 """
