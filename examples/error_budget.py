@@ -12,7 +12,7 @@ Usage::
 
     python3 examples/error_budget.py [--trials 4] [--seeds 0,1]
 
-About 10 s per run on one core; the default settings make 2 x 7 x 2 = 28 runs.
+About 10 s per run on one core; the default settings make 2 x 9 x 2 = 36 runs.
 """
 
 from __future__ import annotations
@@ -33,13 +33,18 @@ VARIANTS: dict[str, tuple[str, list[tuple[str, str]]]] = {
                     [("static_force_n = 5.0", "static_force_n = 3.0")]),
     "fine-encoder": ("encoders 400000 counts/rev (10x finer)",
                      [("encoder_counts_per_rev = 40000", "encoder_counts_per_rev = 400000")]),
-    "fast-spool": ("valve spool time constant 0.3 ms (10x faster)",
-                   [("spool_time_constant_ms = 3.0", "spool_time_constant_ms = 0.3")]),
-    "fine-encoder+fast-spool": ("both of the above",
+    "fast-spool": ("valve spool 1000 Hz, full stroke 0.3 ms (10x faster)",
+                   [("spool_bandwidth_hz = 100.0", "spool_bandwidth_hz = 1000.0"),
+                    ("spool_full_stroke_ms = 3.0", "spool_full_stroke_ms = 0.3")]),
+    "no-slew-limit": ("valve spool without its slew limit (full stroke 0.03 ms)",
+                      [("spool_full_stroke_ms = 3.0", "spool_full_stroke_ms = 0.03")]),
+    "lag-spool": ("the older ideal spool: first-order lag 3 ms, no slew limit",
+                  [('spool_model = "second-order"', 'spool_model = "first-order"')]),
+    "fine-encoder+fast-spool": ("finer encoder and faster spool together",
                                 [("encoder_counts_per_rev = 40000",
                                   "encoder_counts_per_rev = 400000"),
-                                 ("spool_time_constant_ms = 3.0",
-                                  "spool_time_constant_ms = 0.3")]),
+                                 ("spool_bandwidth_hz = 100.0", "spool_bandwidth_hz = 1000.0"),
+                                 ("spool_full_stroke_ms = 3.0", "spool_full_stroke_ms = 0.3")]),
     "no-sensor-noise": ("position and pressure noise off (quantisation kept)",
                         [("position_noise_um = 2.0", "position_noise_um = 0.0"),
                          ("pressure_noise_kpa = 0.2", "pressure_noise_kpa = 0.0")]),
@@ -69,9 +74,11 @@ def run_once(rig: Path, controller: str, trials: int, seed: int) -> dict[str, fl
     out = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if out.returncode != 0:
         raise SystemExit(f"error_budget: {' '.join(cmd)} failed:\n{out.stderr}")
-    trials_ = json.loads(out.stdout)["trials"]
+    summary = json.loads(out.stdout)
+    trials_ = summary["trials"]
     res = {"3D": statistics.fmean(t["rms_mm"] for t in trials_),
-           "max": max(t["max_mm"] for t in trials_)}
+           "max": max(t["max_mm"] for t in trials_),
+           "hf": summary["valve_activity_last_trial"]["hf_rms"]}
     for axis in ("LR", "AP", "CC"):
         res[axis] = statistics.fmean(t["rms_axis_mm"][axis] for t in trials_)
     return res
@@ -92,8 +99,9 @@ def main() -> None:
                          f"allowed: {', '.join(VARIANTS)}")
     default_text = (resources.files("tumourmimic") / "data" / "default_rig.toml").read_text()
     print(f"mean over {args.trials} trials x seeds {seeds}; ILC off; mm")
-    print("| variant | what is idealised | controller | 3D RMS | LR | AP | CC | worst max |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| variant | what is idealised | controller | 3D RMS | LR | AP | CC | worst max "
+          "| command RMS > 20 Hz |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
             what, changes = VARIANTS[name]
@@ -103,8 +111,10 @@ def main() -> None:
                 runs = [run_once(rig, controller, args.trials, s) for s in seeds]
                 m = {k: statistics.fmean(r[k] for r in runs) for k in ("3D", "LR", "AP", "CC")}
                 worst = max(r["max"] for r in runs)
+                hf = max(r["hf"] for r in runs)
                 print(f"| {name} | {what} | {controller} | {m['3D']:.4f} | {m['LR']:.4f} "
-                      f"| {m['AP']:.4f} | {m['CC']:.4f} | {worst:.3f} |", flush=True)
+                      f"| {m['AP']:.4f} | {m['CC']:.4f} | {worst:.3f} | {hf:.3f} |",
+                      flush=True)
 
 
 if __name__ == "__main__":

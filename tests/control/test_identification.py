@@ -38,7 +38,10 @@ def test_map_matches_true_flow(identified, true_rig, nominal):
         err = np.abs(fit - true)
         small = np.abs(us) <= 0.15
         assert err[:, small].max() < 1.0e-6, (k, err[:, small].max())
-        assert err.max() < 0.025 * f_max, (k, err.max() / f_max)
+        # worst at the full opening, whose fill crosses the pressure range in ~ 35 ms of
+        # which the spool's settling takes 11 ms (second-order spool: 2.6 %; the older
+        # first-order lag left 1.9 %)
+        assert err.max() < 0.03 * f_max, (k, err.max() / f_max)
 
 
 def test_fitted_map_is_monotone_and_inverts(identified, nominal):

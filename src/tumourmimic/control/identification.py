@@ -10,7 +10,7 @@ the pistons are held):
    the pressure range (vent fully before a filling input, fill fully before a venting
    one), then apply ``u_i`` and record the pressures at the control rate until they have
    crossed the range or a time limit passes; samples within ``settle_spools`` nominal
-   spool time constants of the step are dropped (the spool is still moving);
+   spool settling time scales of the step are dropped (the spool is still moving);
 3. the mass flow follows from the pressure rate with the piston held (polytropic chamber):
 
    .. math::
@@ -116,7 +116,9 @@ class IdentificationSettings:
     max_sweep_s : float, s
         Longest record per test input (small openings fill slowly).
     settle_spools : float
-        Samples within this many nominal spool time constants after a step are dropped.
+        Samples within this many nominal spool settling time scales
+        (:attr:`~tumourmimic.rig.params.ValveParams.spool_settle_scale_s`) after a step are
+        dropped.
     range_fraction : float
         A sweep ends when the pressure has covered this fraction of ``[p_0, p_S]``.
     window : int
@@ -320,7 +322,7 @@ def run_sweeps(plant: Plant, nominal: RigParams,
     pn = nominal.pneumatics
     p_0, p_s = pn.ambient_pressure_pa, pn.supply_pressure_pa
     span = settings.range_fraction * (p_s - p_0)
-    tau = max(v.spool_lag_s for v in nominal.valves)
+    tau = max(v.spool_settle_scale_s for v in nominal.valves)
     n_settle = math.ceil(settings.settle_spools * tau / dt)
     n_pre = math.ceil(settings.precondition_s / dt)
     n_max = math.ceil(settings.max_sweep_s / dt)
@@ -358,7 +360,7 @@ def fit_valve_map(sweeps: tuple[SweepRecord, ...], volumes_m3: np.ndarray,
     """Fit the ISO 6358 structure to the sweeps (steps 3-4 of the module docstring)."""
     pn = nominal.pneumatics
     n_rt = pn.polytropic_exponent * pn.gas_constant_j_kg_k * pn.supply_temperature_k
-    tau = max(v.spool_lag_s for v in nominal.valves)
+    tau = max(v.spool_settle_scale_s for v in nominal.valves)
     p_0, p_s = pn.ambient_pressure_pa, pn.supply_pressure_pa
     u_grid = np.unique([s.u for s in sweeps])
     nu = u_grid.size

@@ -133,6 +133,18 @@ class ValveParams:
             return self.spool_time_constant_s
         return 2.0 * self.spool_damping / (2.0 * math.pi * self.spool_bandwidth_hz)
 
+    @property
+    def spool_settle_scale_s(self) -> float:
+        """s, time scale of the spool's settling after a step (a few of them: settled).
+
+        ``tau`` for the first-order spool; ``1 / (zeta w_n)`` for the second-order one,
+        the time constant of its step response's envelope (five of them, 11 ms, also
+        cover the slew-limited travel of a full step, 3-5 ms).
+        """
+        if self.spool_model == "first-order":
+            return self.spool_time_constant_s
+        return 1.0 / (self.spool_damping * 2.0 * math.pi * self.spool_bandwidth_hz)
+
 
 @dataclass(frozen=True)
 class PneumaticParams:

@@ -1,0 +1,292 @@
+"""Both controllers under the valve-duty budget: search, seed table and Pareto front.
+
+The budget (the rig file's ``[valve_budget]``): on the worst valve, RMS of the command
+above 20 Hz <= 0.15 and <= 50 full reversals per second. Every figure is the 3D
+end-effector error of the twin's TRUE state, ``--ilc off``, default rig (mismatch and
+sensor noise on), judged like ``tumourmimic run``.
+
+Sub-commands::
+
+    python3 examples/valve_budget.py search  --controller cascaded|pid [--evals 30]
+    python3 examples/valve_budget.py seeds   [--trials 4] [--seeds 0-7] [--motion default|fast]
+    python3 examples/valve_budget.py pareto  [--out docs/pareto.png] [--trials 3]
+
+``search``: the same effort for both controllers: a coarse grid over the controller's
+activity-setting parameters (3^3 points), then Nelder-Mead (``scipy.optimize``) from the
+best grid point, on the tuning seeds 0 and 1 (2 trials each, default motion); the
+objective is the mean 3D RMS plus a penalty of 1 mm per unit of relative excess over
+either budget limit, so that no point outside the budget can win against one inside.
+
+``pareto``: each controller swept along ONE knob that trades accuracy for valve activity
+(cascaded: the pressure-loop time constant with the observer bandwidth scaled along;
+PID: a common factor on kp and kd with the derivative filter), on the default and the
+faster motion (``--period 2.5 --amplitude 2,5,16``); plots RMS against the command's RMS
+above 20 Hz (worst valve), with the budget's limit marked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from tumourmimic.control.parameters import ControllerParams, load_controller_params
+from tumourmimic.experiment.runner import RunSettings, run_experiment
+from tumourmimic.motion import make_model
+from tumourmimic.rig import load_rig
+from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
+
+NOMINAL = load_rig()
+BUDGET = NOMINAL.valve_budget
+_MAPS: dict[int, Any] = {}
+
+
+def motion(name: str):
+    """The default motion or the faster one (``--period 2.5 --amplitude 2,5,16``)."""
+    if name == "default":
+        return make_model("seppenwoolde")
+    if name == "fast":
+        return make_model("seppenwoolde", tau_s=2.5, amplitude_mm=(2.0, 5.0, 16.0))
+    raise SystemExit(f"valve_budget: unknown motion {name!r} (default, fast)")
+
+
+def valve_map(seed: int):
+    # identified once per seed on that seed's true rig, as tumourmimic run does
+    if seed not in _MAPS:
+        from tumourmimic.experiment.closed_loop import identify_on_twin
+        true_rig = apply_mismatch(NOMINAL, ParameterMismatch(), seed)
+        _MAPS[seed] = identify_on_twin(true_rig, NOMINAL, seed=seed).valve_map
+    return _MAPS[seed]
+
+
+def evaluate(controller: str, params: ControllerParams, seed: int, motion_name: str,
+             trials: int, ilc: str = "off") -> dict[str, float]:
+    """One run: mean RMS and worst max over the trials, the budget figures of the last."""
+    settings = RunSettings(controller=controller, ilc=ilc, trials=trials, seed=seed,
+                           controller_params=params, record=False,
+                           valve_map=valve_map(seed) if controller == "cascaded" else None)
+    res = run_experiment(motion(motion_name), NOMINAL, settings)
+    if res.ended_by_fault or len(res.trials) < trials:
+        # the supervisor tripped (an unstable setting): worse than any finished run
+        return {"rms_mm": math.inf, "max_mm": math.inf, "hf_rms": math.inf,
+                "reversals_per_s": math.inf, "within_budget": False, "trials_rms_mm": []}
+    act = res.trials[-1].valve_activity or {}
+    return {"rms_mm": statistics.fmean(t.metrics.rms_mm for t in res.trials),
+            "max_mm": max(t.metrics.max_mm for t in res.trials),
+            "hf_rms": act.get("hf_rms", math.nan),
+            "reversals_per_s": act.get("reversals_per_s", math.nan),
+            "within_budget": bool(act.get("within_budget", False)),
+            "trials_rms_mm": [t.metrics.rms_mm for t in res.trials]}
+
+
+def budget_excess(r: dict[str, float]) -> float:
+    """Relative excess over the worse of the two budget limits (0 inside)."""
+    return max(0.0, r["hf_rms"] / BUDGET.hf_rms_max - 1.0,
+               r["reversals_per_s"] / BUDGET.reversals_per_s_max - 1.0)
+
+
+# ------------------------------------------------------------------ search spaces
+# name, low, high (log-spaced grid and log search for positive quantities)
+SPACES: dict[str, list[tuple[str, float, float]]] = {
+    # below ~ 110 Hz the observer with the LuGre model trips the supervisor (80 and
+    # 100 Hz tried), so its range starts at 120 Hz
+    "cascaded": [("outer_bandwidth_hz", 20.0, 45.0),
+                 ("observer_bandwidth_hz", 120.0, 250.0),
+                 ("pressure_time_constant_s", 2.5e-3, 8e-3)],
+    "pid": [("kp_per_mm", 0.4, 2.4),
+            ("kd_s_per_mm", 0.004, 0.06),
+            ("derivative_filter_ms", 0.5, 8.0)],
+}
+
+
+#: What both searches start from besides the searched parameters: each controller's
+#: accuracy settings with its own command-smoothing options of the valve-friendly
+#: profile (cascaded: pressure observer 30 Hz and a valve inverse linear through zero
+#: flow over 30 % of the range; PID: a linear band of 0.1 in its dead-band compensation).
+SMOOTHING = {"cascaded": {"pressure_observer_hz": 30.0, "deadzone_linear_fraction": 0.3},
+             "pid": {"deadband_width": 0.1}}
+
+
+def with_point(controller: str, base: ControllerParams, x: np.ndarray) -> ControllerParams:
+    names = [n for n, _, _ in SPACES[controller]]
+    values = dict(zip(names, (float(v) for v in np.exp(x)), strict=True))
+    if controller == "cascaded":
+        # the spool is not inverted: the second pole of the pressure loop stays at the
+        # spool's own lag (or at T_p when that is faster)
+        lag = NOMINAL.valves[0].spool_lag_s
+        values["spool_pole_s"] = min(lag, values["pressure_time_constant_s"])
+        return base.with_cascaded(**SMOOTHING["cascaded"], **values)
+    pid = {"kp_per_m": (values["kp_per_mm"] * 1e3,) * 3,
+           "kd_s_per_m": (values["kd_s_per_mm"] * 1e3,) * 3,
+           "derivative_filter_s": values["derivative_filter_ms"] * 1e-3}
+    return base.with_pid(**SMOOTHING["pid"], **pid)
+
+
+def search(controller: str, evals: int, seeds: list[int], trials: int,
+           base: ControllerParams) -> None:
+    from itertools import product
+
+    from scipy.optimize import minimize
+    space = SPACES[controller]
+    lo = np.log([s[1] for s in space])
+    hi = np.log([s[2] for s in space])
+    log: list[tuple[list[float], float, dict[str, float]]] = []
+
+    def objective(x: np.ndarray) -> float:
+        x = np.clip(x, lo, hi)
+        p = with_point(controller, base, x)
+        runs = [evaluate(controller, p, s, "default", trials) for s in seeds]
+        r = {k: statistics.fmean(run[k] for run in runs) for k in ("rms_mm", "hf_rms")}
+        r["reversals_per_s"] = max(run["reversals_per_s"] for run in runs)
+        r["hf_rms"] = max(run["hf_rms"] for run in runs)
+        r["max_mm"] = max(run["max_mm"] for run in runs)
+        j = r["rms_mm"] + 1.0 * budget_excess(r)
+        if not math.isfinite(j):
+            j = 10.0
+        log.append((list(np.exp(x)), j, r))
+        print(json.dumps({"point": dict(zip([s[0] for s in space], np.exp(x).round(6).tolist(),
+                                            strict=True)),
+                          "objective": round(j, 5), **{k: round(v, 5) for k, v in r.items()}}),
+              flush=True)
+        return j
+
+    grid = [lo + (hi - lo) * np.array(f) for f in product((0.0, 0.5, 1.0), repeat=len(space))]
+    t0 = time.perf_counter()
+    scores = [objective(g) for g in grid]
+    best = grid[int(np.argmin(scores))]
+    left = max(0, evals - len(grid))
+    if left:
+        step = 0.15 * (hi - lo)
+        simplex = np.array([best] + [best + step * np.eye(len(space))[i]
+                                     for i in range(len(space))])
+        minimize(objective, best, method="Nelder-Mead",
+                 options={"maxfev": left, "initial_simplex": simplex, "xatol": 1e-3,
+                          "fatol": 1e-5})
+    best_point, best_j, best_r = min(log, key=lambda e: e[1])
+    print(json.dumps({"controller": controller, "evaluations": len(log), "seeds": seeds,
+                      "trials": trials, "wall_s": round(time.perf_counter() - t0, 1),
+                      "best": dict(zip([s[0] for s in space], best_point, strict=True)),
+                      "objective": best_j, **best_r}), flush=True)
+
+
+def seeds_table(params: ControllerParams, trials: int, seeds: list[int], motion_name: str,
+                controllers: list[str]) -> None:
+    for controller in controllers:
+        for seed in seeds:
+            r = evaluate(controller, params, seed, motion_name, trials)
+            print(json.dumps({"controller": controller, "motion": motion_name, "seed": seed,
+                              **{k: (round(v, 5) if isinstance(v, float) else v)
+                                 for k, v in r.items() if k != "trials_rms_mm"}}), flush=True)
+
+
+# ------------------------------------------------------------------ Pareto front
+def pareto_points(controller: str, base: ControllerParams) -> list[tuple[str, ControllerParams]]:
+    """Settings along one activity knob, from quiet to busy (the shipped point included)."""
+    out = []
+    if controller == "cascaded":
+        c = base.cascaded.for_cylinder(0)
+        for f in (2.5, 1.6, 1.0, 0.7, 0.45, 0.3):
+            tp = c.pressure_time_constant_s * f
+            obs = min(300.0, c.observer_bandwidth_hz / f ** 0.5)
+            lag = NOMINAL.valves[0].spool_lag_s
+            out.append((f"T_p {tp * 1e3:.2f} ms, observer {obs:.0f} Hz",
+                        base.with_cascaded(pressure_time_constant_s=tp,
+                                           spool_pole_s=min(lag, tp),
+                                           observer_bandwidth_hz=obs)))
+    else:
+        p = base.pid
+        for f in (0.4, 0.6, 1.0, 1.4, 2.0, 2.8):
+            out.append((f"kp, kd x {f:g}",
+                        base.with_pid(kp_per_m=tuple(v * f for v in p.kp_per_m),
+                                      kd_s_per_m=tuple(v * f for v in p.kd_s_per_m))))
+    return out
+
+
+def pareto(out: str, trials: int, seed: int, base: ControllerParams) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    results: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for motion_name in ("default", "fast"):
+        for controller in ("cascaded", "pid"):
+            rows = []
+            for label, params in pareto_points(controller, base):
+                r = evaluate(controller, params, seed, motion_name, trials)
+                r["label"] = label
+                rows.append(r)
+                print(json.dumps({"motion": motion_name, "controller": controller,
+                                  "label": label,
+                                  **{k: (round(v, 5) if isinstance(v, float) else v)
+                                     for k, v in r.items() if k != "trials_rms_mm"}}),
+                      flush=True)
+            results[(motion_name, controller)] = rows
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    titles = {"default": "default motion (4 s; 2/4/12 mm)",
+              "fast": "faster motion (2.5 s; 2/5/16 mm)"}
+    for ax, motion_name in zip(axes, ("default", "fast"), strict=True):
+        for controller, style in (("cascaded", "o-"), ("pid", "s--")):
+            rows = results[(motion_name, controller)]
+            ax.plot([r["hf_rms"] for r in rows], [r["rms_mm"] for r in rows], style,
+                    label=controller)
+        ax.axvline(BUDGET.hf_rms_max, color="grey", lw=1)
+        ax.text(BUDGET.hf_rms_max, ax.get_ylim()[1], " budget", va="top", color="grey")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("valve command RMS above 20 Hz (worst valve)")
+        ax.set_ylabel("3D RMS error, mm (true state)")
+        ax.set_title(titles[motion_name])
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.suptitle(f"ILC off, seed {seed}, mean of {trials} trials")
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}", file=sys.stderr)
+
+
+def parse_seeds(text: str) -> list[int]:
+    if "-" in text:
+        a, b = text.split("-")
+        return list(range(int(a), int(b) + 1))
+    return [int(s) for s in text.split(",")]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("search")
+    s.add_argument("--controller", choices=("cascaded", "pid"), required=True)
+    s.add_argument("--evals", type=int, default=30)
+    s.add_argument("--seeds", default="0,1")
+    s.add_argument("--trials", type=int, default=2)
+    t = sub.add_parser("seeds")
+    t.add_argument("--trials", type=int, default=4)
+    t.add_argument("--seeds", default="0-7")
+    t.add_argument("--motion", default="default")
+    t.add_argument("--controllers", default="cascaded,pid")
+    p = sub.add_parser("pareto")
+    p.add_argument("--out", default="docs/pareto.png")
+    p.add_argument("--trials", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    for q in (s, t, p):
+        q.add_argument("--controller-config", default=None,
+                       help="controller TOML (the shipped one when omitted)")
+    args = parser.parse_args()
+    base = load_controller_params(args.controller_config)
+    if args.cmd == "search":
+        search(args.controller, args.evals, parse_seeds(args.seeds), args.trials, base)
+    elif args.cmd == "seeds":
+        seeds_table(base, args.trials, parse_seeds(args.seeds), args.motion,
+                    args.controllers.split(","))
+    else:
+        pareto(args.out, args.trials, args.seed, base)
+
+
+if __name__ == "__main__":
+    main()
+    _ = replace
