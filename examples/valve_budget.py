@@ -18,8 +18,8 @@ objective is the mean 3D RMS plus a penalty of 1 mm per unit of relative excess 
 either budget limit, so that no point outside the budget can win against one inside.
 
 ``pareto``: each controller swept along ONE knob that trades accuracy for valve activity
-(cascaded: the pressure-loop time constant with the observer bandwidth scaled along;
-PID: a common factor on kp and kd with the derivative filter), on the default and the
+(cascaded: the pressure-loop time constant, the rest as shipped; PID: a common factor on
+kp and kd), on the default and the
 faster motion (``--period 2.5 --amplitude 2,5,16``); plots RMS against the command's RMS
 above 20 Hz (worst valve), with the budget's limit marked.
 """
@@ -191,18 +191,14 @@ def pareto_points(controller: str, base: ControllerParams) -> list[tuple[str, Co
     """Settings along one activity knob, from quiet to busy (the shipped point included)."""
     out = []
     if controller == "cascaded":
-        c = base.cascaded.for_cylinder(0)
-        for f in (2.5, 1.6, 1.0, 0.7, 0.45, 0.3):
-            tp = c.pressure_time_constant_s * f
-            obs = min(300.0, c.observer_bandwidth_hz / f ** 0.5)
-            lag = NOMINAL.valves[0].spool_lag_s
-            out.append((f"T_p {tp * 1e3:.2f} ms, observer {obs:.0f} Hz",
-                        base.with_cascaded(pressure_time_constant_s=tp,
-                                           spool_pole_s=min(lag, tp),
-                                           observer_bandwidth_hz=obs)))
+        lag = NOMINAL.valves[0].spool_lag_s
+        for tp_ms in (11.0, 8.0, 6.0, 4.47, 3.3, 2.5):
+            tp = tp_ms * 1e-3
+            out.append((f"T_p {tp_ms:g} ms", base.with_cascaded(pressure_time_constant_s=tp,
+                                                                 spool_pole_s=min(lag, tp))))
     else:
         p = base.pid
-        for f in (0.4, 0.6, 1.0, 1.4, 2.0, 2.8):
+        for f in (0.4, 0.6, 1.0, 1.4, 2.0, 2.8):  # kp, kd scaled together
             out.append((f"kp, kd x {f:g}",
                         base.with_pid(kp_per_m=tuple(v * f for v in p.kp_per_m),
                                       kd_s_per_m=tuple(v * f for v in p.kd_s_per_m))))
