@@ -18,8 +18,11 @@ from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
 from tumourmimic.twin.faults import FAULT_NAMES, FaultSpecError, parse_fault
 
 ONSET_S = 5.0  # one second into trial 1 (lead-in 4 s)
-#: Stated detection times, s, per fault (measured: 1, 22, 0, 54, 31 ms).
-DETECT_WITHIN_S = {"pressure-dropout": 0.005, "pressure-freeze": 0.05, "encoder-skip": 0.005,
+#: Stated detection times, s, per fault (measured with the older accuracy profile: 1, 22, 0,
+#: 54, 31 ms). The freeze test counts only samples with the valve driven (|u| >= 0.15);
+#: the profile under the valve-duty budget drives its valves less often, so a freeze is
+#: seen later (75 ms on the cascaded controller).
+DETECT_WITHIN_S = {"pressure-dropout": 0.005, "pressure-freeze": 0.1, "encoder-skip": 0.005,
                    "supply-loss": 0.1, "valve-stuck": 0.06}
 EXPECTED_CODE = {"pressure-dropout": "pressure-out-of-range",
                  "pressure-freeze": "pressure-frozen", "encoder-skip": "position-jump",
