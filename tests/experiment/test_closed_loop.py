@@ -38,7 +38,7 @@ def test_cascaded_tracks_the_default_motion(valve_map):
 
     A short run (the shipped figures come from 'tumourmimic run'). The shipped profile
     keeps its valves inside the valve-duty budget, which costs accuracy against the
-    stick-slip (about 0.17 mm RMS on the default motion; see the README's profiles).
+    stick-slip (about 0.15 mm RMS on the default motion; see the README's profiles).
     """
     res = simulate_closed_loop(TRUE, CascadedController(NOMINAL, valve_map), _flag(6.0),
                                seed=0)
