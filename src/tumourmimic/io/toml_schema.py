@@ -167,13 +167,21 @@ def cylinder_list(name: str, n: int, *, default: Any = REQUIRED) -> Key:
     return Key(name, int, count=n, default=default, cylinders=True)
 
 
-def setting(key: Key, *, table: str | None = None) -> Any:
+def setting(key: Key, *, table: str | None = None, code_default: bool = False) -> Any:
     """A dataclass field declared by ``key`` (no dataclass default: the schema holds it).
 
     ``table`` names another table of the file the key lives in (``"experimental"``);
-    by default it is the table the dataclass is built from.
+    by default it is the table the dataclass is built from. ``code_default``: the
+    dataclass field takes the key's default too (in SI), so that code may leave it out
+    (only for trailing fields, as dataclasses require).
     """
-    return field(metadata={_SCHEMA: key, _TABLE: table})
+    meta = {_SCHEMA: key, _TABLE: table}
+    if (code_default and key.default is not REQUIRED and key.count is None
+            and key.to_si is None and not key.cylinders):
+        # the dataclass takes the same default (in SI), so that code may leave it out
+        default = key.default * key.scale if key.kind is float else key.default
+        return field(default=default, metadata=meta)
+    return field(metadata=meta)
 
 
 _TABLE = "toml_table"

@@ -24,10 +24,12 @@ from typing import Any
 
 from tumourmimic.errors import RigParameterError
 from tumourmimic.io.text_files import read_user_text
-from tumourmimic.io.toml_schema import SettingsFile, integer, number, setting
+from tumourmimic.io.toml_schema import SettingsFile, choice, integer, number, setting
 
 N_CYLINDERS = 3
 N_VALVES = 6
+#: Spool models of a valve (:class:`ValveParams`).
+SPOOL_MODELS = ("second-order", "first-order")
 VALVE_NAMES = ("1A", "1B", "2A", "2B", "3A", "3B")
 
 
@@ -136,6 +138,36 @@ class ValveParams:
                                                   1e-3, bounds="(]"))
     dead_zone: float = setting(number("dead_zone", 0, 0.5))
     leakage_fraction: float = setting(number("leakage_fraction", 0, 0.1))
+    spool_model: str = setting(choice("spool_model", SPOOL_MODELS, default="second-order"),
+                               code_default=True)
+    spool_bandwidth_hz: float = setting(number("spool_bandwidth_hz", 0, 2000, "Hz",
+                                               bounds="(]", default=100.0), code_default=True)
+    spool_damping: float = setting(number("spool_damping", 0.2, 2.0, default=0.7),
+                                   code_default=True)
+    spool_full_stroke_s: float = setting(number("spool_full_stroke_ms", 0, 100, "ms", 1e-3,
+                                                bounds="(]", default=3.0), code_default=True)
+
+    @property
+    def spool_lag_s(self) -> float:
+        """s, the first-order lag with the spool's low-frequency phase.
+
+        ``tau`` for the first-order spool, ``2 zeta / w_n`` for the second-order one.
+        """
+        if self.spool_model == "first-order":
+            return self.spool_time_constant_s
+        return 2.0 * self.spool_damping / (2.0 * math.pi * self.spool_bandwidth_hz)
+
+    @property
+    def spool_settle_scale_s(self) -> float:
+        """s, time scale of the spool's settling after a step (a few of them: settled).
+
+        ``tau`` for the first-order spool; ``1 / (zeta w_n)`` for the second-order one,
+        the time constant of its step response's envelope (five of them, 11 ms, also
+        cover the slew-limited travel of a full step, 3-5 ms).
+        """
+        if self.spool_model == "first-order":
+            return self.spool_time_constant_s
+        return 1.0 / (self.spool_damping * 2.0 * math.pi * self.spool_bandwidth_hz)
 
 
 @dataclass(frozen=True)
@@ -210,6 +242,27 @@ class WorkspaceParams:
 
 
 @dataclass(frozen=True)
+class ValveBudget:
+    """The valve-duty budget every controller profile must respect (optional table).
+
+    Checked by :func:`tumourmimic.report.valve_activity.budget_check`.
+
+    Attributes
+    ----------
+    hf_rms_max : float, largest RMS of a valve's command above ``hf_cutoff_hz``
+    hf_cutoff_hz : float, Hz
+    reversals_per_s_max : float, largest number of full supply/exhaust reversals per second
+    """
+
+    hf_rms_max: float = setting(number("hf_rms_max", 0, 0.15, bounds="(]", default=0.15),
+                                code_default=True)
+    hf_cutoff_hz: float = setting(number("hf_cutoff_hz", 0, 20, "Hz", bounds="(]",
+                                         default=20.0), code_default=True)
+    reversals_per_s_max: float = setting(number("reversals_per_s_max", 0, 50, "1/s",
+                                                bounds="(]", default=50.0), code_default=True)
+
+
+@dataclass(frozen=True)
 class RigParams:
     """All parameters of one rig; immutable, SI units.
 
@@ -226,6 +279,7 @@ class RigParams:
     sensors: SensorParams
     workspace: WorkspaceParams
     source: str = "<default rig>"
+    valve_budget: ValveBudget = ValveBudget()
 
     def valve(self, cylinder: int, chamber: str) -> ValveParams:
         """The valve of ``cylinder`` (0, 1, 2) feeding ``chamber`` ("A" or "B")."""
@@ -235,7 +289,8 @@ class RigParams:
 # ----------------------------------------------------------------------------- parsing
 
 #: Tables of the rig file, in order.
-TABLES = ("geometry", "cylinders", "valves", "pneumatics", "load", "sensors", "workspace")
+TABLES = ("geometry", "cylinders", "valves", "pneumatics", "load", "sensors", "workspace",
+          "valve_budget")
 
 
 def _parse(f: SettingsFile) -> RigParams:
@@ -272,10 +327,11 @@ def _parse(f: SettingsFile) -> RigParams:
         if not lo < 0.0 < hi:
             raise f.fail(f"must be [lower, upper] with lower < 0 < upper (the home pose "
                          f"inside), got [{lo / _MM:g}, {hi / _MM:g}]", "workspace", key)
+    budget = f.build(ValveBudget, "valve_budget", f.optional_table("valve_budget"))
     return RigParams(
         name=name, geometry=geometry, cylinders=cylinders, valves=valves,  # type: ignore[arg-type]
         pneumatics=pneumatics, load=load, sensors=sensors, workspace=workspace,
-        source=f.source,
+        source=f.source, valve_budget=budget,
     )
 
 
