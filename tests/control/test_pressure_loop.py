@@ -2,7 +2,8 @@
 
 Stated performance at the default settings (the valves' spool lag, dead zone and the
 pressure-sensor noise of the twin included): 10-90 % rise time <= 25 ms (the shipped
-loop is a double pole at 5.75 ms, tuned under the valve-activity limit; it was <= 4 ms at
+loop has its pole at 4.47 ms and the spool pole at the spool's own lag, tuned under the
+valve-duty budget; it was <= 4 ms at
 the earlier, chattering 0.53 ms), overshoot
 <= 1 kPa, mean error over the last 50 ms <= 0.5 kPa, on all six chambers.
 """
@@ -35,10 +36,10 @@ def test_pressure_step(identified, true_rig, nominal):
     s_hat = np.zeros(6)
     gains = []
     for v in nominal.valves:
-        kp, g = pressure_loop_gains(dt, v.spool_time_constant_s,
+        kp, g = pressure_loop_gains(dt, v.spool_lag_s,
                                     settings.cascaded.pressure_time_constant_s,
                                     settings.cascaded.spool_pole_s)
-        gains.append((kp, g, math.exp(-dt / v.spool_time_constant_s)))
+        gains.append((kp, g, math.exp(-dt / v.spool_lag_s)))
     p_start = sensors[3:9].copy()
     n_pre, n = 50, 200
     true_p = np.empty((n, 6))

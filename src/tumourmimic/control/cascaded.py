@@ -161,9 +161,11 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
     for kv, v in enumerate(nominal.valves):
         c = settings.cascaded.for_cylinder(kv // 2)  # valves 2 i, 2 i + 1 feed cylinder i
         o = CP_VALVE + N_CV * kv
-        p[o + CV_SPOOL_A] = math.exp(-dt / v.spool_time_constant_s)
+        # The spool as a first-order lag of the same low-frequency phase (the second-order
+        # spool's 2 zeta / w_n): what a 1 kHz pressure loop can model of a 100 Hz spool.
+        p[o + CV_SPOOL_A] = math.exp(-dt / v.spool_lag_s)
         p[o + CV_KP], p[o + CV_SPOOL_GAIN] = pressure_loop_gains(
-            dt, v.spool_time_constant_s, c.pressure_time_constant_s, c.spool_pole_s)
+            dt, v.spool_lag_s, c.pressure_time_constant_s, c.spool_pole_s)
     return p
 
 
