@@ -36,7 +36,7 @@ def one_error_line(out: subprocess.CompletedProcess, where: str, *what: str) -> 
     assert len(lines) == 1, out.stderr
     assert lines[0].startswith(f"tumourmimic: error: {where}: "), lines[0]
     for fragment in what:
-        assert fragment in lines[0], lines[0]
+        assert fragment.lower() in lines[0].lower(), lines[0]
     return lines[0]
 
 

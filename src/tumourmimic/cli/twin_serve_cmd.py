@@ -13,6 +13,8 @@ import sys
 
 import click
 
+from tumourmimic.cli.types import Number
+
 
 @click.command("serve")
 @click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind.")
@@ -30,14 +32,14 @@ import click
 @click.option("--lockstep", is_flag=True,
               help="Advance one sample per command frame (deterministic, for tests) instead "
               "of the wall clock.")
-@click.option("--watchdog-ms", type=click.FloatRange(0.5, 1000.0), default=5.0,
+@click.option("--watchdog-ms", type=Number(0.5, 1000.0, unit="ms"), default=5.0,
               show_default=True, help="Paced: no valid command for this long closes all "
               "valves until a new handshake.")
-@click.option("--latency-ms", type=click.FloatRange(0.0, 1000.0), default=0.0,
+@click.option("--latency-ms", type=Number(0.0, 1000.0, unit="ms"), default=0.0,
               show_default=True, help="Delay every sensor frame by this much (fault test).")
-@click.option("--loss", type=click.FloatRange(0.0, 0.5), default=0.0, show_default=True,
+@click.option("--loss", type=Number(0.0, 0.5), default=0.0, show_default=True,
               help="Fraction of sensor and command frames dropped (fault test).")
-@click.option("--rate", "rate_hz", type=click.FloatRange(10.0, 10000.0), default=1000.0,
+@click.option("--rate", "rate_hz", type=Number(10.0, 10000.0, unit="Hz"), default=1000.0,
               show_default=True, help="Sample rate, Hz (the controller's rate).")
 def serve(host: str, port: int, rig_path: str | None, seed: int, no_noise: bool,
           no_mismatch: bool, fault_texts: tuple[str, ...], lockstep: bool,
