@@ -180,8 +180,10 @@ def test_valve_map_from_another_rig_is_refused(tmp_path):
 
 
 def test_valve_map_with_another_pressure_range_is_refused(tmp_path):
+    # A map from a rig with a lower supply does not cover this rig's pressures (a wider
+    # grid would, and is then refused by the identity check instead).
     other = _shipped("default_rig.toml").replace("supply_pressure_gauge_bar = 2.0",
-                                                 "supply_pressure_gauge_bar = 4.0")
+                                                 "supply_pressure_gauge_bar = 1.0")
     path = _valve_map_file(tmp_path, other)
     one_error_line(cli(["run", "--valves", str(path), "--trials", "1"]),
                    f"{path}: valve_map.p_pa", "does not span")

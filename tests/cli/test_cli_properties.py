@@ -15,9 +15,12 @@ line. ``bench`` runs only like that too; its measurements are tested in its own 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import re
+import signal
+from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -311,6 +314,26 @@ def check_outcome(result: Any, args: list[str], refused: bool) -> None:
         json.loads(result.stdout, parse_constant=_reject_constant)
 
 
+#: A refused value costs a parse, not a run: a command that accepts the value by mistake
+#: and starts a server or a long run is failed after this long instead of hanging CI.
+REFUSAL_LIMIT_S = 120
+
+
+@contextlib.contextmanager
+def _time_limit(seconds: int, args: list[str]) -> Iterator[None]:
+    def expire(signum: int, frame: Any) -> None:
+        raise TimeoutError(f"tumourmimic {' '.join(args)}: still running after {seconds} s, "
+                           "so the value was accepted instead of refused")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 # ----------------------------------------------------------------------------- tests
 
 FAST = settings(max_examples=12, deadline=None, derandomize=True,
@@ -341,7 +364,8 @@ def test_every_command_refuses_bad_option_values_in_one_line(item, cli_runner, t
         needed = [str(tmp_path) for p in command.params
                   if isinstance(p, click.Argument) and p.required]
         args = [*path, *needed, flag, value]
-        result = cli_runner.invoke(main, args)
+        with _time_limit(REFUSAL_LIMIT_S, args):
+            result = cli_runner.invoke(main, args)
         check_outcome(result, args, refused=True)
         assert flag in result.stderr.splitlines()[0]   # names the option typed
 

@@ -39,9 +39,9 @@ def test_load_rig_from_a_file_equals_default(rig_file, rig):
 @pytest.mark.parametrize(
     ("changes", "key"),
     [
-        ({"bore_mm": "-16.0"}, "cylinders.bore_mm[0]"),
+        ({"bore_mm": "-16.0"}, "cylinders.bore_mm"),
         ({"bore_mm": "[16.0, 0.0, 16.0]"}, "cylinders.bore_mm[1]"),
-        ({"dead_volume_a_cm3": "-3.0"}, "cylinders.dead_volume_a_cm3[0]"),
+        ({"dead_volume_a_cm3": "-3.0"}, "cylinders.dead_volume_a_cm3"),
         ({"rod_mm": "16.0"}, "cylinders.rod_mm[0]"),
         ({"rod_mm": "[6.0, 6.0, 20.0]"}, "cylinders.rod_mm[2]"),
         ({"supply_pressure_gauge_bar": "-0.5"}, "pneumatics.supply_pressure_gauge_bar"),
@@ -56,7 +56,7 @@ def test_load_rig_from_a_file_equals_default(rig_file, rig):
         ({"gravity_direction": "[0.0, -2.0, 0.0]"}, "load.gravity_direction[1]"),
         ({"cc_mm": "[5.0, 20.0]"}, "workspace.cc_mm"),
         ({"encoder_counts_per_rev": "400.5"}, "sensors.encoder_counts_per_rev"),
-        ({"stroke_mm": '"fifty"'}, "cylinders.stroke_mm[0]"),
+        ({"stroke_mm": '"fifty"'}, "cylinders.stroke_mm"),
         ({"home_cylinder_position_mm": "[25.0, 25.0, 60.0]"},
          "geometry.home_cylinder_position_mm[2]"),
     ],

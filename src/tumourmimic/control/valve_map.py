@@ -287,7 +287,8 @@ def check_map_fits_rig(vmap: ValveMap, rig: RigParams, source: str = "valve map"
     Raises
     ------
     ControllerParameterError
-        With ``source`` naming the map file and key, ``parameter`` ``"valve_map"``.
+        With ``source`` naming the map file and the key that does not fit (the file is
+        what the user gave, so the error names it rather than the option).
     """
     p0 = rig.pneumatics.ambient_pressure_pa
     ps = rig.pneumatics.supply_pressure_pa
@@ -298,18 +299,18 @@ def check_map_fits_rig(vmap: ValveMap, rig: RigParams, source: str = "valve map"
             f"its pressure grid {lo / 1e5:.3f}-{hi / 1e5:.3f} bar (absolute) does not span "
             f"the rig's ambient-to-supply range {p0 / 1e5:.3f}-{ps / 1e5:.3f} bar; identify "
             "the valves on this rig (tumourmimic identify)",
-            source=f"{source}: valve_map.p_pa", parameter="valve_map")
+            source=f"{source}: valve_map.p_pa")
     stored = vmap.info.get("rig_identity")
     want = rig_identity(rig)
     if stored is None:
         raise ControllerParameterError(
             "carries no rig identity, so it cannot be checked against the rig "
             f"(identity {want}); identify the valves on this rig (tumourmimic identify)",
-            source=f"{source}: valve_map.rig_identity", parameter="valve_map")
+            source=f"{source}: valve_map.rig_identity")
     if stored != want:
         named = vmap.info.get("nominal_rig")
         of = f" ({named})" if named else ""
         raise ControllerParameterError(
             f"identified on rig {stored}{of}, not on this rig {want} ({rig.name}); identify "
             "the valves on this rig (tumourmimic identify)",
-            source=f"{source}: valve_map.rig_identity", parameter="valve_map")
+            source=f"{source}: valve_map.rig_identity")

@@ -330,7 +330,9 @@ class SettingsFile:
         if count is None:
             return self._convert(key, self._scalar(key, table, value, None), raw)
         if not isinstance(value, list):
-            value = [value] * count
+            # One value for all: checked (and named in an error) once, without an index.
+            one = self._convert(key, self._scalar(key, table, value, None), raw)
+            return one if key.collapse else (one,) * count
         if len(value) != count:
             per = {3: " (one per cylinder)", 6: " (one per valve)"}.get(count, "")
             raise self.fail(f"needs one value or a list of {count}{per}, got a list of "
