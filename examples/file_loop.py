@@ -13,7 +13,7 @@ and maximum error of both and their ratio, as a Markdown table, and the commands
 
 Usage::
 
-    python3 examples/file_loop.py ../shared/data/lung_trace3_large_SI.txt \
+    python3 examples/file_loop.py TRACE.csv \
         [--start 100] [--duration 60] [--trials 5] [--format mat] [--work DIR]
 
 The twin identifies its valves before every play (as ``run`` does before its run), so a
