@@ -27,20 +27,43 @@ MAX_RUN_S = 3600.0
 #: Latest start inside a source, s.
 MAX_START_S = 86400.0
 
+#: The click type of each numeric motion option, by its name in ``opts``: the options use
+#: them, and :func:`motion_values` converts a form's texts with the same checks and wording.
+OPTION_TYPES: dict[str, click.ParamType] = {
+    "period": Number(), "shape": Number(), "amplitude": Triple(), "phase": Triple(),
+    "offset": Triple(), "scale": Number(), "start": Number(0, MAX_START_S, unit="s"),
+}
+
+
+def motion_values(opts: dict[str, Any]) -> dict[str, Any]:
+    """``opts`` with each numeric option given as text (a web form's) converted by its type.
+
+    Values that are already converted (click has done it for a command) pass unchanged;
+    an empty text is "not given" (None). A bad text raises
+    :class:`~tumourmimic.errors.MotionParameterError` naming the option.
+    """
+    out = dict(opts)
+    for name, param_type in OPTION_TYPES.items():
+        value = out.get(name)
+        if isinstance(value, str):
+            out[name] = (_converted(param_type, value, f"--{name}") if value.strip()
+                         else None)
+    return out
+
 
 def motion_options(command: Callable[..., Any]) -> Callable[..., Any]:
     """Add the motion-source options (model parameters, file mapping, segment) to a command."""
     options = [
-        click.option("--period", metavar="S", type=Number(),
+        click.option("--period", metavar="S", type=OPTION_TYPES["period"],
                      help="Breathing period, s (models; default 4)."),
-        click.option("--shape", metavar="N", type=Number(),
+        click.option("--shape", metavar="N", type=OPTION_TYPES["shape"],
                      help="n of cos^(2n): seppenwoolde (default 2), hysteresis3d (1)."),
-        click.option("--amplitude", metavar="LR,AP,CC", type=Triple(),
+        click.option("--amplitude", metavar="LR,AP,CC", type=OPTION_TYPES["amplitude"],
                      help="Peak-to-peak, mm (default 2,4,12)."),
-        click.option("--phase", metavar="LR,AP,CC", type=Triple(),
+        click.option("--phase", metavar="LR,AP,CC", type=OPTION_TYPES["phase"],
                      help="Phase, rad, in pi*t/tau - phi: pi is one cycle, positive delays "
                      "(seppenwoolde default 0,-0.3,0: AP leads)."),
-        click.option("--offset", metavar="LR,AP,CC", type=Triple(),
+        click.option("--offset", metavar="LR,AP,CC", type=OPTION_TYPES["offset"],
                      help="Middle of the motion (models) or shift (files), mm."),
         click.option("--irregular", is_flag=True,
                      help="Make seppenwoolde irregular (10 % amplitude, 5 % period "
@@ -48,9 +71,9 @@ def motion_options(command: Callable[..., Any]) -> Callable[..., Any]:
                      "is exactly periodic."),
         click.option("--axes", metavar="MAP",
                      help="Axis map for files, e.g. LR=x,AP=-z,CC=y (sign flips)."),
-        click.option("--scale", metavar="K", type=Number(),
+        click.option("--scale", metavar="K", type=OPTION_TYPES["scale"],
                      help="Multiplier on file positions (.vxp: mm per mm of marker)."),
-        click.option("--start", metavar="S", type=Number(0, MAX_START_S, unit="s"),
+        click.option("--start", metavar="S", type=OPTION_TYPES["start"],
                      help="Start of the run in the source's time, s."),
     ]
     for option in reversed(options):
@@ -101,6 +124,7 @@ def build_motion(source: str, opts: dict[str, Any], seed: int, *,
     """
     from tumourmimic.motion import MODEL_NAMES, load_trace, make_model
 
+    opts = motion_values(opts)
     given = {
         "--period": opts.get("period"), "--shape": opts.get("shape"),
         "--amplitude": opts.get("amplitude"), "--phase": opts.get("phase"),
