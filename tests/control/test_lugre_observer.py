@@ -218,5 +218,5 @@ def test_friction_observer_keys_are_checked():
     with pytest.raises(ControllerParameterError, match="friction_cylinders"):
         parse_controller_toml(_toml_with("friction_cylinders = [0, 1]\n"), "f.toml")
     with pytest.raises(ControllerParameterError, match="friction_observer"):
-        parse_controller_toml(_toml_with('friction_observer = "lugre"\n'
-                                         'encoder_observer = "cell"\n'), "f.toml")
+        parse_controller_toml(_toml_with('friction_observer = "lugre"\n')
+                              + '[experimental]\nencoder_observer = "cell"\n', "f.toml")

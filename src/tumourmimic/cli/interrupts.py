@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from types import FrameType
@@ -84,9 +85,21 @@ class InterruptGuard:
             yield self
             return
         previous = {s: signal.signal(s, self._handle) for s in EXIT_STATUS}
+        previous_hook = sys.unraisablehook
+
+        def unraisable(info: Any) -> None:
+            # A signal that lands inside a finaliser (a weakref callback, __del__) raises
+            # there, where Python cannot propagate it and would print a traceback. The
+            # flag already holds the signal and check() acts on it: print nothing.
+            if isinstance(info.exc_value, Interrupted):
+                return
+            previous_hook(info)
+
+        sys.unraisablehook = unraisable
         try:
             yield self
         finally:
+            sys.unraisablehook = previous_hook
             for s, handler in previous.items():
                 signal.signal(s, handler)
 
