@@ -9,6 +9,7 @@ stderr and exit status 2; SIGINT and SIGTERM become one line and exit status 130
 from __future__ import annotations
 
 import sys
+import threading
 from typing import Any
 
 import click
@@ -65,7 +66,16 @@ class _Group(click.Group):
         except Interrupted as stop:
             # SIGINT / SIGTERM: one line, 130 / 143 (see cli.interrupts)
             click.echo(f"tumourmimic: {stop}", err=True)
+            # The one line is said: what a stopped worker pool's threads and exit handlers
+            # report while the interpreter shuts down (a pipe already closed, a broken
+            # pool) is not the user's concern.
+            sys.unraisablehook = _quiet
+            threading.excepthook = _quiet
             sys.exit(stop.exit_status)
+
+
+def _quiet(info: Any) -> None:
+    """An unraisable-exception or thread-exception hook that prints nothing."""
 
 
 @click.group(cls=_Group)
