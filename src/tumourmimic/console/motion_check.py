@@ -48,23 +48,16 @@ def check_motion(source: str, opts: dict[str, Any], *, duration_s: float | None 
     """
     from tumourmimic.cli.motion_options import build_motion
     from tumourmimic.control.parameters import load_controller_params
-    from tumourmimic.experiment.runner import feasibility_limits
+    from tumourmimic.experiment.runner import schedule_feasibility
     from tumourmimic.experiment.schedule import Schedule
-    from tumourmimic.motion import MotionSamples, check_feasibility
     from tumourmimic.rig import load_rig
 
     choice = build_motion(source, opts, seed)
     rig = load_rig()
     rate = load_controller_params().rates.control_rate_hz
     schedule = Schedule(choice.motion, rate, 1, start_s=choice.start_s, duration_s=duration_s)
-    pieces = [schedule.lead_in(), schedule.trial(1)]
-    lead_out = schedule.lead_out()
-    if lead_out is not None:
-        pieces.append(lead_out)
-    flag = np.concatenate([p.flag_mm for p in pieces], axis=1)
-    t = np.arange(flag.shape[1]) * schedule.dt_s
-    samples = MotionSamples(t, flag, schedule.rate_hz, schedule.motion.description)
-    report = check_feasibility(samples, feasibility_limits(rig))
+    samples, report = schedule_feasibility(schedule, rig)
+    t, flag = samples.t_s, samples.flag_mm
     step = max(1, int(np.ceil(t.size / MAX_PLOT_POINTS)))
     return MotionCheck(schedule.motion.description, t[::step], flag[0, ::step],
                        report, schedule.periodic, tuple(choice.notes),

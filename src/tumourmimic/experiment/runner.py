@@ -339,6 +339,24 @@ def check_faults_can_act(faults: Sequence[FaultSpec], schedule: Schedule) -> Non
             "time, more --trials, or --allow-late-faults if you mean it", source="--fault")
 
 
+def schedule_feasibility(schedule: Schedule, rig: RigParams,
+                         pieces: Sequence[Piece] | None = None) -> tuple[MotionSamples, Any]:
+    """The reference of the lead-in, one trial and the lead-out, and its feasibility report.
+
+    ``pieces`` as in :func:`check_schedule_feasible`. Returns the samples (t from the start
+    of the run, s; flag in mm) and the :func:`~tumourmimic.motion.check_feasibility` report.
+    """
+    if pieces is None:
+        pieces = [schedule.lead_in(), schedule.trial(1)]
+        lead_out = schedule.lead_out()
+        if lead_out is not None:
+            pieces.append(lead_out)
+    flag = np.concatenate([p.flag_mm for p in pieces], axis=1)
+    t = np.arange(flag.shape[1]) * schedule.dt_s
+    samples = MotionSamples(t, flag, schedule.rate_hz, schedule.motion.description)
+    return samples, check_feasibility(samples, feasibility_limits(rig))
+
+
 def check_schedule_feasible(schedule: Schedule, rig: RigParams,
                             pieces: Sequence[Piece] | None = None) -> None:
     """Refuse a run whose reference leaves the workspace or exceeds the rig's limits.
@@ -352,15 +370,7 @@ def check_schedule_feasible(schedule: Schedule, rig: RigParams,
     InfeasibleMotionError
         Listing every violation with its time and axis.
     """
-    if pieces is None:
-        pieces = [schedule.lead_in(), schedule.trial(1)]
-        lead_out = schedule.lead_out()
-        if lead_out is not None:
-            pieces.append(lead_out)
-    flag = np.concatenate([p.flag_mm for p in pieces], axis=1)
-    t = np.arange(flag.shape[1]) * schedule.dt_s
-    samples = MotionSamples(t, flag, schedule.rate_hz, schedule.motion.description)
-    report = check_feasibility(samples, feasibility_limits(rig))
+    _, report = schedule_feasibility(schedule, rig, pieces)
     if not report.feasible:
         problems = report.problems
         more = f" (and {len(problems) - 5} more)" if len(problems) > 5 else ""
