@@ -162,15 +162,16 @@ def test_a_browser_drives_the_whole_console(tmp_path, artifacts, cli_runner):
             _wait_text(page, "#upload-message", lambda t: "loaded breathing.csv" in t, 30)
             _wait_text(page, "#feasibility", lambda t: "feasible: yes" in t, 30)
             page.screenshot(path=artifacts / "3-upload-trace.png", full_page=True)
-            # back to the model for the run (6 s periods: lead-in, 2 trials, lead-out: 24 s)
+            # back to the model for the run (6 s periods: lead-in, 4 trials, lead-out: 36 s
+            # of real time, so trial 2 is still ahead when the second tab has been checked)
             page.locator("#motion-source").click()
             page.get_by_role("option", name="seppenwoolde", exact=True).click()
             _wait_text(page, "#feasibility", lambda t: "feasible: yes" in t, 30)
 
-            # 4. a 2-trial run on the twin, live values change, a second tab sees it
+            # 4. a 4-trial run on the twin, live values change, a second tab sees it
             page.locator("#nav-run").click()
             trials = page.get_by_label("trials")
-            trials.fill("2")
+            trials.fill("4")
             trials.press("Tab")
             other = ctx.new_page()  # a second tab, opened before the run starts
             other.goto(base + "/run")
@@ -180,13 +181,17 @@ def test_a_browser_drives_the_whole_console(tmp_path, artifacts, cli_runner):
             second = _wait_text(page, "#run-live", lambda t: t != first, 30)
             assert second.startswith("t = ")
             page.screenshot(path=artifacts / "4-run-live.png", full_page=True)
-            _wait_text(other, "#run-live", lambda t: "trial 1" in t, 30)
+            # a background tab is throttled by Chromium: bring it to the front, and ask only
+            # that it shows the running run's live line (which phase depends on the timing)
+            other.bring_to_front()
+            _wait_text(other, "#run-live", lambda t: t.startswith("t = "), 30)
+            page.bring_to_front()
             other.close()  # a closed tab neither stops nor crashes the run
             third = _wait_text(page, "#run-live", lambda t: t != second, 30)
             assert "t = " in third
 
-            # 5. e-stop in trial 2: the safe-state banner
-            _wait_text(page, "#run-live", lambda t: "trial 2" in t, 60)
+            # 5. e-stop in trial 2 or 3 (before the last): the safe-state banner
+            _wait_text(page, "#run-live", lambda t: "trial 2" in t or "trial 3" in t, 60)
             page.locator("#run-estop").click()
             banner = _wait_text(page, "#banner", lambda t: "SAFE STATE" in t, 10)
             assert "E-STOP" in banner
