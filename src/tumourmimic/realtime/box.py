@@ -227,6 +227,7 @@ class IOBox:
         self.enabled = False
         self.u_hold = np.zeros(N_VALVE_INPUTS)
         self._u_next: np.ndarray | None = None
+        self._stepped = False
         self._cmd_late = False
         self._last_cmd_seq = -1
         self._last_cmd_t = 0.0
@@ -361,8 +362,14 @@ class IOBox:
             self._send_sensor(now)
             return
         if seq == self.k:
+            # integrate the interval [t_k, t_k+1) with u_k now, not at the tick: the
+            # state at t_k+1 is the same, and at the tick only the frame is left to send,
+            # so the box's computing time does not delay its sensor frames
             self._u_next = u
             self._next_rtt_us = rtt
+            if not self.safe:
+                self.plant.step(u)
+                self._stepped = True
         else:  # answers an older frame: late, but the newest command wins
             self.stats["late_cmds"] += 1
             self._cmd_late = True
@@ -425,18 +432,19 @@ class IOBox:
                 continue
             # the tick: integrate the interval that just ended, read, send
             missing = False
-            if self.safe:
-                u = np.zeros(N_VALVE_INPUTS)
-            elif self._u_next is not None:
-                u = self._u_next
-                self.u_hold = u
+            if self._stepped:  # the command came in time: the interval is integrated
+                self.u_hold = self._u_next
                 self._applied_seq, self._rtt_us = self.k, self._next_rtt_us
                 self._cmd_late = False
             else:
-                u = self.u_hold
-                missing = self._armed and not self._cmd_late
+                if self.safe:
+                    u = np.zeros(N_VALVE_INPUTS)
+                else:
+                    u = self.u_hold
+                    missing = self._armed and not self._cmd_late
+                self.plant.step(u)
             self._u_next = None
-            self.plant.step(u)
+            self._stepped = False
             self.k += 1
             self._send_sensor(tick, missing)
             self._cmd_late = False if missing else self._cmd_late

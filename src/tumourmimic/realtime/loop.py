@@ -56,6 +56,7 @@ from tumourmimic.errors import TumourMimicError
 from tumourmimic.experiment import closed_loop as cl
 from tumourmimic.experiment.closed_loop import _KIND, DEFAULT_HOLD_S, ClosedLoopResult, _control
 from tumourmimic.realtime import protocol as pr
+from tumourmimic.realtime import worker
 from tumourmimic.realtime.scheduler import claim_realtime, clock, percentiles_us, wait_until
 from tumourmimic.rig import kinematics
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
@@ -146,19 +147,34 @@ def _cycle(kind, ctrl_state, ctrl_params, table, sensors, ref, k, u, diag, sv_on
 guard_kernel_cache(__name__, cl, ck, sv)
 
 
-class _Job:
-    """One ``run`` call: its reference and its records."""
+#: The arrays of a job (shape after the sample axis), in the order of its job file.
+_JOB_LAYOUT = {"ref": (4, N_CYLINDERS), "sensors": (N_SENSORS,), "u": (N_VALVE_INPUTS,),
+               "diag": (ck.N_DIAG,), "ev": (pr.N_EVAL,)}
 
-    def __init__(self, ref_k: np.ndarray, t0: float):
+
+class _Job:
+    """One ``run`` call: its reference and its records (in ``arrays`` when given: a job file
+    shared with the cycle's process)."""
+
+    def __init__(self, ref_k: np.ndarray, t0: float,
+                 arrays: dict[str, np.ndarray] | None = None):
         n = ref_k.shape[0]
-        self.ref = ref_k
         self.n = n
         self.t0 = t0
         self.i = 0
-        self.sensors = np.empty((n, N_SENSORS))
-        self.u = np.empty((n, N_VALVE_INPUTS))
-        self.diag = np.zeros((n, ck.N_DIAG))
-        self.ev = np.empty((n, pr.N_EVAL))
+        if arrays is None:
+            self.ref = ref_k
+            self.sensors = np.empty((n, N_SENSORS))
+            self.u = np.empty((n, N_VALVE_INPUTS))
+            self.diag = np.zeros((n, ck.N_DIAG))
+            self.ev = np.empty((n, pr.N_EVAL))
+        else:  # diag starts at zero: a new file is zero-filled
+            self.ref, self.sensors, self.u, self.diag, self.ev = (
+                arrays[name] for name in _JOB_LAYOUT)
+            if ref_k is not self.ref:
+                self.ref[:] = ref_k
+        self.id = 0
+        self.file: Any = None
         self.k_trip: int | None = None
         self.step = n
         self.k_chunk = 0
@@ -224,8 +240,15 @@ class RemoteLoop:
         self._closing = False
         self._heartbeat = 0
         self._counts = collections.Counter()
-        self._jitter = np.empty(_STATS_CAPACITY)
-        self._rtt = np.empty(_STATS_CAPACITY)
+        # shared memory: the cycle's process writes them, report() reads them
+        self._jitter = worker.shared_array(_STATS_CAPACITY)
+        self._rtt = worker.shared_array(_STATS_CAPACITY)
+        self._ctl = worker.shared_array(worker.CTL_SIZE)
+        self._child: int | None = None
+        self._conn: Any = None
+        self._in_child = False
+        self._job_ids = 0
+        self._open_jobs: dict[int, _Job] = {}
         self._n_jitter = 0
         self._n_rtt = 0
         self._box_counters = (0, 0, 0)
@@ -407,6 +430,8 @@ class RemoteLoop:
     def estop(self, t_s: float) -> None:
         """Latch the safe state from time ``t_s`` on (code ``operator-stop``), as offline."""
         sv.latch_operator_stop(self.supervisor_state, float(t_s))
+        if self._child is not None:  # the cycle's process latches it at its next cycle
+            self._post(("estop", float(t_s)))
 
     def run(self, ref_flag: np.ndarray, *, chunk_samples: int | None = None,
             on_chunk: Callable[[int, int, dict[str, np.ndarray]], bool] | None = None
@@ -427,7 +452,15 @@ class RemoteLoop:
             self._estop_pending = False
             self.estop(self.time_s)
         was_tripped = self.tripped
-        job = _Job(np.ascontiguousarray(ref.transpose(1, 0, 2)), self.time_s)
+        ref_k = np.ascontiguousarray(ref.transpose(1, 0, 2))
+        if not self.lockstep and worker.CAN_FORK:
+            jf = worker.JobFile.create(ref_k.shape[0], _JOB_LAYOUT)
+            job = _Job(ref_k, self.time_s, jf.arrays)
+            job.file = jf
+            self._job_ids += 1
+            job.id = self._job_ids
+        else:
+            job = _Job(ref_k, self.time_s)
         job.started_tripped = was_tripped
         job.step = job.n if chunk_samples is None else max(1, int(chunk_samples))
         job.on_chunk = on_chunk
@@ -438,6 +471,12 @@ class RemoteLoop:
         if self.lockstep:
             if not self._lost:
                 self._run_lockstep(job)
+        elif job.file is not None:
+            try:
+                self._run_in_process(job, on_chunk)
+            except BaseException:
+                self._drop_job_file(job)
+                raise
         elif self._worker is None and not self._lost and not self._started:
             self._queue.append(job)
             self._start_worker()
@@ -480,6 +519,10 @@ class RemoteLoop:
     def _result(self, job: _Job, ref: np.ndarray, was_tripped: bool) -> ClosedLoopResult:
         # the bookkeeping of ClosedLoop.run: after a trip the reference is frozen
         n = job.i
+        # copies: the records of a paced job live in a file shared with the cycle's process
+        sensors, u, diag, ev = (np.array(a[:n]) for a in (job.sensors, job.u, job.diag,
+                                                           job.ev))
+        self._drop_job_file(job)
         tripped_at = None
         k_trip = 0 if was_tripped else job.k_trip
         if k_trip is not None:
@@ -492,7 +535,6 @@ class RemoteLoop:
                 self._frozen = ref[:, n - 1:n].copy()
         elif n:
             self._frozen = ref[:, n - 1:n].copy()
-        sensors, u, diag, ev = job.sensors[:n], job.u[:n], job.diag[:n], job.ev[:n]
         geometry = self.nominal.geometry
         phi = sensors[:, :3].copy()
         x_meas = kinematics.t1_inverse(phi, geometry)
@@ -545,11 +587,12 @@ class RemoteLoop:
             self._hold_left -= 1
         return tripped
 
-    def _trip_io(self, name: str, detail: str, t: float, job: _Job | None) -> None:
+    def _trip_io(self, name: str, detail: str, t: float, job: _Job | None,
+                 **extra: Any) -> None:
         if self.tripped:
             return
         self._rt_trip = {"name": name, "code": None, "t_s": round(t, 6), "channel": "I/O",
-                         "detail": detail, "host_monotonic_s": clock()}
+                         "detail": detail, "host_monotonic_s": clock(), **extra}
         if job is not None and job.k_trip is None:
             job.k_trip = job.i
 
@@ -587,7 +630,7 @@ class RemoteLoop:
                     self._trip_io("box-lost", f"the I/O box at {self.url} stopped answering "
                                   f"after sample {seq}: {why}, detected "
                                   f"{(now - sent) * 1e3:.1f} ms after the last command", t,
-                                  job)
+                                  job, after_last_command_ms=round((now - sent) * 1e3, 3))
                     return
                 if now > resend:  # our command or its answer was lost: again
                     self._command(seq, enable=not tripped)
@@ -629,6 +672,7 @@ class RemoteLoop:
         self._worker.start()
 
     def _stop_worker(self) -> None:
+        self._stop_process()
         if self._worker is not None:
             with self._cv:
                 self._closing = True
@@ -638,6 +682,261 @@ class RemoteLoop:
             sys.setswitchinterval(self._switch)
             _restore_priority(self._main_policy)
 
+    # ------------------------------------------------------------------ paced, own process
+    def _start_process(self) -> None:
+        """Fork the cycle's process (see :mod:`tumourmimic.realtime.worker`)."""
+        import multiprocessing
+
+        self._started = True
+        self._closing = False
+        self._current = None
+        self._bridge_sensors = np.empty((_BRIDGE_ROWS, N_SENSORS))
+        self._bridge_u = np.empty((_BRIDGE_ROWS, N_VALVE_INPUTS))
+        self._bridge_diag = np.empty((_BRIDGE_ROWS, ck.N_DIAG))
+        self._bridge_ev = np.empty((_BRIDGE_ROWS, pr.N_EVAL))
+        self._bridge_ref = np.zeros((_BRIDGE_ROWS, 4, N_CYLINDERS))
+        self._bridge_trip_row = None
+        self._ctl[:] = 0.0
+        self._ctl[worker.CTL_JOB_ID] = -1.0
+        self._child_error: str | None = None
+        self._snapshot_seen = 0
+        parent_end, child_end = multiprocessing.Pipe(duplex=True)
+        pid = os.fork()
+        if pid == 0:  # the child: never returns
+            parent_end.close()
+            self._child_main(child_end)
+        child_end.close()
+        self._conn = parent_end
+        self._child = pid
+
+    def _child_main(self, conn: Any) -> None:
+        import signal
+
+        code = 0
+        try:
+            self._in_child = True
+            self._conn = conn
+            self._parent_pid = os.getppid()
+            try:  # the runner handles Ctrl-C and SIGTERM, and stops this process
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+                signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            except ValueError:
+                pass
+            self.scheduler = claim_realtime(WORKER_PRIORITY)
+            # the first touches of the pages copied at the fork (kernels, buffers) cost
+            # milliseconds: take them before the first frame is due
+            self._rehearse()
+            self._paced_cycles()
+            conn.send(("final", self._shared_state(None, final=True)))
+        except BaseException as exc:  # reported to the runner, then exit
+            code = 1
+            try:
+                conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            except BaseException:  # the runner is gone too
+                pass
+        finally:
+            os._exit(code)
+
+    def _rehearse(self) -> None:
+        """Two bridge cycles on throw-away state, then everything put back.
+
+        The first cycle in a new process costs milliseconds (the pages copied at the fork,
+        first calls): paid here, before the first frame is due, not inside a cycle.
+        """
+        c = self.controller
+        saved = (c.state.copy(), self.supervisor_state.copy(), self._u.copy(),
+                 self._diag.copy(), self._hold_left, self._bridge_trip_row, self._rt_trip)
+        for row in range(2):
+            self._bridge_ref[row] = _extrapolate(self._bridge[0], (row + 1) * self.dt_s)
+            self._step(None, self._bridge_ref, row, self.time_s, row)
+            pr.encode_command_into(bytearray(pr.COMMAND_SIZE), self.session, 0, 0, 0, self._u)
+        (c.state[:], self.supervisor_state[:], self._u[:], self._diag[:], self._hold_left,
+         self._bridge_trip_row, self._rt_trip) = saved
+
+    def _shared_state(self, job: _Job | None, *, final: bool = False) -> dict[str, Any]:
+        """What the runner's copy of the loop needs from the child (after a job, at exit)."""
+        state: dict[str, Any] = {
+            "sv": self.supervisor_state.copy(), "rt_trip": self._rt_trip,
+            "hold_left": self._hold_left, "lost": self._lost, "late_run": self._late_run}
+        if job is not None:
+            state.update(i=job.i, k_trip=job.k_trip)
+        if final:
+            c = self.controller
+            state.update(
+                ctrl=c.state.copy(), sensors=self._sensors.copy(), ev=self._ev.copy(),
+                u=self._u.copy(), diag=self._diag.copy(), seq=self._seq,
+                last_box_us=self._last_box_us, offset=self._offset,
+                last_frame_t=self._last_frame_t, last_status=self._last_status,
+                heartbeat=self._heartbeat, **self._stats())
+        return state
+
+    def _stats(self) -> dict[str, Any]:
+        return {"counts": dict(self._counts), "box_counters": self._box_counters,
+                "n_jitter": self._n_jitter, "n_rtt": self._n_rtt,
+                "scheduler": dict(self.scheduler)}
+
+    def _apply_state(self, state: dict[str, Any]) -> None:
+        self.supervisor_state[:] = state["sv"]
+        self._rt_trip = state["rt_trip"]
+        self._hold_left = state["hold_left"]
+        self._lost = state["lost"]
+        self._late_run = state["late_run"]
+        if "ctrl" in state:
+            self.controller.state[:] = state["ctrl"]
+            for name in ("sensors", "ev", "u", "diag"):
+                getattr(self, "_" + name)[:] = state[name]
+            for name in ("seq", "last_box_us", "offset", "last_frame_t", "last_status",
+                         "heartbeat"):
+                setattr(self, "_" + name, state[name])
+        if "counts" in state:
+            self._counts = collections.Counter(state["counts"])
+            self._box_counters = tuple(state["box_counters"])
+            self._n_jitter, self._n_rtt = state["n_jitter"], state["n_rtt"]
+            self.scheduler = state["scheduler"]
+
+    def _pump_child(self, k: int) -> None:
+        """The child, once per cycle: one message from the runner, if any."""
+        if k & 63 == 0 and os.getppid() != self._parent_pid:
+            self._closing = True  # the runner is gone
+            return
+        conn = self._conn
+        if not conn.poll():
+            return
+        try:
+            msg = conn.recv()
+        except EOFError:
+            self._closing = True
+            return
+        what = msg[0]
+        if what == "job":
+            _, job_id, path, n, t0, started_tripped = msg
+            jf = worker.JobFile(path, n, _JOB_LAYOUT, create=False)
+            job = _Job(jf.arrays["ref"], t0, jf.arrays)
+            job.id, job.file, job.started_tripped = job_id, jf, started_tripped
+            self._queue.append(job)
+        elif what == "estop":
+            sv.latch_operator_stop(self.supervisor_state, msg[1])
+        elif what == "snapshot":
+            conn.send(("snapshot", self._stats()))
+        elif what == "close":
+            self._closing = True
+
+    def _post(self, msg: tuple) -> None:
+        try:
+            self._conn.send(msg)
+        except OSError:
+            pass  # the child has gone; _reap says so
+
+    def _pump_parent(self, timeout: float) -> None:
+        """The runner: handle every message of the child waiting (or within ``timeout``)."""
+        conn = self._conn
+        if conn is None:
+            return
+        try:
+            ready = conn.poll(timeout)
+            while ready:
+                msg = conn.recv()
+                what = msg[0]
+                if what == "done":
+                    job = self._open_jobs.pop(msg[1], None)
+                    self._apply_state(msg[2])
+                    if job is not None:
+                        job.i, job.k_trip = msg[2]["i"], msg[2]["k_trip"]
+                        job.done.set()
+                elif what in ("final", "snapshot"):
+                    self._apply_state(msg[1] if what == "final" else {
+                        "sv": self.supervisor_state, "rt_trip": self._rt_trip,
+                        "hold_left": self._hold_left, "lost": self._lost,
+                        "late_run": self._late_run, **msg[1]})
+                    self._snapshot_seen += 1
+                elif what == "error":
+                    self._child_error = msg[1]
+                ready = conn.poll()
+        except (EOFError, OSError):
+            self._reap(block=True)
+
+    def _reap(self, *, block: bool = False) -> bool:
+        """True when the child has ended (and is reaped)."""
+        if self._child is None:
+            return True
+        try:
+            pid, _status = os.waitpid(self._child, 0 if block else os.WNOHANG)
+        except ChildProcessError:
+            pid = self._child
+        if pid == 0:
+            return False
+        self._child = None
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        for job in self._open_jobs.values():
+            job.done.set()
+        self._open_jobs.clear()
+        return True
+
+    def _stop_process(self) -> None:
+        if self._child is None:
+            return
+        self._post(("close",))
+        end = clock() + 5.0
+        while self._child is not None and clock() < end:
+            self._pump_parent(0.05)
+            self._reap()
+        if self._child is not None:  # it did not stop: it must not drive the box on
+            os.kill(self._child, 9)
+            self._reap(block=True)
+
+    def _run_in_process(self, job: _Job, on_chunk: Any) -> None:
+        if self._child is None and not self._lost and not self._started:
+            self._start_process()
+        if self._child is not None:
+            self._pump_parent(0.0)
+            self._reap()
+        if self._child is None:
+            if not self._lost:  # it ends only when the box is lost (or on a bug)
+                raise IOError_("the real-time process stopped" + (
+                    f": {self._child_error}" if self._child_error else ""), source="--io")
+            return
+        self._open_jobs[job.id] = job
+        self._post(("job", job.id, str(job.file.path), job.n, job.t0, job.started_tripped))
+        dt = self.dt_s
+        while True:
+            self._pump_parent(0.5 if on_chunk is None else
+                              min(0.5, max(0.01, job.step * dt / 2)))
+            finished = job.done.is_set()
+            k0 = job.k_chunk
+            if finished:
+                k1 = job.i
+            elif self._ctl[worker.CTL_JOB_ID] == job.id:
+                k1 = int(self._ctl[worker.CTL_JOB_I])
+            else:
+                k1 = k0
+            if on_chunk is not None and (k1 - k0 >= job.step or (finished and k1 > k0)):
+                self._chunk(job, k0, k1)
+            if finished:
+                break
+            if self._reap():
+                if self._lost:
+                    break
+                raise IOError_("the real-time process stopped" + (
+                    f": {self._child_error}" if self._child_error else ""), source="--io")
+
+    def _drop_job_file(self, job: _Job) -> None:
+        if job.file is not None:
+            job.file.release()
+            job.file.unlink()
+            job.file = None
+
+    def _request_snapshot(self) -> None:
+        """Counters and statistics from the child, while it runs."""
+        seen = self._snapshot_seen
+        self._post(("snapshot",))
+        end = clock() + 2.0
+        while self._child is not None and self._snapshot_seen == seen and clock() < end:
+            self._pump_parent(0.05)
+            self._reap()
+
+    # ------------------------------------------------------------------ paced, thread
     def _paced(self) -> None:
         try:
             self.scheduler = claim_realtime(WORKER_PRIORITY)
@@ -671,6 +970,7 @@ class RemoteLoop:
         while not self._closing:
             if job is None and self._queue:
                 job = self._current = self._queue.popleft()
+                self._ctl[worker.CTL_JOB_ID] = job.id
                 self._adopt_bridge(job, nb_)
                 nb_ = 0
                 if job.i >= job.n:  # the bridge outlasted the whole run
@@ -683,8 +983,11 @@ class RemoteLoop:
             if not have:
                 frame, have = self._await_frame(k, expected, T)
                 if self._lost:
-                    self._trip_io("box-lost", self._lost_detail(k),
-                                  job.t0 + job.i * T if job else bridge_t0 + nb_ * T, job)
+                    since_ms = (clock() - self._last_frame_t) * 1e3
+                    self._trip_io("box-lost", self._lost_detail(k, since_ms),
+                                  job.t0 + job.i * T if job else bridge_t0 + nb_ * T, job,
+                                  after_last_frame_ms=round(since_ms, 3),
+                                  timeout_ms=LOST_AFTER_S * 1e3)
                     self._finish(job, all_jobs=True)
                     return
                 if frame is not None and frame.seq > k:
@@ -731,6 +1034,10 @@ class RemoteLoop:
                               f"command reached the box after its next sample or left after "
                               f"{DEADLINE_FRACTION * T * 1e3:g} ms); last round trip "
                               f"{rtt:.2f} ms, cycle {T * 1e3:g} ms", t + T, job)
+            if job is not None:
+                self._ctl[worker.CTL_JOB_I] = job.i
+            if self._in_child:  # after the command has left: messages from the runner
+                self._pump_child(k)
             if job is not None and (job.i >= job.n or (self.tripped and self._hold_left <= 0)):
                 last = job.ref[job.i - 1].copy()
                 bridge_t0 = job.t0 + job.i * T
@@ -759,12 +1066,19 @@ class RemoteLoop:
 
     def _finish(self, job: _Job | None, *, all_jobs: bool = False) -> None:
         if job is not None:
-            job.done.set()
+            self._job_done(job)
         while all_jobs and self._queue:
-            self._queue.popleft().done.set()
+            self._job_done(self._queue.popleft())
 
-    def _lost_detail(self, k: int) -> str:
-        since = (clock() - self._last_frame_t) * 1e3
+    def _job_done(self, job: _Job) -> None:
+        if not self._in_child:
+            job.done.set()
+            return
+        self._ctl[worker.CTL_JOB_ID] = -1.0
+        self._conn.send(("done", job.id, self._shared_state(job)))
+        job.file.release()
+
+    def _lost_detail(self, k: int, since: float) -> str:
         return (f"the I/O box at {self.url} stopped answering at sample {k}: no frame for "
                 f"{since:.1f} ms" + (" (its port is closed)" if self._refused else "")
                 + f"; detected {since:.1f} ms after its last frame")
@@ -805,6 +1119,8 @@ class RemoteLoop:
     # ------------------------------------------------------------------ report, close
     def report(self) -> dict[str, Any]:
         """The ``realtime`` summary: counts, jitter and round-trip percentiles."""
+        if self._child is not None:
+            self._request_snapshot()
         c = self._counts
         late_b, lost_b, bad_b = self._box_counters
         return {
