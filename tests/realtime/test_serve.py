@@ -208,8 +208,10 @@ def test_cli_lockstep_run_equals_the_offline_run(tmp_path):
 
 
 def test_run_io_refuses_what_the_link_cannot_do(tmp_path):
+    # without --valves the valves are identified over the link: nothing answers there
     res = _run("--io", "udp://127.0.0.1:9", "--trials", "1", timeout=300)
-    assert res.returncode == 2 and "--valves" in res.stderr
+    assert res.returncode == 2 and "no answer from udp://127.0.0.1:9" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr
     res = _run("--io", "tcp://x:1", "--trials", "1", timeout=300)
     assert res.returncode == 2 and "udp://HOST:PORT" in res.stderr
     res = _run("--io", "udp://127.0.0.1:9", "--controller", "pid", "--fault", "supply-loss",

@@ -115,6 +115,8 @@ class SimulatedPlant:
     def reset(self) -> np.ndarray:
         """At rest at home, pressures balancing the load, faults re-armed; the readings."""
         self.state[:] = equilibrium_state(self.true_params)
+        for i in range(N_CYLINDERS):  # every piston released
+            self._base[tk.cylinder_offset(i) + tk.TC_CLAMPED] = 0.0
         self._params[:] = self._base
         self._fault_table = fl.pack_faults(self.faults)
         self.contact[0] = 0.0
@@ -125,6 +127,26 @@ class SimulatedPlant:
         fl.apply_sensor_faults(self._fault_table, 0.0, self._params, self.sensors)
         self._fill_evaluation()
         return self.sensors
+
+    @property
+    def pistons_held(self) -> bool:
+        return bool(self._base[tk.cylinder_offset(0) + tk.TC_CLAMPED])
+
+    def hold_pistons(self, hold: bool) -> None:
+        """Block (True) or release (False) the three pistons where they are.
+
+        As :meth:`tumourmimic.twin.plant.Twin.clamp_piston` and ``release_piston`` (what
+        the offline identification calls): a clamp stops the piston and its bristles and
+        reads the sensors (one noise row per cylinder), so that an identification over
+        the link in lock-step draws the same noise stream as the offline one.
+        """
+        for i in range(N_CYLINDERS):
+            flag = tk.cylinder_offset(i) + tk.TC_CLAMPED
+            self._base[flag] = self._params[flag] = 1.0 if hold else 0.0
+            if hold:
+                self.state[i, tk.V] = 0.0
+                self.state[i, tk.Z] = 0.0
+                tk.read_sensors(self.state, self._params, self._noise_row(), self.sensors)
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """Hold the valve inputs ``u`` (6,) over one sample; the readings after it."""
@@ -252,6 +274,8 @@ class IOBox:
             s |= pr.ST_LOCKSTEP
         if self.plant.fault_armed:
             s |= pr.ST_FAULT_INJECTED
+        if self.plant.pistons_held:
+            s |= pr.ST_PISTONS_HELD
         return s
 
     def _send_sensor(self, t_sample: float, missing: bool = False) -> None:
@@ -295,7 +319,8 @@ class IOBox:
         self.safe = False
         self.enabled = True
         self.plant.reset()
-        caps = pr.CAP_EVALUATION | pr.CAP_SIMULATED | (pr.CAP_LOCKSTEP if self.lockstep else 0)
+        caps = (pr.CAP_EVALUATION | pr.CAP_SIMULATED | pr.CAP_HOLD_PISTONS
+                | (pr.CAP_LOCKSTEP if self.lockstep else 0))
         ack = pr.encode_hello_ack(hello.session, capabilities=caps,
                                   period_ns=round(self.period_s * 1e9),
                                   watchdog_us=0 if self.lockstep else round(self.watchdog_s * 1e6),
@@ -355,6 +380,9 @@ class IOBox:
         rtt = max(0, round((now - float(self._sent_t[seq % _RING])) * 1e6))
         u = np.asarray(cmd.u) if cmd.flags & pr.CMD_ENABLE else np.zeros(N_VALVE_INPUTS)
         self.enabled = bool(cmd.flags & pr.CMD_ENABLE)
+        hold = bool(cmd.flags & pr.CMD_HOLD_PISTONS)
+        if hold != self.plant.pistons_held:  # from this interval on
+            self.plant.hold_pistons(hold)
         if self.lockstep:
             self._applied_seq, self._rtt_us = seq, rtt
             self.plant.step(u)

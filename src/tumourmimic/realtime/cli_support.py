@@ -23,8 +23,6 @@ def open_remote_plant(url: str, *, faults: tuple[Any, ...], controller: str,
     if faults:
         raise IOOptionError("faults are injected into the plant: with --io give --fault to "
                             "'tumourmimic twin serve'", source="--fault")
-    if controller == "cascaded" and valve_map is None:
-        raise IOOptionError("the cascaded controller needs the valve map; with --io give "
-                            "--valves FILE (from 'tumourmimic identify --out FILE' or the "
-                            "rig's commissioning)", source="--valves")
+    # the cascaded controller without --valves: the runner identifies the valves on the
+    # box, through the link (RemotePlant.identify_valves)
     return RemotePlant(url)

@@ -1176,9 +1176,10 @@ class RemotePlant:
         return loop
 
     def identify_valves(self, nominal: RigParams) -> Any:
-        raise IOError_("the valve identification does not run over the I/O link yet: give "
-                       "an identified valve map with --valves FILE (tumourmimic identify "
-                       "--out FILE)", source="--io")
+        """The valve map identified on the box, through the link (its own session)."""
+        from tumourmimic.realtime.identify import identify_over_link
+
+        return identify_over_link(self.url, nominal, error=IOError_).valve_map
 
     def report(self) -> dict[str, Any]:
         """Summary entries: ``realtime`` and the ``error_basis`` of a remote run."""

@@ -52,6 +52,7 @@ HELLO_RESTART = 1      # restart the plant within the session (the noise stream 
 CAP_LOCKSTEP = 1       # the box advances one sample per command frame
 CAP_EVALUATION = 2     # sensor frames carry the evaluation block (true state)
 CAP_SIMULATED = 4      # the plant is a simulation
+CAP_HOLD_PISTONS = 8   # the box can block the pistons (valve identification)
 # SENSOR status bits
 ST_SAFE = 1            # all valves closed by the box (watchdog, disable or BYE)
 ST_WATCHDOG = 2        # the watchdog fired; a new HELLO is needed to resume
@@ -60,9 +61,11 @@ ST_CMD_MISSING = 8     # no command for the last interval: the previous one was 
 ST_LOCKSTEP = 16
 ST_EVALUATION = 32     # this frame carries the evaluation block
 ST_FAULT_INJECTED = 64  # simulated box: a fault injection is armed
+ST_PISTONS_HELD = 128  # the pistons are blocked (CMD_HOLD_PISTONS)
 # COMMAND flags
 CMD_ENABLE = 1         # 0: close all valves whatever the inputs say
 CMD_HEARTBEAT = 2      # toggles from one command frame to the next
+CMD_HOLD_PISTONS = 4   # block the pistons where they are (a box with CAP_HOLD_PISTONS)
 
 NO_SEQ = 0xFFFFFFFF
 
