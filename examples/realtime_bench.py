@@ -8,9 +8,12 @@ heuristic ILC); prints the `realtime` figures, the exit status (and what tripped
 3D RMS of every trial against the offline run with the same seed (`tumourmimic run
 --trials N --seed 0 --valves V --json`). Targets of the paced figures: deadline misses
 <= 0.1 % of the cycles, cycle jitter p99 <= 100 us, mean 3D RMS within 20 % of offline.
-`--faults` adds a run with `--loss 0.01` and a run in which the box is killed after the
-first trial (the time from the kill to the runner's detection). The machine's load
-(`os.getloadavg`) is printed before and after each run: quote it with the figures.
+`--faults` adds a run with `--loss 0.01` and a run in which the box is killed 10 s into
+its session (exit status, the one-line report, the finished trials on disk, and the
+runner's own detection latency: from its last valid frame to the trip). The machine's
+load (`os.getloadavg`) is printed with each run: quote it with the figures. Last, the
+figures over all runs (median, min, max of the jitter percentiles; misses over all
+cycles; RMS ratios) and whether each target holds.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -98,36 +102,52 @@ def _paced_run(valves: str, trials: int, box_args: tuple[str, ...] = ()) -> dict
             "box_log": box_log.strip().splitlines()[-3:]}
 
 
-def _kill_run(valves: str) -> dict:
-    """In-process runner; the box is killed after trial 1; kill -> detection time."""
-    sys.path.insert(0, str(ROOT / "src"))
-    from tumourmimic.control.valve_map import load_valve_map
-    from tumourmimic.experiment.runner import RunSettings, run_experiment
-    from tumourmimic.motion import make_model
-    from tumourmimic.realtime.loop import RemotePlant
-    from tumourmimic.rig import load_rig
+def _kill_run(valves: str, trials: int = 3, after_s: float = 10.0) -> dict:
+    """`run --io URL --out DIR` against a paced box SIGKILLed ``after_s`` into its session.
 
-    nominal = load_rig()
-    settings = RunSettings(trials=3, seed=0, ilc="heuristic", valve_map=load_valve_map(valves))
+    The detection latency is the runner's own figure (``fault.detected.after_last_frame_ms``,
+    from its last valid sensor frame to the trip); the exit status, the one-line report and
+    the files of the finished trials are what a user sees.
+    """
+    load0 = _load()
     proc, url = _start_box()
-    killed: dict[str, float] = {}
+    out = Path(tempfile.mkdtemp()) / "results"
 
-    def progress(stage: str, done: int) -> None:
-        if stage == "trial" and done == 1:
-            proc.kill()
-            killed["t"] = time.perf_counter()
+    def kill_when_the_session_runs() -> None:
+        for raw in iter(proc.stderr.readline, b""):
+            if raw.startswith(b"session "):
+                time.sleep(after_s)
+                proc.kill()
+                return
 
-    plant = RemotePlant(url)
+    killer = threading.Thread(target=kill_when_the_session_runs, daemon=True)
+    killer.start()
     try:
-        result = run_experiment(make_model("seppenwoolde"), nominal, settings,
-                                progress=progress, plant=plant)
+        res = subprocess.run([sys.executable, "-m", "tumourmimic", "run", "--io", url,
+                              "--trials", str(trials), "--seed", "0", "--valves", valves,
+                              "--out", str(out)], capture_output=True, text=True, env=_env(),
+                             timeout=3600)
     finally:
-        plant.close()
-        _stop(proc)
-    trip = result.trip or {}
-    after = (trip.get("host_monotonic_s", float("nan")) - killed.get("t", float("nan"))) * 1e3
-    return {"trials_done": len(result.trials), "trip": trip.get("name"),
-            "detail": trip.get("detail"), "kill_to_detection_ms": round(after, 2)}
+        proc.kill()
+        proc.wait(20)
+        killer.join(after_s + 5)
+    summary = json.loads((out / "summary.json").read_text())
+    det = (summary.get("fault") or {}).get("detected") or {}
+    rows = len((out / "metrics.csv").read_text().strip().splitlines()) - 1
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("FAULT DETECTED")]
+    return {"exit": res.returncode, "load_before": load0, "load_after": _load(),
+            "trip": det.get("name"), "after_last_frame_ms": det.get("after_last_frame_ms"),
+            "report_line": lines[0] if len(lines) == 1 else lines,
+            "trials_done": len(summary["trials"]), "metrics_rows": rows}
+
+
+def _range(values: list[float]) -> str:
+    return (f"median {statistics.median(values):.1f} (min {min(values):.1f}, max "
+            f"{max(values):.1f})")
+
+
+def _verdict(ok: bool) -> str:
+    return "holds" if ok else "DOES NOT HOLD"
 
 
 def main() -> None:
@@ -146,46 +166,66 @@ def main() -> None:
     _code, offline = _run("--trials", str(opts.trials), "--seed", "0", "--valves", valves,
                           "--json")
     off_rms = _mean_rms(offline)
+    say = (lambda *a, **k: None) if opts.json else print
+    say(f"offline: {opts.trials} trials, mean 3D RMS {off_rms:.4f} mm", flush=True)
     runs = []
     for i in range(opts.runs):
         r = _paced_run(valves, opts.trials)
-        runs.append(r)
         rt = r["realtime"]
-        miss = 100.0 * rt["deadline_misses"] / max(1, rt["cycles"])
-        ratio = (r["mean_rms_mm"] / off_rms) if r["mean_rms_mm"] and off_rms else float("nan")
-        if not opts.json:
-            print(f"run {i + 1}: exit {r['exit']}, load {r['load_before']} -> {r['load_after']}, "
-                  f"cycles {rt['cycles']}, deadline misses {rt['deadline_misses']} "
-                  f"({miss:.3f} %), late {rt['late_frames']}, lost {rt['lost_frames']}, "
-                  f"jitter us {rt['cycle_jitter_us']}, round trip us {rt['round_trip_us']}, "
-                  f"mean RMS {r['mean_rms_mm']} mm = {ratio:.3f} x offline {off_rms:.4f} mm"
-                  + (f"; TRIPPED {r['tripped']}" if r["tripped"] else ""), flush=True)
+        r["miss_percent"] = 100.0 * rt["deadline_misses"] / max(1, rt["cycles"])
+        r["rms_ratio"] = (r["mean_rms_mm"] / off_rms) if r["mean_rms_mm"] and off_rms else None
+        runs.append(r)
+        j, q = rt["cycle_jitter_us"], rt["round_trip_us"]
+        ratio = f"{r['rms_ratio']:.3f}" if r["rms_ratio"] is not None else "-"
+        say(f"run {i + 1}: exit {r['exit']}, load {r['load_before']} -> {r['load_after']}, "
+            f"{r['trials_done']}/{opts.trials} trials, cycles {rt['cycles']}, deadline misses "
+            f"{rt['deadline_misses']} ({r['miss_percent']:.3f} %), cycle jitter p50/p99/max "
+            f"{j['p50']}/{j['p99']}/{j['max']} us, round trip p50/p99/max "
+            f"{q['p50']}/{q['p99']}/{q['max']} us, late {rt['late_frames']}, lost "
+            f"{rt['lost_frames']}, mean 3D RMS {r['mean_rms_mm']} mm = {ratio} x offline"
+            + (f"; TRIPPED {r['tripped']}" if r["tripped"] else ""), flush=True)
     out: dict = {"offline_mean_rms_mm": off_rms, "runs": runs}
-    if opts.faults:
-        out["loss_0.01"] = _paced_run(valves, 2, ("--loss", "0.01"))
-        out["kill"] = _kill_run(valves)
-        if not opts.json:
-            lr = out["loss_0.01"]
-            print(f"loss 0.01: exit {lr['exit']}, lost frames {lr['realtime']['lost_frames']} "
-                  f"of {lr['realtime']['cycles']} cycles"
-                  + (f"; TRIPPED {lr['tripped']}" if lr["tripped"] else ""))
-            print(f"kill after trial 1: {out['kill']}")
     ok = [r for r in runs if r["exit"] == 0]
-    if ok:
-        def med(key: str, sub: str) -> float:
-            return statistics.median(r["realtime"][key][sub] for r in ok)
-        out["median_of_completed_runs"] = {
-            "jitter_us": {s: med("cycle_jitter_us", s) for s in ("p50", "p99", "max")},
-            "round_trip_us": {s: med("round_trip_us", s) for s in ("p50", "p99", "max")},
-            "deadline_miss_percent": statistics.median(
-                100.0 * r["realtime"]["deadline_misses"] / r["realtime"]["cycles"] for r in ok),
-            "rms_ratio_to_offline": statistics.median(r["mean_rms_mm"] / off_rms for r in ok),
-        }
+    cycles = sum(r["realtime"]["cycles"] for r in runs)
+    misses = sum(r["realtime"]["deadline_misses"] for r in runs)
+    jit = {s: [r["realtime"]["cycle_jitter_us"][s] for r in runs
+               if r["realtime"]["cycle_jitter_us"][s] is not None] for s in ("p50", "p99", "max")}
+    ratios = [r["rms_ratio"] for r in ok if r["rms_ratio"] is not None]
+    out["over_runs"] = {
+        "runs": len(runs), "completed": len(ok), "cycles": cycles, "deadline_misses": misses,
+        "deadline_miss_percent": 100.0 * misses / max(1, cycles),
+        "cycle_jitter_us": {s: v for s, v in jit.items()},
+        "rms_ratio_to_offline": ratios,
+        "targets": {
+            "deadline_misses_at_most_0.1_percent": 100.0 * misses / max(1, cycles) <= 0.1,
+            "jitter_p99_at_most_100_us": bool(jit["p99"]) and max(jit["p99"]) <= 100.0,
+            "rms_within_20_percent": len(ratios) == len(runs) and bool(ratios)
+            and all(abs(x - 1.0) <= 0.2 for x in ratios),
+            "all_runs_completed": len(ok) == len(runs)}}
+    o = out["over_runs"]
+    say(f"over {len(runs)} runs ({len(ok)} completed all trials), load now {_load()}:")
+    for s_ in ("p50", "p99", "max"):
+        if jit[s_]:
+            say(f"  cycle jitter {s_}: {_range(jit[s_])} us")
+    say(f"  deadline misses: {misses} of {cycles} cycles = {o['deadline_miss_percent']:.3f} % "
+        f"(target <= 0.1 %: {_verdict(o['targets']['deadline_misses_at_most_0.1_percent'])})")
+    say(f"  cycle jitter p99 target <= 100 us in every run: "
+        f"{_verdict(o['targets']['jitter_p99_at_most_100_us'])}")
+    say(f"  mean 3D RMS / offline per completed run: "
+        f"{', '.join(f'{x:.3f}' for x in ratios) or '-'} (target within 20 % in every run: "
+        f"{_verdict(o['targets']['rms_within_20_percent'])})")
+    if opts.faults:
+        lr = out["loss_0.01"] = _paced_run(valves, 2, ("--loss", "0.01"))
+        say(f"loss 0.01: exit {lr['exit']}, lost frames {lr['realtime']['lost_frames']} of "
+            f"{lr['realtime']['cycles']} cycles, load {lr['load_before']}"
+            + (f"; TRIPPED {lr['tripped']}" if lr["tripped"] else ""), flush=True)
+        k = out["kill"] = _kill_run(valves)
+        say(f"box killed mid-run: exit {k['exit']}, {k['trip']} detected "
+            f"{k['after_last_frame_ms']} ms after the last frame (target <= 10 ms), "
+            f"{k['trials_done']} finished trial(s) on disk ({k['metrics_rows']} metrics rows), "
+            f"load {k['load_before']}; report: {k['report_line']}")
     if opts.json:
         print(json.dumps(out, indent=2))
-    else:
-        print(f"completed {len(ok)} of {len(runs)} runs; medians: "
-              f"{out.get('median_of_completed_runs')}")
 
 
 if __name__ == "__main__":

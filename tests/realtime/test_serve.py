@@ -126,45 +126,6 @@ def test_garbage_datagrams_are_counted_and_never_stop_the_box():
             client.close()
 
 
-def test_killing_the_box_mid_run_ends_the_run_on_a_lost_box_with_complete_files(tmp_path):
-    from tumourmimic.control.identification import nominal_valve_map
-    from tumourmimic.experiment.outputs import write_run_outputs
-    from tumourmimic.experiment.runner import RunSettings, run_experiment
-    from tumourmimic.motion import make_model
-    from tumourmimic.realtime.loop import RemotePlant
-    from tumourmimic.rig import load_rig
-
-    nominal = load_rig()
-    settings = RunSettings(trials=4, seed=0, valve_map=nominal_valve_map(nominal))
-    killed = {}
-    with serve("--lockstep", "--seed", "0") as (url, proc):
-        def progress(stage, done):
-            if stage == "trial" and done == 1:  # after the first trial: kill the box
-                proc.kill()
-                killed["t"] = time.perf_counter()
-
-        plant = RemotePlant(url)
-        try:
-            result = run_experiment(make_model("seppenwoolde"), nominal, settings,
-                                    progress=progress, plant=plant)
-        finally:
-            plant.close()
-    assert result.ended_by_fault and len(result.trials) == 1
-    trip = result.trip
-    assert trip["name"] == "box-lost" and "connection refused" in trip["detail"]
-    # lock-step: the runner resends an unanswered command after 5 ms; a closed port
-    # answers that at once. (The latency itself is a benchmark figure, not asserted.)
-    print(f"lost box detected {(trip['host_monotonic_s'] - killed['t']) * 1e3:.1f} ms "
-          "after the kill")
-    assert result.interrupted is not None and result.interrupted["trial"] == 2
-    out = tmp_path / "results"
-    write_run_outputs(result, out)
-    summary = json.loads((out / "summary.json").read_text())
-    assert len(summary["trials"]) == 1 and summary["fault"]["detected"]["name"] == "box-lost"
-    assert len((out / "metrics.csv").read_text().strip().splitlines()) == 2
-    assert summary["realtime"]["mode"] == "lock-step"
-
-
 def test_loss_of_one_percent_of_the_frames_completes_and_is_counted(tmp_path):
     valves = _valves(tmp_path)
     with serve("--lockstep", "--seed", "0", "--loss", "0.01") as (url, _proc):

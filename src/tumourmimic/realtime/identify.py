@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from tumourmimic.realtime import protocol as pr
+from tumourmimic.realtime.handshake import handshake
 from tumourmimic.realtime.scheduler import claim_realtime, clock
 from tumourmimic.rig.ports import N_VALVE_INPUTS
 
@@ -108,33 +109,21 @@ class LinkPlant:
         return frame
 
     def _hello(self, flags: int, timeout_s: float) -> pr.HelloAck:
-        end = clock() + timeout_s
-        ack: pr.HelloAck | None = None
-        next_send = 0.0
-        while True:
-            now = clock()
-            if now >= end:
-                raise self._fail(f"no answer from {self.url} within {timeout_s:g} s (is "
-                                 "'tumourmimic twin serve' or the rig's box running there?)")
-            if now >= next_send:
-                try:
-                    self.sock.send(pr.encode_hello(self.session, flags))
-                except OSError:
-                    pass  # nothing listens (yet): try again
-                next_send = now + 0.2
-            select.select([self.sock], [], [], min(0.05, max(0.0, end - now)))
-            while True:
-                try:
-                    frame = self._recv()
-                except Exception:  # refused while nothing listens: keep trying until end
-                    frame = None
-                if frame is None:
-                    break
-                if isinstance(frame, pr.HelloAck):
-                    ack = frame
-                elif isinstance(frame, pr.SensorFrame) and ack is not None and frame.seq == 0:
-                    self._frame = frame
-                    return ack
+        def send(data: bytes) -> None:
+            try:
+                self.sock.send(data)
+            except OSError:
+                pass  # nothing listens (yet): try again
+
+        def recv() -> pr.Frame | None:
+            try:
+                return self._recv()
+            except Exception:  # refused while nothing listens: keep trying until the end
+                return None
+
+        ack, self._frame, _t = handshake(self.sock, pr.encode_hello(self.session, flags),
+                                         send, recv, timeout_s, self.url, self._error)
+        return ack
 
     def _send_command(self) -> None:
         self._heartbeat ^= 1

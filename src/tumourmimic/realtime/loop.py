@@ -57,6 +57,7 @@ from tumourmimic.experiment import closed_loop as cl
 from tumourmimic.experiment.closed_loop import _KIND, DEFAULT_HOLD_S, ClosedLoopResult, _control
 from tumourmimic.realtime import protocol as pr
 from tumourmimic.realtime import worker
+from tumourmimic.realtime.handshake import handshake
 from tumourmimic.realtime.scheduler import claim_realtime, clock, percentiles_us, wait_until
 from tumourmimic.rig import kinematics
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
@@ -245,6 +246,7 @@ class RemoteLoop:
         self._rtt = worker.shared_array(_STATS_CAPACITY)
         self._ctl = worker.shared_array(worker.CTL_SIZE)
         self._child: int | None = None
+        self._main_policy: tuple[int, int] | None = None
         self._conn: Any = None
         self._in_child = False
         self._job_ids = 0
@@ -328,35 +330,16 @@ class RemoteLoop:
 
     def _hello(self, flags: int, timeout_s: float) -> pr.HelloAck:
         """Handshake: HELLO until HELLO_ACK and sensor frame 0 are in (resent every 0.2 s)."""
-        import select
+        def send(data: bytes) -> None:
+            self._lost = False
+            self._send(data)
 
-        hello = pr.encode_hello(self.session, flags)
-        end = clock() + timeout_s
-        ack: pr.HelloAck | None = None
-        next_send = 0.0
-        while True:
-            now = clock()
-            if now >= end:
-                raise IOError_(f"no answer from {self.url} within {timeout_s:g} s (is "
-                               "'tumourmimic twin serve' or the rig's box running there?)",
-                               source="--io")
-            if now >= next_send:
-                self._lost = False
-                self._send(hello)
-                next_send = now + 0.2
-            select.select([self.sock], [], [], min(0.05, max(0.0, end - now)))
-            while True:
-                frame = self._recv()
-                if frame is None:
-                    break
-                if isinstance(frame, pr.HelloAck):
-                    ack = frame
-                elif isinstance(frame, pr.SensorFrame) and ack is not None and frame.seq == 0:
-                    now = clock()
-                    self._offset = now - frame.box_time_us * 1e-6
-                    self._take(frame, now)
-                    self._seq = 0
-                    return ack
+        ack, frame, now = handshake(self.sock, pr.encode_hello(self.session, flags), send,
+                                    self._recv, timeout_s, self.url, IOError_)
+        self._offset = now - frame.box_time_us * 1e-6
+        self._take(frame, now)
+        self._seq = 0
+        return ack
 
     def _take(self, frame: pr.SensorFrame, now: float) -> None:
         self._sensors[:] = frame.readings
@@ -708,6 +691,13 @@ class RemoteLoop:
         child_end.close()
         self._conn = parent_end
         self._child = pid
+        # Between two pieces the runner's work (results, ILC update, the next job file)
+        # decides how many cycles run on the held reference (bridge cycles, adopted as the
+        # next piece's first rows): above ordinary processes, below the cycle and the box,
+        # it is done quickly on a loaded machine, and the cycle's process still preempts
+        # it (it has its own interpreter lock). Where SCHED_FIFO is allowed; restored at
+        # the stop.
+        self._main_policy = _raise_priority(MAIN_PRIORITY)
 
     def _child_main(self, conn: Any) -> None:
         import signal
@@ -835,25 +825,28 @@ class RemoteLoop:
         try:
             ready = conn.poll(timeout)
             while ready:
-                msg = conn.recv()
-                what = msg[0]
-                if what == "done":
-                    job = self._open_jobs.pop(msg[1], None)
-                    self._apply_state(msg[2])
-                    if job is not None:
-                        job.i, job.k_trip = msg[2]["i"], msg[2]["k_trip"]
-                        job.done.set()
-                elif what in ("final", "snapshot"):
-                    self._apply_state(msg[1] if what == "final" else {
-                        "sv": self.supervisor_state, "rt_trip": self._rt_trip,
-                        "hold_left": self._hold_left, "lost": self._lost,
-                        "late_run": self._late_run, **msg[1]})
-                    self._snapshot_seen += 1
-                elif what == "error":
-                    self._child_error = msg[1]
-                ready = conn.poll()
+                self._handle(conn.recv())
+                ready = self._conn is not None and conn.poll()
         except (EOFError, OSError):
             self._reap(block=True)
+
+    def _handle(self, msg: tuple) -> None:
+        """One message of the child."""
+        what = msg[0]
+        if what == "done":
+            job = self._open_jobs.pop(msg[1], None)
+            self._apply_state(msg[2])
+            if job is not None:
+                job.i, job.k_trip = msg[2]["i"], msg[2]["k_trip"]
+                job.done.set()
+        elif what in ("final", "snapshot"):
+            self._apply_state(msg[1] if what == "final" else {
+                "sv": self.supervisor_state, "rt_trip": self._rt_trip,
+                "hold_left": self._hold_left, "lost": self._lost,
+                "late_run": self._late_run, **msg[1]})
+            self._snapshot_seen += 1
+        elif what == "error":
+            self._child_error = msg[1]
 
     def _reap(self, *, block: bool = False) -> bool:
         """True when the child has ended (and is reaped)."""
@@ -866,9 +859,14 @@ class RemoteLoop:
         if pid == 0:
             return False
         self._child = None
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
+        conn, self._conn = self._conn, None
+        if conn is not None:
+            try:  # what it sent before it ended ("done", "final") still counts
+                while conn.poll():
+                    self._handle(conn.recv())
+            except (EOFError, OSError):
+                pass
+            conn.close()
         for job in self._open_jobs.values():
             job.done.set()
         self._open_jobs.clear()
@@ -885,6 +883,8 @@ class RemoteLoop:
         if self._child is not None:  # it did not stop: it must not drive the box on
             os.kill(self._child, 9)
             self._reap(block=True)
+        _restore_priority(self._main_policy)
+        self._main_policy = None
 
     def _run_in_process(self, job: _Job, on_chunk: Any) -> None:
         if self._child is None and not self._lost and not self._started:
