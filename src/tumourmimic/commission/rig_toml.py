@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import math
 import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import tomli_w
 
+from tumourmimic.io.text_files import shipped_text
 from tumourmimic.rig.params import RigParams
 
 
@@ -24,7 +24,7 @@ def _base_document(rig: RigParams) -> dict[str, Any]:
     if src and not src.startswith("<") and Path(src).is_file():
         text = Path(src).read_text(encoding="utf-8")
     else:
-        text = resources.files("tumourmimic").joinpath("data", "default_rig.toml").read_text()
+        text = shipped_text("default_rig.toml")
     return tomllib.loads(text)
 
 

@@ -328,17 +328,12 @@ def allocate(force_n: float, force_rate_n_s: float, area_a: float, area_b: float
     # Interval of p_A for which p_B = (A_A p_A - F') / A_B stays inside [p_lo, p_hi].
     a_lo = max(p_lo, (f + area_b * p_lo) / area_a)
     a_hi = min(p_hi, (f + area_b * p_hi) / area_a)
-    if p_a < a_lo:
-        p_a = a_lo
-        if a_lo == p_lo:
-            dp_a = 0.0
-            dp_b = -df / area_b
-        else:
-            dp_a = df / area_a
-            dp_b = 0.0
-    elif p_a > a_hi:
-        p_a = a_hi
-        if a_hi == p_hi:
+    if p_a < a_lo or p_a > a_hi:
+        low = p_a < a_lo
+        p_a = a_lo if low else a_hi
+        # Clamped, one chamber sits at its pressure limit and the other carries the whole
+        # force rate: p_B when p_A is the pinned one, p_A when p_B is.
+        if p_a == (p_lo if low else p_hi):
             dp_a = 0.0
             dp_b = -df / area_b
         else:

@@ -14,12 +14,11 @@ holds the bandwidths, not the gains, of the cascaded controller.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from tumourmimic.errors import ControllerParameterError
-from tumourmimic.io.text_files import read_user_text
+from tumourmimic.io.text_files import read_user_text, shipped_text
 from tumourmimic.io.toml_schema import (
     SettingsFile,
     check_si,
@@ -426,6 +425,6 @@ def load_controller_params(path: str | Path | None = None, *,
         if profile not in PROFILES:
             raise ControllerParameterError(
                 f"unknown profile {profile!r}; use {' or '.join(PROFILES)}", source="profile")
-        text = resources.files("tumourmimic").joinpath("data", PROFILES[profile]).read_text()
+        text = shipped_text(PROFILES[profile])
         return parse_controller_toml(text, f"<shipped controller: {profile}>")
     return parse_controller_toml(read_user_text(path, ControllerParameterError), str(path))

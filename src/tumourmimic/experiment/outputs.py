@@ -27,24 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tumourmimic.errors import ResultsFileError
 from tumourmimic.experiment.runner import SERIES_UNITS, RunResult
 from tumourmimic.io.atomic import atomic_directory, write_text_atomic
 from tumourmimic.io.results import write_metrics_csv, write_results_h5
 from tumourmimic.report import plots
-
-
-def prepare_out_dir(path: str | Path) -> Path:
-    """Create the output directory (and parents) or fail with a clear message."""
-    out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise ResultsFileError("exists and is not a directory", source=str(out))
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ResultsFileError(f"cannot create the directory: {err.strerror}",
-                               source=str(out)) from None
-    return out
 
 
 def _pieces(result: RunResult) -> list[dict[str, np.ndarray]]:

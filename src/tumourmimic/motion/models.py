@@ -92,6 +92,20 @@ def _triple(value: ArrayLike, name: str, *, nonnegative: bool = False) -> tuple[
     return tuple(float(v) for v in arr)
 
 
+def _numbers_text(values: Sequence[float]) -> str:
+    return ",".join(f"{v:g}" for v in values)
+
+
+def _amplitude_phase_text(amplitude_mm: Sequence[float], phase_rad: Sequence[float]) -> str:
+    """The part of a model's description that gives ``b`` and ``phi`` per axis."""
+    return f"b=({_numbers_text(amplitude_mm)}) mm phi=({_numbers_text(phase_rad)}) rad"
+
+
+def _offset_text(offset_mm: Sequence[float]) -> str:
+    """`` offset=(...) mm``, or nothing for a motion about home."""
+    return f" offset=({_numbers_text(offset_mm)}) mm" if any(offset_mm) else ""
+
+
 def _number(value: object) -> float:
     """``value`` as a float, or NaN when it is not a real number (NaN fails every check)."""
     if isinstance(value, bool):
@@ -319,11 +333,9 @@ class SeppenwooldeModel(Motion):
 
     @property
     def description(self) -> str:
-        b = ",".join(f"{v:g}" for v in self.amplitude_mm)
-        phi = ",".join(f"{v:g}" for v in self.phase_rad)
-        text = f"seppenwoolde tau={self.tau_s:g} s n={self.shape_n:g} b=({b}) mm phi=({phi}) rad"
-        if any(self.offset_mm):
-            text += " offset=(" + ",".join(f"{v:g}" for v in self.offset_mm) + ") mm"
+        text = (f"seppenwoolde tau={self.tau_s:g} s n={self.shape_n:g} "
+                f"{_amplitude_phase_text(self.amplitude_mm, self.phase_rad)}")
+        text += _offset_text(self.offset_mm)
         if self.period_s is None:
             text += (
                 f" irregular(sA={self.amplitude_variation:g}, stau={self.period_variation:g},"
@@ -602,13 +614,11 @@ class Waveform(Motion):
 
     @property
     def description(self) -> str:
-        b = ",".join(f"{v:g}" for v in self.amplitude_mm)
-        phi = ",".join(f"{v:g}" for v in self.phase_rad)
-        text = f"{self.shape} tau={self.tau_s:g} s b=({b}) mm phi=({phi}) rad"
+        text = (f"{self.shape} tau={self.tau_s:g} s "
+                f"{_amplitude_phase_text(self.amplitude_mm, self.phase_rad)}")
         if self.shape_n is not None:
             text += f" n={self.shape_n:g}"
-        if any(self.offset_mm):
-            text += " offset=(" + ",".join(f"{v:g}" for v in self.offset_mm) + ") mm"
+        text += _offset_text(self.offset_mm)
         return text
 
     def flag_at(self, t_s: ArrayLike) -> np.ndarray:

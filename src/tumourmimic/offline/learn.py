@@ -27,7 +27,6 @@ the current desired trajectory.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -40,6 +39,7 @@ import numpy as np
 
 from tumourmimic.experiment.runner import learner_settings
 from tumourmimic.io.atomic import atomic_path, write_text_atomic
+from tumourmimic.io.digest import file_sha256
 from tumourmimic.io.recordings import RecordingError, read_columns, write_table
 from tumourmimic.learning.session import ALGORITHMS, ILCLearner
 from tumourmimic.offline.plan import STATE_DIR, LoadedPlan, desired_name, desired_table
@@ -314,14 +314,6 @@ def _r(d: dict[str, float]) -> dict[str, float]:
     return {k: _f(v) for k, v in d.items()}
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 @dataclass
 class StepResult:
     """What one learn call did: the JSON summary and the files written."""
@@ -427,7 +419,7 @@ def learn_step(plan: LoadedPlan, recording: str | Path, *, algorithm: str | None
             np.save(fh, trial.x_meas, allow_pickle=False)
     state.algorithm = algo
     state.trials.append({"trial": current, "recording": str(Path(recording).resolve()),
-                         "sha256": _sha256(Path(recording)), "metrics": metrics,
+                         "sha256": file_sha256(Path(recording)), "metrics": metrics,
                          "outputs": [p.name for p in written]})
     _save_state(plan, state)
     return StepResult(summary, written)

@@ -48,7 +48,8 @@ from tumourmimic.errors import ControllerParameterError, ResultsFileError
 from tumourmimic.experiment.runner import check_schedule_feasible
 from tumourmimic.experiment.schedule import REPLAY_RAMP_S, Schedule
 from tumourmimic.io.atomic import atomic_directory, atomic_path, write_text_atomic
-from tumourmimic.io.recordings import FORMATS, SUFFIX, RecordingError, SignalTable, write_table
+from tumourmimic.io.recordings import RecordingError, SignalTable, write_table
+from tumourmimic.io.table_formats import FORMATS, SUFFIX
 from tumourmimic.learning.storage import content_hash
 from tumourmimic.motion import Motion
 from tumourmimic.rig import kinematics
@@ -65,18 +66,16 @@ _FLAG_WHAT = ("position", "velocity", "acceleration", "jerk")
 
 
 @dataclass
-class Plan:
-    """Everything ``tumourmimic plan`` computes (arrays SI, cylinder flags (4, N, 3)).
+class _PlanArrays:
+    """The arrays of a plan and what ``plan.json`` says about them (SI units).
 
     Attributes
     ----------
-    info : the content of ``plan.json`` without the file list
-    x_ref : reference cylinder flag of one trial
+    info : the content of ``plan.json`` (without the file list when just computed)
+    x_ref : (4, N, 3), reference cylinder flag of one trial
     r_ref : (N, 3), m, reference end effector from home (LR, AP, CC)
     scored : (N,), bool, samples a trial is judged on
     approach, back : cylinder flags of the moves before and after a trial
-    feedforward : the feedforward along ``x_ref``
-    valve_map : the valve map the feedforward inverts (kept in ``state/valve_map.toml``)
     """
 
     info: dict[str, Any]
@@ -85,8 +84,6 @@ class Plan:
     scored: np.ndarray
     approach: np.ndarray
     back: np.ndarray
-    feedforward: Feedforward
-    valve_map: ValveMap
 
     @property
     def hash(self) -> str:
@@ -103,6 +100,20 @@ class Plan:
     @property
     def periodic(self) -> bool:
         return bool(self.info["periodic"])
+
+
+@dataclass
+class Plan(_PlanArrays):
+    """Everything ``tumourmimic plan`` computes: the arrays, and the feedforward.
+
+    Attributes
+    ----------
+    feedforward : the feedforward along ``x_ref``
+    valve_map : the valve map the feedforward inverts (kept in ``state/valve_map.toml``)
+    """
+
+    feedforward: Feedforward
+    valve_map: ValveMap
 
 
 def with_rate(params: ControllerParams, rate_hz: float | None) -> ControllerParams:
@@ -305,32 +316,10 @@ def _write_plan_files(d: Path, plan: Plan, fmt: str) -> list[str]:
 
 
 @dataclass
-class LoadedPlan:
-    """A plan directory as ``learn`` and ``twin play`` need it."""
+class LoadedPlan(_PlanArrays):
+    """A plan directory as ``learn`` and ``twin play`` need it (``dir``: where it is)."""
 
     dir: Path
-    info: dict[str, Any]
-    x_ref: np.ndarray
-    r_ref: np.ndarray
-    scored: np.ndarray
-    approach: np.ndarray
-    back: np.ndarray
-
-    @property
-    def hash(self) -> str:
-        return str(self.info["hash"])
-
-    @property
-    def dt_s(self) -> float:
-        return 1.0 / float(self.info["rate_hz"])
-
-    @property
-    def n_samples(self) -> int:
-        return int(self.info["n_samples"])
-
-    @property
-    def periodic(self) -> bool:
-        return bool(self.info["periodic"])
 
     @property
     def fmt(self) -> str:
@@ -368,8 +357,9 @@ def load_plan(plan_dir: str | Path) -> LoadedPlan:
         raise RecordingError(f"cannot read the plan's arrays: {err}", source=str(npz)) from None
     if arrays["x_ref"].shape != (4, int(info["n_samples"]), 3):
         raise RecordingError("the plan's reference does not match plan.json", source=str(npz))
-    return LoadedPlan(d, info, arrays["x_ref"], arrays["r_ref"], arrays["scored"].astype(bool),
-                      arrays["approach"], arrays["back"])
+    return LoadedPlan(info=info, x_ref=arrays["x_ref"], r_ref=arrays["r_ref"],
+                      scored=arrays["scored"].astype(bool), approach=arrays["approach"],
+                      back=arrays["back"], dir=d)
 
 
 def plan_setup(plan: LoadedPlan) -> tuple[RigParams, ControllerParams, ValveMap]:

@@ -44,13 +44,15 @@ from matplotlib.figure import Figure
 from tumourmimic import __version__
 from tumourmimic.errors import ResultsFileError
 from tumourmimic.io.atomic import atomic_path, write_text_atomic
+from tumourmimic.io.digest import file_sha256
 from tumourmimic.report.gamma import gamma_passes
+from tumourmimic.report.qa_tolerances import (
+    DEFAULT_MIN_PASS_RATE,
+    DEFAULT_TOLERANCE_MM,
+    DEFAULT_TOLERANCE_MS,
+)
 
 AXES = ("LR", "AP", "CC")
-DEFAULT_TOLERANCE_MM = 0.5
-DEFAULT_TOLERANCE_MS = 100.0
-#: Required 3D gamma pass rate for PASS, percent (the customary 95 % of gamma tests).
-DEFAULT_MIN_PASS_RATE = 95.0
 #: The settings that identify a run (keys of ``summary.json`` / the HDF5 attributes).
 SETTINGS_KEYS = ("controller", "ilc", "trials_requested", "motion", "rig", "true_rig", "seed",
                  "sensor_noise", "parameter_mismatch", "rate_hz", "settle_time_s", "scoring",
@@ -86,14 +88,6 @@ class RunRecord:
     def trials(self) -> list[Piece]:
         """The completed trials, in order."""
         return [p for p in self.pieces if p.kind == "trial" and p.complete]
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _attr(v: Any) -> Any:
@@ -155,7 +149,7 @@ def load_run(results_dir: str | Path) -> RunRecord:
         summary = json.loads(str(attrs.get("summary_json", "{}")))
     figures = [d / n for n in ("tracking.png", "error.png", "pneumatics.png",
                                "convergence.png") if (d / n).is_file()]
-    return RunRecord(d, attrs, summary, pieces, _sha256(h5), figures)
+    return RunRecord(d, attrs, summary, pieces, file_sha256(h5), figures)
 
 
 def settings_record(run: RunRecord) -> dict[str, Any]:

@@ -18,12 +18,11 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from tumourmimic.errors import RigParameterError
-from tumourmimic.io.text_files import read_user_text
+from tumourmimic.io.text_files import read_user_text, shipped_text
 from tumourmimic.io.toml_schema import SettingsFile, choice, integer, number, setting
 
 N_CYLINDERS = 3
@@ -361,6 +360,6 @@ def parse_rig_toml(text: str, source: str = "<string>") -> RigParams:
 def read_rig_file(path: str | Path | None = None) -> RigParams:
     """Read a rig TOML file, or the default rig shipped with the package when ``path`` is None."""
     if path is None:
-        text = resources.files("tumourmimic").joinpath("data", "default_rig.toml").read_text()
+        text = shipped_text("default_rig.toml")
         return parse_rig_toml(text, "<default rig>")
     return parse_rig_toml(read_user_text(path, RigParameterError), str(path))
