@@ -9,7 +9,7 @@ from typing import Any
 import click
 
 from tumourmimic.cli.motion_options import build_motion, parse_number, run_motion_options
-from tumourmimic.io.recordings import FORMATS
+from tumourmimic.io.table_formats import FORMATS
 
 
 @click.command("plan")

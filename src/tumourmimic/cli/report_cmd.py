@@ -9,7 +9,7 @@ import click
 from tumourmimic.cli.types import Number
 from tumourmimic.errors import ResultsFileError
 from tumourmimic.io import strict_json
-from tumourmimic.report.qa import (
+from tumourmimic.report.qa_tolerances import (
     DEFAULT_MIN_PASS_RATE,
     DEFAULT_TOLERANCE_MM,
     DEFAULT_TOLERANCE_MS,

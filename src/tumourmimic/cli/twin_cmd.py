@@ -2,38 +2,22 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from pathlib import Path
 
 import click
-import numpy as np
 
 from tumourmimic.cli.motion_options import output_path
 from tumourmimic.cli.types import Number
 from tumourmimic.errors import ResultsFileError
 from tumourmimic.io import strict_json
+from tumourmimic.io.atomic import atomic_path
 from tumourmimic.rig.params import VALVE_NAMES
-
-
-def _write_png_atomically(fig, path: Path) -> None:
-    # Render into a temporary file next to the target, then rename: a reader never sees
-    # a half-written PNG, and a failed render leaves an existing file untouched.
-    path = path.resolve()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            fig.savefig(handle, format="png", dpi=130)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _demo_figure(result, cylinder: int, chamber: int, valve: str, u_step: float,
                  t_step: float, p_supply: float, p_amb: float):
+    import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -112,6 +96,8 @@ def twin(ctx: click.Context, demo: bool, plot_path: str | None, as_json: bool,
         return
     if not demo:
         raise click.UsageError("nothing to do: add --demo (optionally --plot FILE.png, --json)")
+    import numpy as np
+
     from tumourmimic.rig import load_rig
     from tumourmimic.twin import DEFAULT_STEP_S, P_A, P_B, X, simulate_valve_sequence
 
@@ -150,7 +136,12 @@ def twin(ctx: click.Context, demo: bool, plot_path: str | None, as_json: bool,
         fig = _demo_figure(_DemoResult(sim, params.cylinders[cylinder].stroke_m), cylinder,
                            chamber, valve, u_step, t_step, pn.supply_pressure_pa, p_amb)
         try:
-            _write_png_atomically(fig, plot_file)
+            # a reader never sees a half-written PNG; a failed render leaves an old one
+            with atomic_path(plot_file) as tmp:
+                fig.savefig(tmp, format="png", dpi=130)
+        except ResultsFileError as err:   # the folder refuses the temporary file
+            raise ResultsFileError(f"cannot write the figure: {err.source}: {err.message}",
+                                   source="--plot") from None
         except OSError as err:
             raise ResultsFileError(f"cannot write the figure: {err.strerror or err}",
                                    source="--plot") from None

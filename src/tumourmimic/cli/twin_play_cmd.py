@@ -5,17 +5,22 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-import numpy as np
 
-from tumourmimic.io.recordings import FORMATS, SUFFIX
+from tumourmimic.io.table_formats import FORMATS, SUFFIX
+
+if TYPE_CHECKING:
+    import numpy as np
 
 _FLAG = ("x_d", "v_d", "a_d", "j_d")
 
 
 def read_desired(path: str, plan) -> tuple[np.ndarray, int]:
     """The desired flag (4, N, 3) and trial number of a ``desired_NNN`` file of ``plan``."""
+    import numpy as np
+
     from tumourmimic.io.recordings import RecordingError, read_columns
 
     cols = read_columns(path)

@@ -50,9 +50,9 @@ import scipy.io
 from tumourmimic.errors import TumourMimicError
 from tumourmimic.io.atomic import atomic_path, write_text_atomic
 
-FORMATS = ("mat", "mat73", "dspace", "csv", "h5")
-#: File suffix of each format.
-SUFFIX = {"mat": ".mat", "mat73": ".mat", "dspace": ".mat", "csv": ".csv", "h5": ".h5"}
+# FORMATS and SUFFIX belong to this module's interface; they live apart so that the command
+# line can offer them without importing h5py and scipy.
+from tumourmimic.io.table_formats import FORMATS, SUFFIX  # noqa: F401
 
 CYLINDER_SUFFIXES = ("1", "2", "3")
 AXIS_SUFFIXES = ("_LR", "_AP", "_CC")

@@ -4,19 +4,28 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from typing import Any
-
-import numpy as np
 
 
 def jsonable(value: Any) -> Any:
     """``value`` with every non-finite float replaced by None (strict JSON has no NaN)."""
+    # A numpy value can exist only once numpy is imported; this module does not import it,
+    # so that a command's start-up (and ``--help``) does not pay for numpy.
+    return _jsonable(value, sys.modules.get("numpy"))
+
+
+def _jsonable(value: Any, np: Any) -> Any:
     if isinstance(value, dict):
-        return {k: jsonable(v) for k, v in value.items()}
+        return {k: _jsonable(v, np) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
+        return [_jsonable(v, np) for v in value]
+    if np is None:
+        if isinstance(value, float):
+            return float(value) if math.isfinite(value) else None
+        return value
     if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
+        return _jsonable(value.tolist(), np)
     if isinstance(value, float | np.floating):
         return float(value) if math.isfinite(value) else None
     if isinstance(value, np.integer):
