@@ -16,13 +16,33 @@ from tumourmimic.errors import ControllerParameterError
               metavar="DIR", help="Results folder: every run gets a sub-folder here.")
 @click.option("--token", metavar="T", help="Shared secret the page asks for (required with "
               "a --host other than loopback).")
-def console(host: str, port: int, results_dir: str, token: str | None) -> None:
+@click.option("--io", "io_url", metavar="udp://HOST:PORT",
+              help="Run on the plant behind this I/O box (tumourmimic twin serve, or the "
+              "rig's box; docs/io-protocol.md) instead of the digital twin.")
+@click.option("--valves", "valves_path", metavar="FILE",
+              help="Valve map for the cascaded controller (tumourmimic identify --out FILE); "
+              "needed with --io while the valves cannot be identified over the link.")
+def console(host: str, port: int, results_dir: str, token: str | None, io_url: str | None,
+            valves_path: str | None) -> None:
     """Serve the operator console (motion, run, results) on http://HOST:PORT.
 
-    Runs go to the digital twin, each in a worker process, paced to real time for the
-    display. Needs the optional extra: pip install "tumourmimic[console]".
+    Runs go to the digital twin (paced to real time for the display), or with --io to the
+    I/O box, each in a worker process. Needs the optional extra: pip install
+    "tumourmimic[console]".
     """
     from tumourmimic.console.access import needs_token
+    from tumourmimic.realtime.protocol import parse_url
+
+    if io_url is not None:
+        try:
+            parse_url(io_url)
+        except ValueError as exc:
+            raise ControllerParameterError(str(exc), source="--io") from None
+    if valves_path is not None:
+        from tumourmimic.control.valve_map import check_map_fits_rig, load_valve_map
+        from tumourmimic.rig import load_rig
+
+        check_map_fits_rig(load_valve_map(valves_path), load_rig(), valves_path)
 
     if needs_token(host) and not token:
         raise ControllerParameterError(
@@ -38,6 +58,8 @@ def console(host: str, port: int, results_dir: str, token: str | None) -> None:
             source="console") from None
     from tumourmimic.console.app import serve
 
-    click.echo(f"tumourmimic console on http://{host}:{port}/ (results in {results_dir}); "
-               "Ctrl-C ends it", err=True)
-    serve(results_dir, host=host, port=port, token=token)
+    plant = f"plant: I/O box {io_url}" if io_url else "plant: digital twin"
+    click.echo(f"tumourmimic console on http://{host}:{port}/ (results in {results_dir}; "
+               f"{plant}); Ctrl-C ends it", err=True)
+    serve(results_dir, host=host, port=port, token=token, io_url=io_url,
+          valves_path=valves_path)

@@ -39,11 +39,15 @@ from tumourmimic.cli.types import Number
               show_default=True, help="Delay every sensor frame by this much (fault test).")
 @click.option("--loss", type=Number(0.0, 0.5), default=0.0, show_default=True,
               help="Fraction of sensor and command frames dropped (fault test).")
+@click.option("--no-evaluation", is_flag=True,
+              help="Send no evaluation block (the true state), as a real rig: the host "
+              "scores the run on the sensors.")
 @click.option("--rate", "rate_hz", type=Number(10.0, 10000.0, unit="Hz"), default=1000.0,
               show_default=True, help="Sample rate, Hz (the controller's rate).")
 def serve(host: str, port: int, rig_path: str | None, seed: int, no_noise: bool,
           no_mismatch: bool, fault_texts: tuple[str, ...], lockstep: bool,
-          watchdog_ms: float, latency_ms: float, loss: float, rate_hz: float) -> None:
+          watchdog_ms: float, latency_ms: float, loss: float, no_evaluation: bool,
+          rate_hz: float) -> None:
     """Serve the twin as the rig's I/O box over UDP (until stopped with Ctrl-C or SIGTERM).
 
     The twin runs on the true rig ('run' draws the same one from --seed), sends a sensor
@@ -70,7 +74,7 @@ def serve(host: str, port: int, rig_path: str | None, seed: int, no_noise: bool,
                                  param_hint="--host/--port") from None
     box = IOBox(plant, sock, lockstep=lockstep, watchdog_s=watchdog_ms * 1e-3,
                 latency_s=latency_ms * 1e-3, loss=loss, rig_id=rig_identity(nominal),
-                loss_seed=seed + 1, realtime=not lockstep)
+                loss_seed=seed + 1, realtime=not lockstep, evaluation=not no_evaluation)
     bound_host, bound_port = sock.getsockname()[:2]
     shown = f"[{bound_host}]" if ":" in bound_host else bound_host
     click.echo(f"listening on udp://{shown}:{bound_port}")
@@ -81,6 +85,8 @@ def serve(host: str, port: int, rig_path: str | None, seed: int, no_noise: bool,
         extras.append(f"latency {latency_ms:g} ms")
     if loss:
         extras.append(f"loss {loss:g}")
+    if no_evaluation:
+        extras.append("no evaluation channel")
     box.log(f"twin serve: {nominal.name}, seed {seed}, {mode}"
             + (", " + ", ".join(extras) if extras else ""))
 

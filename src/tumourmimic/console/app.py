@@ -14,6 +14,9 @@ motion choice and the same run:
 - **Results** (``/results``): the runs in the results folder with their metrics, figures,
   files and QA record.
 
+The plant is the digital twin, or with ``io_url`` the I/O box at ``udp://HOST:PORT``
+(:mod:`tumourmimic.console.worker` says how a run on a box differs); the header names it.
+
 NiceGUI serves its own JavaScript (Vue, Quasar, ECharts) from the Python package: the
 console needs no network beyond the browser's connection to it.
 """
@@ -47,6 +50,16 @@ class Console:
     motion: dict[str, Any] = field(default_factory=lambda: {
         "source": "seppenwoolde", "opts": {}, "duration_s": None, "label": "seppenwoolde"})
     uploads: dict[str, str] = field(default_factory=dict)  # display name -> path
+    #: ``udp://HOST:PORT`` of the I/O box runs go to (None: the twin)
+    io_url: str | None = None
+    #: valve map TOML for the cascaded controller on the box (None: identify)
+    valves_path: str | None = None
+
+    @property
+    def plant_label(self) -> str:
+        """What runs go to, as the header shows it."""
+        return (f"plant: I/O box {self.io_url}" if self.io_url else
+                "plant: digital twin (default rig)")
 
     def new_run_dir(self) -> Path:
         """A fresh folder ``run-YYYYmmdd-HHMMSS[-k]`` in the results folder."""
@@ -140,7 +153,8 @@ def build(console: Console, token: str | None = None) -> None:
                 if path == current:
                     link.classes("text-bold underline")
             ui.space()
-            ui.label("plant: digital twin (default rig)").classes("text-sm text-slate-300")
+            ui.label(console.plant_label).props('id="plant"').classes(
+                "text-sm text-slate-300")
 
     @ui.page("/")
     def _index() -> None:
@@ -282,7 +296,8 @@ def build(console: Console, token: str | None = None) -> None:
                 "w-full text-white text-bold q-pa-sm")
         with ui.row().classes("w-full no-wrap items-start"):
             with ui.card().classes("w-72"):
-                ui.label("Run on the twin").classes("text-h6")
+                ui.label("Run on the I/O box" if console.io_url else "Run on the twin"
+                         ).classes("text-h6")
                 ui.label().bind_text_from(console, "motion",
                                           lambda m: f"motion: {m['label']}").classes(
                     "text-sm")
@@ -300,6 +315,14 @@ def build(console: Console, token: str | None = None) -> None:
                                   label="inject a fault (twin)").classes("w-full")
                 fault_t = ui.number("fault at t [s] (empty: 2 s after the lead-in)",
                                     value=None, min=0).classes("w-full")
+                if console.io_url:
+                    # the box is the plant: its noise, mismatch and faults are set where it
+                    # runs ('twin serve --seed/--no-noise/--fault'), not here
+                    for w in (noise, mismatch, fault, fault_t):
+                        w.set_enabled(False)
+                    ui.label("noise, mismatch and faults belong to the box; a wall-clock "
+                             "box runs in real time whatever the display speed").classes(
+                        "text-xs text-slate-600")
                 speed = ui.select(list(SPEEDS), value="real time (1x)",
                                   label="display speed").props('id="run-speed"').classes(
                     "w-full")
@@ -348,7 +371,8 @@ def build(console: Console, token: str | None = None) -> None:
                              duration_s=m["duration_s"], controller=str(controller.value),
                              ilc=str(ilc.value), trials=n, seed=int(seed.value or 0),
                              sensor_noise=bool(noise.value), mismatch=bool(mismatch.value),
-                             faults=faults, speed=SPEEDS[speed.value], out_dir=str(out))
+                             faults=faults, speed=SPEEDS[speed.value], out_dir=str(out),
+                             io_url=console.io_url, valves_path=console.valves_path)
             live.start(req)
 
         def pause() -> None:
@@ -383,15 +407,24 @@ def build(console: Console, token: str | None = None) -> None:
                 def xy(y: Any) -> list:
                     return np.column_stack((t, y)).round(4).tolist()
 
+                # a box without the evaluation channel: no true state, the sensors only
+                sensors_only = (s["plant"] or {}).get("scored_on") == "sensors"
                 for i, chart in enumerate(pos):
                     chart.options["series"] = [
                         _line("reference", xy(h["r_ref"][:, i]), "#444444", dashed=True),
-                        _line("true", xy(h["r_true"][:, i]), _COLORS[i]),
+                        *([] if sensors_only else
+                          [_line("true", xy(h["r_true"][:, i]), _COLORS[i])]),
                         _line("measured", xy(h["r_meas"][:, i]), "#9467bd", width=0.8)]
+                    if sensors_only:
+                        chart.options["title"]["text"] = (f"{AXES[i]}: reference, measured "
+                                                          "(no true state from the box)")
                     chart.update()
                 err = h["r_true"] - h["r_ref"]
                 err_c.options["series"] = [_line(a, xy(err[:, i]), _COLORS[i])
                                            for i, a in enumerate(AXES)]
+                if sensors_only:
+                    err_c.options["title"]["text"] = "error measured - reference (sensors)"
+                    ilc_c.options["title"]["text"] = "learning curve (sensors)"
                 err_c.update()
                 p_c.options["series"] = [_line(nm, xy(h["p_bar"][:, j]))
                                          for j, nm in enumerate(names)]
@@ -405,7 +438,8 @@ def build(console: Console, token: str | None = None) -> None:
                 # worker writes the results)
                 lag = ("" if s["lag_s"] is None or s["status"] != "running" else
                        f", display lag {s['lag_s'] * 1e3:.0f} ms")
-                livevals.set_text(f"t = {t[-1]:.2f} s, {where}, |e| = {e3:.3f} mm, "
+                basis = " (sensors)" if sensors_only else ""
+                livevals.set_text(f"t = {t[-1]:.2f} s, {where}, |e|{basis} = {e3:.3f} mm, "
                                   f"CC = {h['r_true'][-1, 2]:.2f} mm{lag}")
             if s["trials"]:
                 ilc_c.options["series"] = [
@@ -516,13 +550,14 @@ def build(console: Console, token: str | None = None) -> None:
 
 
 def serve(results_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8050,
-          token: str | None = None) -> None:
-    """Build the console and serve it until interrupted."""
+          token: str | None = None, io_url: str | None = None,
+          valves_path: str | None = None) -> None:
+    """Build the console and serve it until interrupted (runs on the box at ``io_url``)."""
     from nicegui import ui
 
     results = Path(results_dir)
     results.mkdir(parents=True, exist_ok=True)
-    console = Console(results)
+    console = Console(results, io_url=io_url, valves_path=valves_path)
     build(console, token)
     ui.run(host=host, port=port, reload=False, show=False, title="tumourmimic console",
            favicon=None, show_welcome_message=False, uvicorn_logging_level="warning",

@@ -18,6 +18,25 @@ freezes the simulation at the trial boundary (the twin waits in its exact state;
 number changes). After the run the worker writes the results folder and its QA record
 (``report.html``), then reports the summary.
 
+With an I/O box (``console --io udp://HOST:PORT``) the worker hands the runner the remote
+plant of ``tumourmimic run --io`` (:func:`~tumourmimic.realtime.cli_support.open_remote_plant`):
+the same controllers, ILC, supervisor and results folder, the plant on the other side of
+the UDP link. The pacing then depends on the box:
+
+- a wall-clock box (a real rig, ``twin serve`` without ``--lockstep``) is paced by its own
+  clock, so the console does not pace again (the chunks are shown as they come), and a
+  pause between trials is declined: the real-time loop keeps the rig under control between
+  two trials for milliseconds, not for an operator's pause (the next trial would start
+  with the held cycles), so on such a box the run can be stopped, not paused;
+- a lock-step box advances only when the host sends a command: it is paced like the twin,
+  and a pause halts it exactly at the trial boundary.
+
+An e-stop latches the loop's safe state, whose command frames clear ENABLE: the box closes
+every valve. A box that stops answering ends the run as a detected ``box-lost`` fault
+(the banner says where and when). A box without the evaluation channel (a real rig) has no
+true state: the live "true" line and the per-trial errors are then those of the sensors,
+and the page and ``summary.json`` (``error_basis``) say so.
+
 A server-side reader thread drains the worker's messages into a :class:`RunState` that
 every browser tab reads: a closed tab changes nothing, two tabs see the same run.
 """
@@ -62,6 +81,10 @@ class RunRequest:
     faults: tuple[str, ...] = ()
     speed: float | None = 1.0
     out_dir: str = ""
+    #: ``udp://HOST:PORT`` of an I/O box to run against instead of the twin
+    io_url: str | None = None
+    #: valve map TOML for the cascaded controller (``identify --out``), or None
+    valves_path: str | None = None
 
 
 def _bar_gauge(p_pa: np.ndarray) -> np.ndarray:
@@ -86,26 +109,51 @@ def worker_main(req: RunRequest, events: Any, control: Any, estop: Any) -> None:
 
 def _run(req: RunRequest, send: Any, control: Any, estop: Any) -> None:
     from tumourmimic.cli.motion_options import build_motion
-    from tumourmimic.console.pacing import Pacer
     from tumourmimic.control.parameters import load_controller_params
-    from tumourmimic.experiment.outputs import write_run_outputs
-    from tumourmimic.experiment.runner import RunSettings, run_experiment
-    from tumourmimic.experiment.schedule import Schedule
-    from tumourmimic.report.qa import report_run
+    from tumourmimic.control.valve_map import check_map_fits_rig, load_valve_map
+    from tumourmimic.experiment.runner import RunSettings
     from tumourmimic.rig import load_rig
     from tumourmimic.rig.mismatch import ParameterMismatch
     from tumourmimic.twin.faults import parse_fault
 
-    send("status", text="preparing the run (valve identification on the twin)")
+    send("status", text="preparing the run" + (
+        f" (connecting to the I/O box at {req.io_url})" if req.io_url else
+        " (valve identification on the twin)"))
     choice = build_motion(req.source, dict(req.motion_opts), req.seed)
     nominal = load_rig()
     params = load_controller_params()
+    valve_map = None
+    if req.valves_path:
+        valve_map = load_valve_map(req.valves_path)
+        check_map_fits_rig(valve_map, nominal, req.valves_path)
+    faults = tuple(parse_fault(f) for f in req.faults)
     settings = RunSettings(
         controller=req.controller, ilc=req.ilc, trials=req.trials, seed=req.seed,
         sensor_noise=req.sensor_noise,
         mismatch=ParameterMismatch() if req.mismatch else ParameterMismatch.none(),
         controller_params=params, start_s=choice.start_s, duration_s=req.duration_s,
-        record=True, faults=tuple(parse_fault(f) for f in req.faults))
+        record=True, faults=faults, valve_map=valve_map)
+    plant = None
+    if req.io_url:
+        from tumourmimic.realtime.cli_support import open_remote_plant
+
+        plant = open_remote_plant(req.io_url, faults=faults, controller=req.controller,
+                                  valve_map=valve_map)
+    try:
+        _run_on(req, send, control, estop, choice, nominal, settings, params, plant)
+    finally:
+        if plant is not None:
+            plant.close()  # BYE: the box closes its valves (nothing to say to a lost one)
+
+
+def _run_on(req: RunRequest, send: Any, control: Any, estop: Any, choice: Any, nominal: Any,
+            settings: Any, params: Any, plant: Any) -> None:
+    from tumourmimic.console.pacing import Pacer
+    from tumourmimic.experiment.outputs import write_run_outputs
+    from tumourmimic.experiment.runner import run_experiment
+    from tumourmimic.experiment.schedule import Schedule
+    from tumourmimic.report.qa import report_run
+
     schedule = Schedule(choice.motion, params.rates.control_rate_hz, req.trials,
                         start_s=choice.start_s, duration_s=req.duration_s)
     dt = schedule.dt_s
@@ -114,6 +162,22 @@ def _run(req: RunRequest, send: Any, control: Any, estop: Any) -> None:
     step = max(1, round(1.0 / (DISPLAY_HZ * dt)))
     pacer = Pacer(req.speed, wake=estop)
     flags = {"pause": False, "stop": False}
+    # what the box is, known once its loop has said hello (None: the twin)
+    box: dict[str, Any] = {"seen": plant is None, "paced": False, "sensors_only": False}
+
+    def learn_box() -> None:
+        if box["seen"] or not plant.loops:
+            return
+        loop = plant.loops[-1]
+        box.update(seen=True, paced=not loop.lockstep, sensors_only=not loop.evaluation)
+        if box["paced"]:
+            pacer.speed = None  # the box's clock paces the run: do not pace it again
+            if flags["pause"]:
+                flags["pause"] = False
+                send("status", text="running (a wall-clock box cannot pause between "
+                     "trials: stop the run instead)", paused=False)
+        send("plant", url=req.io_url, mode="paced" if box["paced"] else "lock-step",
+             rig_id=loop.ack.rig_id, scored_on="sensors" if box["sensors_only"] else "true")
     acc: dict[int, list[float]] = {}  # trial -> [sum |e|^2, max |e|, samples, next index]
 
     def read_commands() -> None:
@@ -122,7 +186,10 @@ def _run(req: RunRequest, send: Any, control: Any, estop: Any) -> None:
                 cmd = control.get_nowait()
             except queue.Empty:
                 return
-            if cmd in ("pause", "resume"):
+            if cmd == "pause" and box["paced"]:
+                send("status", text="running (a wall-clock box cannot pause between trials: "
+                     "stop the run instead)", paused=False)
+            elif cmd in ("pause", "resume"):
                 flags["pause"] = cmd == "pause"
                 send("status", text="pause requested: the run halts after this trial"
                      if cmd == "pause" else "running")
@@ -136,6 +203,7 @@ def _run(req: RunRequest, send: Any, control: Any, estop: Any) -> None:
         return "estop"
 
     def on_chunk(chunk: Any) -> str | None:
+        learn_box()
         read_commands()
         t_end = float(chunk.t_s[-1]) + dt
         if estop.is_set():
@@ -143,8 +211,9 @@ def _run(req: RunRequest, send: Any, control: Any, estop: Any) -> None:
         late = pacer.wait_until(t_end)
         if estop.is_set():
             return estop_now(chunk, t_end)
-        r_true = chunk.r_true
         r_meas = chunk.r_meas
+        # a box without the evaluation channel: the sensors are all there is
+        r_true = r_meas if box["sensors_only"] else chunk.r_true
         # every step-th sample of the run (a chunk may hold none of them)
         sl = np.flatnonzero(np.round(chunk.t_s / dt).astype(np.int64) % step == 0)
         if sl.size:
@@ -186,7 +255,7 @@ def _run(req: RunRequest, send: Any, control: Any, estop: Any) -> None:
             send("status", text="running")
 
     result = run_experiment(choice.motion, nominal, settings, progress=progress,
-                            on_chunk=on_chunk, chunk_s=CHUNK_S)
+                            on_chunk=on_chunk, chunk_s=CHUNK_S, plant=plant)
     send("status", text="writing the results and the QA record")
     out = Path(req.out_dir)
     written = write_run_outputs(result, out)
@@ -224,6 +293,8 @@ class RunState:
     summary: dict[str, Any] | None = None
     out_dir: str = ""
     files: list[str] = field(default_factory=list)
+    #: the I/O box once connected (url, mode, rig_id, scored_on), None on the twin
+    plant: dict[str, Any] | None = None
 
     def snapshot(self) -> dict[str, Any]:
         """A consistent copy for one refresh of a page (history as concatenated arrays)."""
@@ -238,7 +309,7 @@ class RunState:
                     else None, "chunks": self.chunks, "trials": list(self.trials),
                     "banner": self.banner, "error": self.error, "summary": self.summary,
                     "out_dir": self.out_dir, "files": list(self.files),
-                    "request": self.request}
+                    "request": self.request, "plant": self.plant}
 
 
 class LiveRun:
@@ -346,6 +417,8 @@ def _apply(st: RunState, msg: dict[str, Any]) -> None:
             if msg["safe_state"] and not st.safe_state:
                 st.safe_state = True
                 st.banner = st.banner or "SAFE STATE: all valves closed, reference frozen"
+        elif kind == "plant":
+            st.plant = {k: msg[k] for k in ("url", "mode", "rig_id", "scored_on")}
         elif kind == "estop":
             st.safe_state = True
             st.banner = (f"E-STOP at t = {msg['t_s']:.3f} s ({msg['where']}): SAFE STATE, all "
@@ -377,11 +450,13 @@ def _banner(summary: dict[str, Any]) -> str:
                 "reference frozen.")
     stop = summary.get("stopped")
     if stop:
+        # the completed trials themselves: a stop lets the trial under way finish
+        done = len(summary.get("trials") or [])
+        where = f"{stop['piece']}{' ' + str(stop['trial']) if stop.get('trial') else ''}"
         if stop.get("action") == "estop":
-            return (f"E-STOP at t = {float(stop['t_s']):.3f} s in {stop['piece']}"
-                    f"{' ' + str(stop['trial']) if stop.get('trial') else ''}: SAFE STATE "
-                    f"(all valves closed, reference frozen); {stop['trials_done']} of "
+            return (f"E-STOP at t = {float(stop['t_s']):.3f} s in {where}: SAFE STATE "
+                    f"(all valves closed, reference frozen); {done} of "
                     f"{stop['trials_requested']} trials completed")
-        return (f"stopped by the operator at t = {float(stop['t_s']):.3f} s after "
-                f"{stop['trials_done']} of {stop['trials_requested']} trials")
+        return (f"stopped by the operator at t = {float(stop['t_s']):.3f} s in {where}; "
+                f"{done} of {stop['trials_requested']} trials completed")
     return ""

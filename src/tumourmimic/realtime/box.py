@@ -184,6 +184,9 @@ class IOBox:
         (:func:`~tumourmimic.realtime.scheduler.claim_realtime`).
     rig_id : str
         Sent in the handshake.
+    evaluation : bool
+        Send the evaluation block (the true state); False: behave as a real rig, whose
+        host scores the run on the sensors.
     log : callable
         One line per event (session, watchdog).
     """
@@ -191,8 +194,10 @@ class IOBox:
     def __init__(self, plant: SimulatedPlant, sock: socket.socket, *, lockstep: bool = False,
                  watchdog_s: float = DEFAULT_WATCHDOG_S, latency_s: float = 0.0,
                  loss: float = 0.0, rig_id: str = "", loss_seed: int = 12345,
-                 log: Callable[[str], None] | None = None, realtime: bool = False):
+                 log: Callable[[str], None] | None = None, realtime: bool = False,
+                 evaluation: bool = True):
         self.plant = plant
+        self.evaluation = bool(evaluation)
         self.sock = sock
         self.sock.setblocking(False)
         self.lockstep = bool(lockstep)
@@ -259,7 +264,7 @@ class IOBox:
             self._tx, self.session or 0, self.k, self._us(t_sample), self._status(missing),
             self._applied_seq, self._rtt_us, st["late_cmds"], st["lost_cmds"],
             st["malformed"], self._us(self._last_cmd_t) if self._armed else 0,
-            self.plant.sensors, self.plant.evaluation)
+            self.plant.sensors, self.plant.evaluation if self.evaluation else None)
         frame = bytes(self._tx[:n])
         self._last_frame = frame
         self._sent_t[self.k % _RING] = clock()
@@ -294,12 +299,13 @@ class IOBox:
         self.safe = False
         self.enabled = True
         self.plant.reset()
-        caps = pr.CAP_EVALUATION | pr.CAP_SIMULATED | (pr.CAP_LOCKSTEP if self.lockstep else 0)
+        caps = ((pr.CAP_EVALUATION if self.evaluation else 0) | pr.CAP_SIMULATED
+                | (pr.CAP_LOCKSTEP if self.lockstep else 0))
         ack = pr.encode_hello_ack(hello.session, capabilities=caps,
                                   period_ns=round(self.period_s * 1e9),
                                   watchdog_us=0 if self.lockstep else round(self.watchdog_s * 1e6),
                                   rig_id=self.rig_id, box_time_us=self._us(now),
-                                  n_eval=pr.N_EVAL)
+                                  n_eval=pr.N_EVAL if self.evaluation else 0)
         self._sendto(ack)
         self._last_cmd_t = now
         self._send_sensor(now)

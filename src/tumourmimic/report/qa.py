@@ -291,10 +291,14 @@ def compute_qa(run: RunRecord, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
                        f"at t = {float(det.get('t_s', float('nan'))):.3f} s")
     stopped = s.get("stopped")
     if stopped:
+        # trials_done counts the trials finished when the stop was asked for; a stop lets
+        # the trial under way finish, so the record counts the completed trials themselves
+        where = (f"trial {stopped['trial']}" if stopped.get("trial") else
+                 str(stopped.get("piece", "?")))
         reasons.append(f"ended by the operator: {stopped.get('action')} at t = "
-                       f"{float(stopped.get('t_s', float('nan'))):.3f} s after "
-                       f"{stopped.get('trials_done')} of {stopped.get('trials_requested')} "
-                       f"trials")
+                       f"{float(stopped.get('t_s', float('nan'))):.3f} s in {where}; "
+                       f"{len(run.trials)} of {stopped.get('trials_requested')} trials "
+                       "completed")
     if any(p.kind == "interrupted" for p in pieces) and not (fault.get("detected") or stopped):
         reasons.append("a piece of the run is incomplete")
     settings = settings_record(run)
