@@ -89,8 +89,9 @@ def test_a_console_run_on_a_lockstep_box_pauses_and_e_stops_the_box(tmp_path, va
     assert 0 < k < len(g["t"]) and np.all(g["u"][k:] == 0.0) and np.any(g["u"][:k] != 0.0)
     assert np.max(np.abs(g["v_true"][:k])) > 5e-3  # moving before the e-stop, m/s
     assert np.max(np.abs(g["v_true"][-50:])) < 0.2 * np.max(np.abs(g["v_true"][:k]))
-    assert (out / "report.html").is_file()
-    assert "ended by the operator: estop" in (out / "report.html").read_text()
+    qa = (out / "report.html").read_text()
+    assert "ended by the operator: estop" in qa
+    assert f"I/O box {url} (lock-step" in qa  # the plant the record names is the box
 
 
 def test_a_box_without_the_true_state_is_scored_on_the_sensors_and_a_lost_box_is_a_fault(

@@ -313,7 +313,7 @@ def compute_qa(run: RunRecord, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
         "report_created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "motion": settings["motion"],
         "rig": settings["rig"],
-        "plant": settings["true_rig"] or "?",
+        "plant": _plant(s, settings),
     }
     return QAResult(
         identification=ident, settings=settings, settings_sha256=settings_hash(settings),
@@ -327,6 +327,16 @@ def compute_qa(run: RunRecord, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
         timeline={"t": t, "r_ref": r_ref, "r_true": r_true, "counted": counted,
                   "passes": passes_all},
     )
+
+
+def _plant(summary: dict[str, Any], settings: dict[str, Any]) -> str:
+    """What the run drove: the twin's true rig, or the I/O box (``run/console --io``)."""
+    rt = summary.get("realtime")
+    if rt:
+        # the runner's twin settings (mismatch, noise) did not act on a remote plant
+        return (f"I/O box {rt.get('io')} ({rt.get('mode')}; the box says: "
+                f"{rt.get('box_rig')})")
+    return str(settings["true_rig"] or "?")
 
 
 # ----------------------------------------------------------------------------- figures
