@@ -285,10 +285,14 @@ def compute_qa(run: RunRecord, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
                        f"at t = {float(det.get('t_s', float('nan'))):.3f} s")
     stopped = s.get("stopped")
     if stopped:
+        # trials_done counts the trials finished when the stop was asked for; a stop lets
+        # the trial under way finish, so the record counts the completed trials themselves
+        where = (f"trial {stopped['trial']}" if stopped.get("trial") else
+                 str(stopped.get("piece", "?")))
         reasons.append(f"ended by the operator: {stopped.get('action')} at t = "
-                       f"{float(stopped.get('t_s', float('nan'))):.3f} s after "
-                       f"{stopped.get('trials_done')} of {stopped.get('trials_requested')} "
-                       f"trials")
+                       f"{float(stopped.get('t_s', float('nan'))):.3f} s in {where}; "
+                       f"{len(run.trials)} of {stopped.get('trials_requested')} trials "
+                       "completed")
     if any(p.kind == "interrupted" for p in pieces) and not (fault.get("detected") or stopped):
         reasons.append("a piece of the run is incomplete")
     settings = settings_record(run)
@@ -303,7 +307,7 @@ def compute_qa(run: RunRecord, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
         "report_created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "motion": settings["motion"],
         "rig": settings["rig"],
-        "plant": settings["true_rig"] or "?",
+        "plant": _plant(s, settings),
     }
     return QAResult(
         identification=ident, settings=settings, settings_sha256=settings_hash(settings),
@@ -317,6 +321,16 @@ def compute_qa(run: RunRecord, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
         timeline={"t": t, "r_ref": r_ref, "r_true": r_true, "counted": counted,
                   "passes": passes_all},
     )
+
+
+def _plant(summary: dict[str, Any], settings: dict[str, Any]) -> str:
+    """What the run drove: the twin's true rig, or the I/O box (``run/console --io``)."""
+    rt = summary.get("realtime")
+    if rt:
+        # the runner's twin settings (mismatch, noise) did not act on a remote plant
+        return (f"I/O box {rt.get('io')} ({rt.get('mode')}; the box says: "
+                f"{rt.get('box_rig')})")
+    return str(settings["true_rig"] or "?")
 
 
 # ----------------------------------------------------------------------------- figures
