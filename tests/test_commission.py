@@ -147,3 +147,31 @@ def test_nominal_rig_changes_the_controller_not_the_twin(nominal):
     assert told.true_rig == plain.true_rig == true
     a, b = plain.trials[0].metrics.rms_mm, told.trials[0].metrics.rms_mm
     assert a != b  # the controller (and its valve inverse) did get the other rig
+
+
+def test_breakaway_jump_of_a_light_piston_is_caught_and_the_record_kept(nominal):
+    """Seed 106 at twice the mismatch: cylinder 3 is light (0.12 kg) with a large stiction
+    excess (F_S - F_C = 3.1 N); it breaks away faster than the speed limit. The supervisor
+    trips and closes the valves, the record (with the coast after the trip) is kept and
+    marked, commissioning goes on; the force ramp before it follows its slope."""
+    from tumourmimic.commission.experiments import pneumatic_force, run_commissioning
+    from tumourmimic.commission.twin_plant import commission_twin
+
+    true = apply_mismatch(nominal, ParameterMismatch().scaled(2.0), 106)
+    plant, _ = commission_twin(true, seed=106, sensor_noise=False)
+    st = CommissionSettings(experiments=("breakaway",), cylinders=(2,))
+    records = run_commissioning(plant, nominal, st)
+    assert [r.name for r in records] == ["breakaway_c3_p", "breakaway_c3_n"]
+    assert any("tripped" in r.meta for r in records)
+    for r in records:
+        f = r.meta["direction"] * pneumatic_force(r.sensors[:, 3:], nominal)[:, 2]
+        x = r.sensors[:, 2]
+        moved = np.flatnonzero(np.abs(x - x[0]) > 2e-5)
+        k1 = moved[0] if moved.size else len(x)
+        k0 = round(0.1 / st.dt_s)  # past the start of the ramp
+        assert k1 > k0 + 200
+        slope = np.polyfit(np.arange(k0, k1) * st.dt_s, f[k0:k1], 1)[0]
+        assert slope == pytest.approx(st.breakaway_rate_n_s, rel=0.3)
+        # it broke away in the ramp's direction, and the trapped air stopped it
+        assert r.meta["direction"] * (x[-1] - x[0]) >= st.breakaway_move_m
+        assert 0.0 < x[-1] < true.cylinders[2].stroke_m

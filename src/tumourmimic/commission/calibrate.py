@@ -24,19 +24,20 @@ experiments that see it, in the order the experiments were designed for:
    with :math:`w_i(x)` the load per kilogram of payload from the kinematics; per cylinder
    ``F_C`` and ``sigma_2``, one payload mass ``m_p`` for all (both directions separate
    friction from load);
-5. mass (``step``): the pressure steps while sliding are simulated with the twin's own
-   kernels on the rig calibrated so far, from the measured state, driven by the recorded
-   valve inputs; ``m`` (and one start-speed correction per record) fitted to the measured
-   position and chamber pressures (:func:`fit_mass`);
-6. static friction (``breakaway``): the piston's motion under the MEASURED pneumatic force
-   ramp is simulated with the LuGre model (:func:`_mechanics`); ``F_S`` is the value for
-   which it breaks away at the measured force (:func:`fit_static_force`).
+5. static friction (``breakaway``): the piston's motion under the MEASURED pneumatic
+   force ramp is simulated with the LuGre model (:func:`_mechanics`); ``F_S`` is the value
+   for which it breaks away at the measured force (:func:`fit_static_force`);
+6. mass and Stribeck velocity (``step``): the pressure steps while sliding are simulated
+   with the twin's own kernels on the rig calibrated so far, from the measured state,
+   driven by the recorded valve inputs; ``m`` from the steps at the fastest slide (about
+   40 mm/s: the Stribeck term has died away), then ``v_s`` from the slower ones (one
+   start-speed correction per record each time, :func:`fit_steps`); ``F_S`` is fitted
+   again with both.
 
 Not identified, kept nominal (and said so in the report): ``sigma_0`` (the encoders of
 cylinders 1 and 2 resolve about 19 um of piston travel, coarser than the pre-sliding
-deflection ``F_S / sigma_0`` of about 50 um), ``sigma_1`` (nothing excites the bristle
-damping) and ``v_s`` (the constant-speed windows are above 10 mm/s, far above ``v_s``;
-slower open-loop sweeps stick-slip).
+deflection ``F_S / sigma_0`` of about 50 um) and ``sigma_1`` (nothing excites the bristle
+damping).
 
 Confidence intervals (95 %) come from the Jacobian at the solution,
 :math:`\mathrm{cov} = s^2 (J^T J)^{-1}`, :math:`s^2 = \|r\|^2 / (m - n)`; parameters
@@ -116,6 +117,37 @@ def _by_kind(records: list[Record], kind: str) -> list[Record]:
     return [r for r in records if r.kind == kind]
 
 
+def measured_state(rig: RigParams, x: np.ndarray, p6: np.ndarray, spools: np.ndarray
+                   ) -> np.ndarray:
+    r"""The twin's kernel state (shape (3, NSTATE)) at measured positions ``x`` (m) and
+    pressures ``p6`` (Pa), at rest, spools at ``spools``: chamber air masses from the
+    ideal gas law ``m = p (V_0 + A x) / (R T_S)`` (the B side's volume ``V_0 + A_B (L - x)``)."""
+    pn = rig.pneumatics
+    rt = pn.gas_constant_j_kg_k * pn.supply_temperature_k
+    state = np.zeros((N_CYLINDERS, tk.NSTATE))
+    for j, c in enumerate(rig.cylinders):
+        state[j, tk.X] = x[j]
+        state[j, tk.P_A], state[j, tk.P_B] = p6[2 * j], p6[2 * j + 1]
+        state[j, tk.M_A] = p6[2 * j] * (c.dead_volume_a_m3 + c.area_a_m2 * x[j]) / rt
+        state[j, tk.M_B] = p6[2 * j + 1] * (c.dead_volume_b_m3
+                                            + c.area_b_m2 * (c.stroke_m - x[j])) / rt
+        state[j, tk.SPOOL_A], state[j, tk.SPOOL_B] = spools[2 * j], spools[2 * j + 1]
+    return state
+
+
+def simulate_kernels(state: np.ndarray, u_seq: np.ndarray, packed: np.ndarray,
+                     dt: float) -> np.ndarray:
+    """The twin's compiled kernels from ``state`` under the inputs ``u_seq`` (N, 6) held
+    for ``dt`` each (0.1 ms substeps); the states, shape (N + 1, 3, NSTATE)."""
+    u_seq = np.ascontiguousarray(u_seq, dtype=float)
+    n = u_seq.shape[0]
+    states = np.empty((n + 1, N_CYLINDERS, tk.NSTATE))
+    sensors = np.empty((n + 1, 9))
+    tk.simulate(state, u_seq, packed, dt, max(1, round(dt / 1e-4)), np.zeros((n + 1, 7)),
+                states, sensors)
+    return states
+
+
 # ----------------------------------------------------------------------------- valves
 
 
@@ -139,9 +171,7 @@ def fit_valves(records: list[Record], nominal: RigParams, offsets: np.ndarray,
     if not windows:
         return nominal, {}, math.nan, {}
     pn = nominal.pneumatics
-    rt = pn.gas_constant_j_kg_k * pn.supply_temperature_k
     base = replace(nominal, pneumatics=replace(pn, supply_pressure_pa=supply_pa))
-    substeps = max(1, round(dt / 1e-4))
     # Per window: the measured pressures and positions at its first sample.
     data = []
     for sensors, u, first, last in windows:
@@ -170,20 +200,8 @@ def fit_valves(records: list[Record], nominal: RigParams, offsets: np.ndarray,
             packed[tk.cylinder_offset(i) + tk.TC_CLAMPED] = 1.0
         out = []
         for x, p_start, u, n, _ in data:
-            state = np.zeros((N_CYLINDERS, tk.NSTATE))
-            for i, cy in enumerate(rig.cylinders):
-                state[i, tk.X] = x[i]
-                state[i, tk.P_A], state[i, tk.P_B] = p_start[2 * i], p_start[2 * i + 1]
-                va = cy.dead_volume_a_m3 + cy.area_a_m2 * x[i]
-                vb = cy.dead_volume_b_m3 + cy.area_b_m2 * (cy.stroke_m - x[i])
-                state[i, tk.M_A] = p_start[2 * i] * va / rt
-                state[i, tk.M_B] = p_start[2 * i + 1] * vb / rt
-                state[i, tk.SPOOL_A] = state[i, tk.SPOOL_B] = u
-            u_seq = np.full((n, 6), u)
-            states = np.empty((n + 1, N_CYLINDERS, tk.NSTATE))
-            sensors = np.empty((n + 1, 9))
-            tk.simulate(state, u_seq, packed, dt, substeps, np.zeros((n + 1, 7)), states,
-                        sensors)
+            state = measured_state(rig, x, p_start, np.full(6, u))
+            states = simulate_kernels(state, np.full((n, 6), u), packed, dt)
             out.append(states[1:, :, [tk.P_A, tk.P_B]].reshape(n, 6))
         return out
 
@@ -365,130 +383,6 @@ def _force_and_load(rec: Record, nominal: RigParams, offsets: np.ndarray, payloa
     return x[:, i], f, ld
 
 
-def fit_mass(records: list[Record], rig: RigParams, offsets: np.ndarray,
-             statics: dict[int, tuple[float, float]], payload_kg: float, dt: float,
-             static_forces: dict[int, float] | None = None
-             ) -> tuple[dict[int, float], dict[str, Fitted], dict[int, float], dict[str, Any]]:
-    """Per cylinder the moving mass ``m`` from the pressure steps while sliding.
-
-    From 50 ms before the step on, the whole record is simulated with the twin's own
-    compiled kernels (:func:`tumourmimic.twin._kernels.simulate`) on the rig calibrated so
-    far (valves, volumes, friction, payload), driven by the recorded valve inputs; the
-    start is the measured state (positions, pressures, the speed from a line fit, the
-    bristles at their steady deflection, the spools at the inputs held while sliding).
-    ``m`` minimises the residual of the position (in units of its resolution) and the
-    cylinder's two pressures (in units of their noise).
-    """
-    masses: dict[int, float] = {}
-    fitted: dict[str, Fitted] = {}
-    rms: dict[int, float] = {}
-    figure: dict[str, Any] = {}
-    pn = rig.pneumatics
-    rt = pn.gas_constant_j_kg_k * pn.supply_temperature_k
-    substeps = max(1, round(dt / 1e-4))
-    p_scale = max(rig.sensors.pressure_noise_pa, 50.0)
-    base = replace(rig, load=replace(rig.load, payload_mass_kg=payload_kg))
-    if statics:
-        cy = list(base.cylinders)
-        for i, (fc, s2) in statics.items():
-            scale = fc / cy[i].coulomb_force_n
-            fs = (static_forces or {}).get(i, cy[i].static_force_n * scale)
-            cy[i] = replace(cy[i], coulomb_force_n=fc, lugre_sigma2_n_s_m=s2,
-                            static_force_n=max(fc, fs))
-        base = replace(base, cylinders=tuple(cy))  # type: ignore[arg-type]
-    for i in range(N_CYLINDERS):
-        if i not in statics:
-            continue
-        q = _position_quantum(rig, i)
-        data = []
-        for r in records:
-            if r.kind != "step" or int(r.meta["cylinder"]) != i:
-                continue
-            x_all = positions_from_sensors(r.sensors, rig, offsets)
-            k0 = int(r.meta["step_sample"]) - round(0.05 / dt)
-            w = round(0.02 / dt)
-            if k0 - w < 0:
-                continue
-            tt = np.arange(w) * dt
-            v0 = float(np.polyfit(tt, x_all[k0 - w // 2:k0 - w // 2 + w, i], 1)[0])
-            if abs(v0) < 3e-3:
-                continue  # not sliding before the step: no clean start
-            data.append((r, k0, v0, x_all[k0:, i], r.sensors[k0:, SENSOR_PRESSURE0:],
-                         x_all[k0]))
-        if not data:
-            continue
-        c0 = base.cylinders[i]
-
-        def simulate(theta: np.ndarray, data: list = data, i: int = i, c0: Any = c0
-                     ) -> list[tuple[np.ndarray, np.ndarray]]:
-            cy = list(base.cylinders)
-            cy[i] = replace(c0, reduced_mass_kg=c0.reduced_mass_kg * math.exp(theta[0]))
-            trial = replace(base, cylinders=tuple(cy))  # type: ignore[arg-type]
-            packed = tk.pack_params(trial)
-            out = []
-            for n_rec, (r, k0, v0, _, p_meas, x0) in enumerate(data):
-                v0 = v0 + 1e-3 * theta[1 + n_rec]  # nuisance: the start speed, mm/s
-                state = np.zeros((N_CYLINDERS, tk.NSTATE))
-                p0 = p_meas[0]
-                for j, cj in enumerate(trial.cylinders):
-                    state[j, tk.X] = x0[j]
-                    state[j, tk.P_A], state[j, tk.P_B] = p0[2 * j], p0[2 * j + 1]
-                    va = cj.dead_volume_a_m3 + cj.area_a_m2 * x0[j]
-                    vb = cj.dead_volume_b_m3 + cj.area_b_m2 * (cj.stroke_m - x0[j])
-                    state[j, tk.M_A] = p0[2 * j] * va / rt
-                    state[j, tk.M_B] = p0[2 * j + 1] * vb / rt
-                    state[j, tk.SPOOL_A] = r.u[k0, 2 * j]
-                    state[j, tk.SPOOL_B] = r.u[k0, 2 * j + 1]
-                state[i, tk.V] = v0
-                state[i, tk.Z] = math.copysign(trial.cylinders[i].coulomb_force_n
-                                               / trial.cylinders[i].lugre_sigma0_n_m, v0)
-                u_seq = np.ascontiguousarray(r.u[k0:])
-                n = u_seq.shape[0]
-                states = np.empty((n + 1, N_CYLINDERS, tk.NSTATE))
-                sensors = np.empty((n + 1, 9))
-                tk.simulate(state, u_seq, packed, dt, substeps, np.zeros((n + 1, 7)),
-                            states, sensors)
-                out.append((states[:, i, tk.X], states[:, i, [tk.P_A, tk.P_B]]))
-            return out
-
-        def residual(theta: np.ndarray, data: list = data, q: float = q, i: int = i,
-                     simulate: Any = simulate) -> np.ndarray:
-            parts = []
-            for (xs, ps), d in zip(simulate(theta), data, strict=True):
-                parts.append((xs - d[3]) / q)
-                parts.append(((ps - d[4][:, 2 * i:2 * i + 2]) / p_scale).ravel())
-            return np.concatenate(parts)
-
-        # theta: log mass factor, then one start-speed correction (mm/s) per record: the
-        # line fit's speed error would otherwise drift the simulated position.
-        n_par = 1 + len(data)
-        res = least_squares(residual, np.zeros(n_par),
-                            bounds=([-1.6] + [-5.0] * len(data), [1.6] + [5.0] * len(data)),
-                            x_scale=[0.1] + [0.5] * len(data), diff_step=1e-3)
-        ci = _ci(res)
-        m = c0.reduced_mass_kg * math.exp(res.x[0])
-        masses[i] = m
-        fitted[f"cylinder_{i + 1}.reduced_mass_kg"] = Fitted(m, m * (math.exp(ci[0]) - 1),
-                                                             "kg", "step")
-        sims = simulate(res.x)
-        rms[i] = float(np.sqrt(np.mean(np.concatenate(
-            [(sx - d[3]) ** 2 for (sx, _), d in zip(sims, data, strict=True)]))))
-        figure[f"cylinder_{i + 1}"] = {"measured": [d[3] for d in data],
-                                       "simulated": [sx for sx, _ in sims],
-                                       "names": [d[0].name for d in data]}
-    return masses, fitted, rms, figure
-
-
-def breakaway_force(x: np.ndarray, f: np.ndarray, ld: np.ndarray, move_m: float
-                    ) -> tuple[int, float]:
-    """Sample and net force ``F - F_load`` at which ``|x - x_0|`` first reaches ``move_m``."""
-    moved = np.flatnonzero(np.abs(x - x[0]) >= move_m)
-    if moved.size == 0:
-        return -1, math.nan
-    k = int(moved[0])
-    return k, float(f[k] - ld[k])
-
-
 def fit_static_force(records: list[Record], nominal: RigParams, offsets: np.ndarray,
                      statics: dict[int, tuple[float, float]], masses: dict[int, float],
                      payload_kg: float, dt: float, move_m: float = 3e-4
@@ -550,7 +444,165 @@ def fit_static_force(records: list[Record], nominal: RigParams, offsets: np.ndar
     return out, fitted
 
 
+@dataclass
+class Stiction:
+    """The pre-sliding and Stribeck parameters of one cylinder fitted to its breakaways."""
+
+    static_force_n: float
+    stribeck_velocity_m_s: float
+    sigma0_factor: float  # sigma_0 and sigma_1 relative to the nominal (one bristle factor)
+
+
 # ----------------------------------------------------------------------------- whole
+
+
+def with_friction(rig: RigParams, statics: dict[int, tuple[float, float]],
+                  stiction: dict[int, Stiction], masses: dict[int, float]) -> RigParams:
+    """``rig`` with the fitted friction (``F_C``, ``sigma_2``; ``F_S``, ``v_s``, bristle
+    factor) and masses of the cylinders that have them.
+
+    A cylinder with ``F_C`` but no stiction fit keeps its nominal ratio ``F_S / F_C``;
+    ``F_S >= F_C`` always (the LuGre ``g(v)`` must not rise with speed).
+    """
+    cy = list(rig.cylinders)
+    for i in range(N_CYLINDERS):
+        c = cy[i]
+        ch: dict[str, float] = {}
+        if i in statics:
+            ch["coulomb_force_n"], ch["lugre_sigma2_n_s_m"] = statics[i]
+            ch["static_force_n"] = c.static_force_n * ch["coulomb_force_n"] / c.coulomb_force_n
+        if i in stiction:
+            st = stiction[i]
+            ch["static_force_n"] = st.static_force_n
+            ch["stribeck_velocity_m_s"] = st.stribeck_velocity_m_s
+            ch["lugre_sigma0_n_m"] = c.lugre_sigma0_n_m * st.sigma0_factor
+            ch["lugre_sigma1_n_s_m"] = c.lugre_sigma1_n_s_m * st.sigma0_factor
+        if i in masses:
+            ch["reduced_mass_kg"] = masses[i]
+        if ch:
+            fc = ch.get("coulomb_force_n", c.coulomb_force_n)
+            ch["static_force_n"] = max(fc, ch.get("static_force_n", c.static_force_n))
+            cy[i] = replace(c, **ch)
+    return replace(rig, cylinders=tuple(cy))  # type: ignore[arg-type]
+
+
+def _step_starts(records: list[Record], rig: RigParams, offsets: np.ndarray, i: int,
+                 dt: float, fast: bool | None) -> list[tuple]:
+    """Per step record of cylinder ``i``: ``(record, k0, v0, x_i, p, x)`` from 50 ms before
+    the step on (``v0`` the line-fit speed before it). ``fast``: only the steps from the
+    fastest slide (True), only the slower ones (False), all (None)."""
+    steps = [r for r in records if r.kind == "step" and int(r.meta["cylinder"]) == i]
+    fastest = max((float(r.meta.get("slide_vent_input", 0.0)) for r in steps), default=0.0)
+    data = []
+    for r in steps:
+        is_fast = float(r.meta.get("slide_vent_input", 0.0)) >= fastest
+        if fast is not None and is_fast != fast:
+            continue
+        x_all = positions_from_sensors(r.sensors, rig, offsets)
+        k0 = int(r.meta["step_sample"]) - round(0.05 / dt)
+        w = round(0.02 / dt)
+        if k0 - w < 0:
+            continue
+        tt = np.arange(w) * dt
+        v0 = float(np.polyfit(tt, x_all[k0 - w // 2:k0 - w // 2 + w, i], 1)[0])
+        if abs(v0) < 3e-3:
+            continue  # not sliding before the step: no clean start
+        data.append((r, k0, v0, x_all[k0:, i], r.sensors[k0:, SENSOR_PRESSURE0:], x_all[k0]))
+    return data
+
+
+def fit_steps(records: list[Record], rig: RigParams, offsets: np.ndarray,
+              statics: dict[int, tuple[float, float]], payload_kg: float, dt: float,
+              stiction: dict[int, Stiction] | None = None,
+              masses: dict[int, float] | None = None, what: str = "mass"
+              ) -> tuple[dict[int, float], dict[str, Fitted], dict[int, float], dict[str, Any]]:
+    """Per cylinder the moving mass ``m`` (``what="mass"``, from the steps of the fastest
+    slide) or the Stribeck velocity ``v_s`` (``what="stribeck"``, from the slower slides,
+    the mass fixed) from the pressure steps while sliding.
+
+    From 50 ms before the step on, the whole record is simulated with the twin's own
+    compiled kernels (:func:`tumourmimic.twin._kernels.simulate`) on the rig calibrated so
+    far (valves, volumes, friction, payload), driven by the recorded valve inputs; the
+    start is the measured state (positions, pressures, the speed from a line fit, the
+    bristles at their steady deflection, the spools at the inputs held while sliding).
+    The parameter minimises the residual of the position (in units of its resolution)
+    and the cylinder's two pressures (in units of their noise). At the fastest slide
+    (about 40 mm/s, several ``v_s``) the Stribeck term ``(F_S - F_C) e^{-(v/v_s)^2}`` has
+    died away, so the mass does not depend on ``v_s``; at the slower slide (10-20 mm/s)
+    it still acts, and with the mass known it gives ``v_s``.
+    """
+    out: dict[int, float] = {}
+    fitted: dict[str, Fitted] = {}
+    rms: dict[int, float] = {}
+    figure: dict[str, Any] = {}
+    p_scale = max(rig.sensors.pressure_noise_pa, 50.0)
+    base = with_friction(replace(rig, load=replace(rig.load, payload_mass_kg=payload_kg)),
+                         statics, stiction or {}, masses or {})
+    key = "reduced_mass_kg" if what == "mass" else "stribeck_velocity_m_s"
+    for i in range(N_CYLINDERS):
+        if i not in statics:
+            continue
+        q = _position_quantum(rig, i)
+        data = _step_starts(records, rig, offsets, i, dt, what == "mass")
+        if not data:
+            continue
+        c0 = base.cylinders[i]
+
+        def simulate(theta: np.ndarray, data: list = data, i: int = i, c0: Any = c0
+                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+            cy = list(base.cylinders)
+            cy[i] = replace(c0, **{key: getattr(c0, key) * math.exp(theta[0])})
+            trial = replace(base, cylinders=tuple(cy))  # type: ignore[arg-type]
+            packed = tk.pack_params(trial)
+            out = []
+            for n_rec, (r, k0, v0, _, p_meas, x0) in enumerate(data):
+                v0 = v0 + 1e-3 * theta[1 + n_rec]  # nuisance: the start speed, mm/s
+                state = measured_state(trial, x0, p_meas[0], r.u[k0])
+                state[i, tk.V] = v0
+                ci = trial.cylinders[i]
+                g = ci.coulomb_force_n + (ci.static_force_n - ci.coulomb_force_n) * math.exp(
+                    -(v0 / ci.stribeck_velocity_m_s) ** 2)
+                state[i, tk.Z] = math.copysign(g / ci.lugre_sigma0_n_m, v0)
+                states = simulate_kernels(state, r.u[k0:], packed, dt)
+                out.append((states[:, i, tk.X], states[:, i, [tk.P_A, tk.P_B]]))
+            return out
+
+        def residual(theta: np.ndarray, data: list = data, q: float = q, i: int = i,
+                     simulate: Any = simulate) -> np.ndarray:
+            parts = []
+            for (xs, ps), d in zip(simulate(theta), data, strict=True):
+                parts.append((xs - d[3]) / q)
+                parts.append(((ps - d[4][:, 2 * i:2 * i + 2]) / p_scale).ravel())
+            return np.concatenate(parts)
+
+        # theta: log factor of the parameter, then one start-speed correction (mm/s) per
+        # record: the line fit's speed error would otherwise drift the simulated position.
+        n_par = 1 + len(data)
+        res = least_squares(residual, np.zeros(n_par),
+                            bounds=([-1.6] + [-5.0] * len(data), [1.6] + [5.0] * len(data)),
+                            x_scale=[0.1] + [0.5] * len(data), diff_step=1e-3)
+        ci = _ci(res)
+        val = getattr(c0, key) * math.exp(res.x[0])
+        out[i] = val
+        fitted[f"cylinder_{i + 1}.{key}"] = Fitted(
+            val, val * (math.exp(ci[0]) - 1), "kg" if what == "mass" else "m/s", "step")
+        sims = simulate(res.x)
+        rms[i] = float(np.sqrt(np.mean(np.concatenate(
+            [(sx - d[3]) ** 2 for (sx, _), d in zip(sims, data, strict=True)]))))
+        figure[f"cylinder_{i + 1}"] = {"measured": [d[3] for d in data],
+                                       "simulated": [sx for sx, _ in sims],
+                                       "names": [d[0].name for d in data]}
+    return out, fitted, rms, figure
+
+
+def breakaway_force(x: np.ndarray, f: np.ndarray, ld: np.ndarray, move_m: float
+                    ) -> tuple[int, float]:
+    """Sample and net force ``F - F_load`` at which ``|x - x_0|`` first reaches ``move_m``."""
+    moved = np.flatnonzero(np.abs(x - x[0]) >= move_m)
+    if moved.size == 0:
+        return -1, math.nan
+    k = int(moved[0])
+    return k, float(f[k] - ld[k])
 
 
 def calibrate(records: list[Record], nominal: RigParams, dt: float = 1e-3) -> Calibration:
@@ -603,34 +655,30 @@ def calibrate(records: list[Record], nominal: RigParams, dt: float = 1e-3) -> Ca
         params.update(fitted_f)
         residuals["sweep_force_rms_n"] = rms_f
         figures["sweep"] = points
-    # 5. mass (steps), then F_S (breakaway)
-    # F_S and m each enter the other's experiment a little (the Stribeck term at the
-    # sliding speed of the steps, the inertia at breakaway): F_S, m, F_S again.
+    # 5. F_S (breakaway) with the nominal v_s and mass; the mass from the fastest steps
+    # (no Stribeck term there); v_s from the slower steps; F_S again with both.
     f_static, _ = fit_static_force(records, rig, offsets, statics, {}, payload, dt)
-    masses, fitted_m, rms_m, fig_m = fit_mass(records, rig, offsets, statics, payload, dt,
-                                              f_static)
+    stiction = {i: Stiction(f, rig.cylinders[i].stribeck_velocity_m_s, 1.0)
+                for i, f in f_static.items()}
+    masses, fitted_m, rms_m, fig_m = fit_steps(records, rig, offsets, statics, payload, dt,
+                                               stiction, what="mass")
+    v_s, fitted_v, _, _ = fit_steps(records, rig, offsets, statics, payload, dt, stiction,
+                                    masses, what="stribeck")
+    stiction = {i: replace(st, stribeck_velocity_m_s=v_s.get(i, st.stribeck_velocity_m_s))
+                for i, st in stiction.items()}
+    f_static, fitted_s = fit_static_force(
+        records, with_friction(rig, statics, stiction, masses), offsets, statics, masses,
+        payload, dt)
+    stiction = {i: replace(st, static_force_n=f_static.get(i, st.static_force_n))
+                for i, st in stiction.items()}
     params.update(fitted_m)
+    params.update(fitted_v)
+    params.update(fitted_s)
     for i, r in rms_m.items():
         residuals[f"cylinder_{i + 1}_step_position_rms_m"] = r
     figures["step"] = fig_m
-    f_static, fitted_s = fit_static_force(records, rig, offsets, statics, masses, payload, dt)
-    params.update(fitted_s)
-    cyls = list(rig.cylinders)
-    for i in range(N_CYLINDERS):
-        ch: dict[str, float] = {}
-        if i in statics:
-            ch["coulomb_force_n"], ch["lugre_sigma2_n_s_m"] = statics[i]
-        if i in masses:
-            ch["reduced_mass_kg"] = masses[i]
-        if i in f_static:
-            ch["static_force_n"] = f_static[i]
-        if ch:
-            fc = ch.get("coulomb_force_n", cyls[i].coulomb_force_n)
-            if ch.get("static_force_n", cyls[i].static_force_n) < fc:
-                ch["static_force_n"] = fc
-            cyls[i] = replace(cyls[i], **ch)
-    rig = replace(rig, cylinders=tuple(cyls),  # type: ignore[arg-type]
-                  load=replace(rig.load, payload_mass_kg=payload),
+    rig = with_friction(rig, statics, stiction, masses)
+    rig = replace(rig, load=replace(rig.load, payload_mass_kg=payload),
                   name=f"{nominal.name} [calibrated]")
     return Calibration(rig, params, residuals, offsets, scale, figures)
 

@@ -22,10 +22,12 @@ default, a real rig through its I/O otherwise. The sequence (:func:`run_commissi
    chamber fed at full supply, the other vented through a small opening: the choked vent
    flow sets the speed) at several speeds; at constant speed the pneumatic force equals
    the friction at that speed plus the gravity load, and the two directions separate them.
-5. ``breakaway``: from rest, one chamber is filled slowly, in both directions; the
-   pneumatic force at which the piston breaks away is the static friction plus the load.
-6. ``step``: pressure-difference pulses from rest, in both directions; the acceleration
-   under the measured pneumatic force gives the moving mass.
+5. ``breakaway``: from rest, the pneumatic force of one cylinder follows a slow ramp
+   (closed loop on the measured pressures), in both directions; the force at which the
+   piston breaks away is the static friction plus the load.
+6. ``step``: pressure-difference pulses while sliding, in both directions, at two sliding
+   speeds; the response to the force step gives the moving mass (at the faster slide,
+   where the Stribeck term has died away) and the Stribeck velocity (at the slower).
 
 Safety: the commanded inputs are small where the piston moves (limited speed), the force
 against a stop is limited, every experiment except ``zero`` keeps the pistons inside
@@ -40,6 +42,7 @@ not fill the chambers, also ends it, with a message that says so.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -84,10 +87,15 @@ class CommissionSettings:
     charge_s : s, length of each charge and discharge record
     sweep_vent_inputs : vent-valve inputs of the meter-out sweeps (slow to fast)
     sweep_max_s : s, longest sweep
-    breakaway_input : feed-valve input of the breakaway test (slow force ramp)
+    breakaway_rate_n_s : N/s, slope of the breakaway test's force ramp
+    breakaway_max_force_n : N, largest pneumatic force of the breakaway ramp
+    breakaway_max_s : s, longest breakaway ramp
     breakaway_move_m : m, displacement that marks the breakaway
-    step_vent_input, step_input, step_lead_s, step_on_s, step_record_s : the sliding
-        sweep's vent input, the pulse's vent input, and the times before, of and after it
+    breakaway_stop_m : m, displacement that ends the breakaway record
+    step_vent_inputs, step_input, step_lead_s, step_on_s, step_record_s : the sliding
+        sweeps' vent inputs (one step each: at the slower the Stribeck term still acts,
+        at the faster, about 40 mm/s, it has died away), the pulse's vent input, and the
+        times before, of and after it
     """
 
     dt_s: float = 1.0e-3
@@ -100,9 +108,12 @@ class CommissionSettings:
     charge_s: float = 0.3
     sweep_vent_inputs: tuple[float, ...] = (0.064, 0.07, 0.08, 0.095, 0.12)
     sweep_max_s: float = 6.0
-    breakaway_input: float = 0.07
+    breakaway_rate_n_s: float = 4.0
+    breakaway_max_force_n: float = 30.0
+    breakaway_max_s: float = 8.0
     breakaway_move_m: float = 1.0e-4
-    step_vent_input: float = 0.08
+    breakaway_stop_m: float = 5.0e-4
+    step_vent_inputs: tuple[float, ...] = (0.08, 0.16)
     step_input: float = 0.4
     step_lead_s: float = 0.7
     step_on_s: float = 0.015
@@ -238,6 +249,11 @@ class Session:
         except Exception:  # the plant itself failing must not hide the first error
             pass
 
+    def stop(self, message: str, *, where: str) -> CommissioningError:
+        """Close every valve; the error that ends commissioning with the records so far."""
+        self.safe_state()
+        return CommissioningError(message, source=where, records=self.records)
+
     def hold(self, u6: np.ndarray, seconds: float, *, where: str,
              window: tuple[np.ndarray, np.ndarray] | None = None,
              until: Callable[[np.ndarray], bool] | None = None,
@@ -277,10 +293,12 @@ class Session:
     def record(self, name: str, kind: str, segments: list[tuple[np.ndarray, float]], *,
                where: str, window: tuple[np.ndarray, np.ndarray] | None = None,
                meta: dict[str, Any] | None = None,
-               until: Callable[[np.ndarray], bool] | None = None) -> Record:
+               until: Callable[[np.ndarray], bool] | None = None,
+               chunk_s: float | None = None) -> Record:
         """Run ``(u6, seconds)`` segments back to back and store them as one record.
 
-        ``until`` applies to the last segment only.
+        ``until`` applies to the last segment only; ``chunk_s`` overrides the supervisor's
+        chunk.
         """
         start = self.sensors.copy()
         rows_u: list[np.ndarray] = []
@@ -288,7 +306,8 @@ class Session:
         try:
             for j, (u6, seconds) in enumerate(segments):
                 self.hold(u6, seconds, where=where, window=window, rows_u=rows_u,
-                          rows_s=rows_s, until=until if j == len(segments) - 1 else None)
+                          rows_s=rows_s, until=until if j == len(segments) - 1 else None,
+                          chunk_s=chunk_s)
         finally:
             if rows_u:
                 rec = Record(name, kind, np.vstack(rows_u),
@@ -349,12 +368,11 @@ class Session:
                 # stuck: pushed hard (the stop force) towards a far target, and not moving
                 if (driven[i] > 1.5 and moved[i] < 3e-4 and abs(targets[i] - self.x()[i]) > 2e-3
                         and push[i] >= self.settings.stop_force_n):
-                    self.safe_state()
-                    raise CommissioningError(
+                    raise self.stop(
                         f"cylinder {i + 1} does not move: driven towards "
                         f"{targets[i] * 1e3:.1f} mm for {driven[i]:.1f} s, moved "
                         f"{moved[i] * 1e3:.2f} mm under {push[i]:.1f} N (stuck piston or "
-                        "blocked rod); valves closed", source=where, records=self.records)
+                        "blocked rod); valves closed", where=where)
             t += self.settings.chunk_s
         self.hold(np.zeros(N_VALVE_INPUTS), 0.1, where=where, window=self.full_window)
 
@@ -425,12 +443,11 @@ def exp_supply(s: Session) -> None:
     s.set_hold(False)
     if np.any(plateau < need):
         low = int(np.argmin(plateau))
-        s.safe_state()
-        raise CommissioningError(
+        raise s.stop(
             f"chamber {low // 2 + 1}{'AB'[low % 2]} reached only {plateau[low] / 1e5:.2f} bar "
             f"with its valve fully open to supply (nominal supply "
             f"{pn.supply_pressure_pa / 1e5:.2f} bar abs): supply off or valve broken",
-            source="commission: supply check", records=s.records)
+            where="commission: supply check")
     s.hold(np.zeros(N_VALVE_INPUTS), 0.2, where="commission: supply check",
            window=s.full_window)
 
@@ -476,27 +493,24 @@ def exp_zero(s: Session) -> None:
                     if feed == 0.0 and still >= 0.15:
                         stop_x = 0.0 if direction < 0 else s.stroke[i]
                         if abs(s.x()[i] - stop_x) > 2e-3:
-                            s.safe_state()
-                            raise CommissioningError(
+                            raise s.stop(
                                 f"cylinder {i + 1} does not move to its {name.upper()}-side "
                                 f"stop: held at {s.x()[i] * 1e3:.2f} mm by "
                                 f"{abs(f):.1f} N (stuck piston or an obstruction); valves "
-                                "closed", source=where, records=s.records)
+                                "closed", where=where)
                         break
                     if t > 1.5 and abs(s.x()[i] - x0) < 3e-4 and (
                             (direction < 0 and x0 > 2e-3) or (direction > 0
                             and x0 < s.stroke[i] - 2e-3)):
-                        s.safe_state()
-                        raise CommissioningError(
+                        raise s.stop(
                             f"cylinder {i + 1} does not move: driven towards its "
                             f"{name.upper()}-side stop for {t:.1f} s, moved "
                             f"{abs(s.x()[i] - x0) * 1e3:.2f} mm (stuck piston, blocked rod "
-                            "or no air); valves closed", source=where, records=s.records)
+                            "or no air); valves closed", where=where)
                 else:
-                    s.safe_state()
-                    raise CommissioningError(
+                    raise s.stop(
                         f"cylinder {i + 1} did not come to rest against its stop within 4 s",
-                        source=where, records=s.records)
+                        where=where)
             finally:
                 if rows_u:
                     s.records.append(Record(
@@ -567,9 +581,45 @@ def exp_sweep(s: Session) -> None:
                   where=f"commission: friction sweep, cylinder {i + 1}")
 
 
-def exp_breakaway(s: Session) -> None:
-    """From rest at mid-stroke, a slow fill of one chamber until the piston breaks away."""
+def _force_ramp(s: Session, i: int, direction: int, f_start: float
+                ) -> Callable[[float], np.ndarray]:
+    """Valve inputs that make cylinder ``i``'s pneumatic force (towards ``direction``)
+    follow ``f_start + rate t``, capped at the force limit: the driving chamber is fed
+    (or, above the ramp, vented) in proportion to the force error, just past the dead
+    zone; the other chamber stays closed (its trapped air stops a jump)."""
     st = s.settings
+    dz = s.nominal.valves[2 * i].dead_zone
+    k = 2 * i if direction > 0 else 2 * i + 1
+
+    def inputs(t: float) -> np.ndarray:
+        f = direction * pneumatic_force(s.sensors[SENSOR_PRESSURE0:], s.nominal)[i]
+        ref = min(f_start + st.breakaway_rate_n_s * t, st.breakaway_max_force_n)
+        e = ref - f
+        u = np.zeros(N_VALVE_INPUTS)
+        if abs(e) > 0.02:
+            u[k] = math.copysign(min(st.approach_input, dz + 0.004 + 0.01 * abs(e)), e)
+        return u
+    return inputs
+
+
+def exp_breakaway(s: Session) -> None:
+    """From rest at mid-stroke, a slow force ramp on one chamber until the piston breaks away.
+
+    The pneumatic force follows a ramp of :attr:`CommissionSettings.breakaway_rate_n_s`
+    (closed loop on the measured pressures, :func:`_force_ramp`), capped at
+    :attr:`CommissionSettings.breakaway_max_force_n`: slow enough that the piston breaks
+    away close to ``F_S`` whatever the rig's valves and volumes (an open valve's ramp
+    rate would depend on both, and a fast ramp breaks away well below ``F_S``). The
+    record ends once the piston has moved :attr:`CommissionSettings.breakaway_stop_m`,
+    read every 2 ms. A light piston with a large stiction excess ``F_S - F_C`` jumps at
+    breakaway, faster than the speed limit within a few ms: the supervisor trips and
+    closes every valve (the trapped air stops the piston). That trip, once the piston has
+    broken away, is the expected end of this experiment: the record is kept, marked, and
+    commissioning goes on. A trip before the breakaway, or a piston that leaves the
+    window, still stops commissioning.
+    """
+    st = s.settings
+    chunk = 2
     for i in st.cylinders:
         for direction in (1, -1):
             where = (f"commission: breakaway, cylinder {i + 1}, "
@@ -579,20 +629,46 @@ def exp_breakaway(s: Session) -> None:
                       where=where)
             s.hold(np.zeros(N_VALVE_INPUTS), 0.2, where=where)
             x0 = s.x()[i]
-
-            def moved(rows: np.ndarray, i: int = i, x0: float = x0) -> bool:
-                return bool(abs(s.x(rows[-1])[i] - x0) >= 1.5e-3)
-            u = np.zeros(N_VALVE_INPUTS)
-            u[2 * i if direction > 0 else 2 * i + 1] = st.breakaway_input
-            rec = s.record(f"breakaway_c{i + 1}_{'p' if direction > 0 else 'n'}", "breakaway",
-                           [(u, 8.0)], where=where, until=moved,
-                           meta={"cylinder": i, "direction": direction})
-            if abs(s.x(rec.sensors[-1])[i] - x0) < s.settings.breakaway_move_m:
-                s.safe_state()
-                raise CommissioningError(
-                    f"cylinder {i + 1} did not break away within 8 s of a slow fill "
-                    "(stuck piston or no air); valves closed", source=where,
-                    records=s.records)
+            f0 = direction * pneumatic_force(s.sensors[SENSOR_PRESSURE0:], s.nominal)[i]
+            inputs = _force_ramp(s, i, direction, f0)
+            rows_u: list[np.ndarray] = []
+            rows_s: list[np.ndarray] = []
+            start = s.sensors.copy()
+            name = f"breakaway_c{i + 1}_{'p' if direction > 0 else 'n'}"
+            meta: dict[str, Any] = {"cylinder": i, "direction": direction,
+                                    "rate_n_s": st.breakaway_rate_n_s}
+            t = 0.0
+            try:
+                while t < st.breakaway_max_s:
+                    s.hold(inputs(t), chunk * st.dt_s, where=where, chunk_s=chunk * st.dt_s,
+                           rows_u=rows_u, rows_s=rows_s)
+                    t += chunk * st.dt_s
+                    if abs(s.x()[i] - x0) >= st.breakaway_stop_m:
+                        break
+            except CommissioningError as err:
+                if err.check != "speed":
+                    raise
+                # The supervisor has closed every valve; the jump that follows (the piston
+                # coasting against the trapped air) is recorded for 50 ms, valves closed.
+                coast = _hold_inputs(s.plant, np.zeros(N_VALVE_INPUTS), st.dt_s, 50,
+                                     s.sensors)
+                rows_u.append(np.zeros((coast.shape[0], N_VALVE_INPUTS)))
+                rows_s.append(coast)
+                s.sensors = coast[-1]
+                if direction * (s.x()[i] - x0) < st.breakaway_move_m:
+                    raise  # not a jump in the ramp's direction: a real fault
+                meta["tripped"] = str(err)
+                s.say(f"{where}: breakaway jump, {err.message}; record kept")
+            finally:
+                if rows_u:
+                    s.records.append(Record(name, "breakaway", np.vstack(rows_u),
+                                            np.vstack((start[None, :], np.vstack(rows_s))),
+                                            meta))
+            if np.max(np.abs(s.x(np.vstack(rows_s))[:, i] - x0)) < st.breakaway_move_m:
+                raise s.stop(
+                    f"cylinder {i + 1} did not break away under a force ramp to "
+                    f"{st.breakaway_max_force_n:.0f} N in {t:.1f} s (stuck piston or no "
+                    "air); valves closed", where=where)
             s.hold(np.zeros(N_VALVE_INPUTS), 0.1, where=where)
 
 
@@ -602,9 +678,11 @@ def exp_step(s: Session) -> None:
     st = s.settings
     lo, hi = st.stroke_window_m
     for i in st.cylinders:
-        for direction in (1, -1):
+        for (k, slide), direction in itertools.product(enumerate(st.step_vent_inputs),
+                                                       (1, -1)):
             where = (f"commission: pressure step, cylinder {i + 1}, "
-                     f"{'+' if direction > 0 else '-'} direction")
+                     f"{'+' if direction > 0 else '-'} direction, sliding vent input "
+                     f"{slide:g}")
             s.say(where)
             start = lo + 3e-3 if direction > 0 else hi - 3e-3
             s.move_to(np.where(np.arange(N_CYLINDERS) == i, start, s.x()), where=where)
@@ -616,15 +694,17 @@ def exp_step(s: Session) -> None:
                         s.move_to(np.where(np.arange(N_CYLINDERS) == i, start, s.x()),
                                   where=where)
                     s.balance_chambers(i, where=where)
-                    base = s.valves_for(i, 1.0, st.step_vent_input, direction)
+                    base = s.valves_for(i, 1.0, slide, direction)
                     pulse = s.valves_for(i, 1.0, pulse_input, direction)
-                    s.record(f"step_c{i + 1}_{'p' if direction > 0 else 'n'}", "step",
-                             [(base, st.step_lead_s), (pulse, st.step_on_s),
+                    # the faster slide gets a shorter lead: the same travel before the step
+                    lead = st.step_lead_s * min(st.step_vent_inputs) / slide
+                    s.record(f"step_c{i + 1}_{'p' if direction > 0 else 'n'}{k}", "step",
+                             [(base, lead), (pulse, st.step_on_s),
                               (base, st.step_record_s)],
                              where=where, meta={"cylinder": i, "direction": direction,
                                                 "vent_input": pulse_input,
-                                                "step_sample": round(st.step_lead_s
-                                                                     / st.dt_s)})
+                                                "slide_vent_input": slide,
+                                                "step_sample": round(lead / st.dt_s)})
                     break
                 except CommissioningError as err:
                     if err.check != "speed":
@@ -639,7 +719,7 @@ def exp_step(s: Session) -> None:
                         break
                     # Too fast for the limit (a light or free-running piston): the
                     # supervisor closed the valves; the step is repeated smaller.
-                    pulse_input = st.step_vent_input + 0.5 * (pulse_input - st.step_vent_input)
+                    pulse_input = slide + 0.5 * (pulse_input - slide)
                     s.say(f"{where}: {err.message}; repeated with vent input "
                           f"{pulse_input:.3f}")
             s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)

@@ -92,8 +92,6 @@ def calibrate_dir(directory: str | Path, out_path: str | Path) -> dict[str, Any]
             "lugre_sigma0_n_m": "pre-sliding deflection F_S/sigma0 (~50 um) is below the "
                                 "encoder resolution of cylinders 1, 2 (~19 um travel)",
             "lugre_sigma1_n_s_m": "kept nominal (no experiment excites the bristle damping)",
-            "stribeck_velocity_m_s": "kept nominal: the constant-speed windows are above "
-                                     "10 mm/s, far above v_s; slower sweeps stick-slip",
         },
     }
     truth = rec_io.read_truth(directory)
