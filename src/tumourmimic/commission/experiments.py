@@ -586,10 +586,13 @@ def _force_ramp(s: Session, i: int, direction: int, f_start: float
     """Valve inputs that make cylinder ``i``'s pneumatic force (towards ``direction``)
     follow ``f_start + rate t``, capped at the force limit: the driving chamber is fed
     (or, above the ramp, vented) in proportion to the force error, just past the dead
-    zone; the other chamber stays closed (its trapped air stops a jump)."""
+    zone; the other chamber stays closed (its trapped air stops a jump) unless the driving
+    one has reached the supply pressure."""
     st = s.settings
     dz = s.nominal.valves[2 * i].dead_zone
     k = 2 * i if direction > 0 else 2 * i + 1
+    other = 2 * i + 1 if direction > 0 else 2 * i
+    p_full = s.nominal.pneumatics.supply_pressure_pa - 2.0e4
 
     def inputs(t: float) -> np.ndarray:
         f = direction * pneumatic_force(s.sensors[SENSOR_PRESSURE0:], s.nominal)[i]
@@ -598,6 +601,9 @@ def _force_ramp(s: Session, i: int, direction: int, f_start: float
         u = np.zeros(N_VALVE_INPUTS)
         if abs(e) > 0.02:
             u[k] = math.copysign(min(st.approach_input, dz + 0.004 + 0.01 * abs(e)), e)
+            if e > 0 and s.sensors[SENSOR_PRESSURE0 + k] > p_full:
+                # the driving chamber is at supply: go on by venting the other one
+                u[other] = -u[k]
         return u
     return inputs
 
@@ -627,6 +633,11 @@ def exp_breakaway(s: Session) -> None:
             s.say(where)
             s.move_to(np.where(np.arange(N_CYLINDERS) == i, 0.5 * s.stroke[i], s.x()),
                       where=where)
+            # Chambers to mid-range at zero force (pistons held), so that the driving
+            # chamber has room to rise by half the supply range whatever move_to left.
+            s.set_hold(True)
+            s.to_mid_pressure(where=where)
+            s.set_hold(False)
             s.hold(np.zeros(N_VALVE_INPUTS), 0.2, where=where)
             x0 = s.x()[i]
             f0 = direction * pneumatic_force(s.sensors[SENSOR_PRESSURE0:], s.nominal)[i]
