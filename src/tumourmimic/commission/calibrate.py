@@ -27,17 +27,21 @@ experiments that see it, in the order the experiments were designed for:
 5. static friction (``breakaway``): the piston's motion under the MEASURED pneumatic
    force ramp is simulated with the LuGre model (:func:`_mechanics`); ``F_S`` is the value
    for which it breaks away at the measured force (:func:`fit_static_force`);
-6. mass and Stribeck velocity (``step``): the pressure steps while sliding are simulated
-   with the twin's own kernels on the rig calibrated so far, from the measured state,
-   driven by the recorded valve inputs; ``m`` from the steps at the fastest slide (about
-   40 mm/s: the Stribeck term has died away), then ``v_s`` from the slower ones (one
-   start-speed correction per record each time, :func:`fit_steps`); ``F_S`` is fitted
-   again with both.
+6. mass (``step``): the pressure steps while sliding are simulated with the twin's own
+   kernels on the rig calibrated so far, from the measured state, driven by the recorded
+   valve inputs; ``m`` (and one start-speed correction per record) from the steps at the
+   fastest slide, about 40 mm/s, where the Stribeck term has died away (the slower
+   slide's steps only when both fast ones were dropped) (:func:`fit_mass`); ``F_S`` is
+   fitted again with the mass.
 
 Not identified, kept nominal (and said so in the report): ``sigma_0`` (the encoders of
 cylinders 1 and 2 resolve about 19 um of piston travel, coarser than the pre-sliding
-deflection ``F_S / sigma_0`` of about 50 um) and ``sigma_1`` (nothing excites the bristle
-damping).
+deflection ``F_S / sigma_0`` of about 50 um), ``sigma_1`` (nothing excites the bristle
+damping) and ``v_s``. The experiments are designed so that the parameters with a
+tolerance do not depend on ``v_s`` instead: the mass from steps at several ``v_s``, and
+``F_S`` from a force ramp slow enough that the piston breaks away within a few per cent
+of ``F_S`` whatever ``v_s``. Fitting ``v_s`` to the slower steps (10-20 mm/s) was tried:
+it came out 1.4 mm/s against a true 6.8 mm/s on one twin, and moved that ``F_S`` by 15 %.
 
 Confidence intervals (95 %) come from the Jacobian at the solution,
 :math:`\mathrm{cov} = s^2 (J^T J)^{-1}`, :math:`s^2 = \|r\|^2 / (m - n)`; parameters
@@ -511,25 +515,22 @@ def _step_starts(records: list[Record], rig: RigParams, offsets: np.ndarray, i: 
     return data
 
 
-def fit_steps(records: list[Record], rig: RigParams, offsets: np.ndarray,
-              statics: dict[int, tuple[float, float]], payload_kg: float, dt: float,
-              stiction: dict[int, Stiction] | None = None,
-              masses: dict[int, float] | None = None, what: str = "mass"
-              ) -> tuple[dict[int, float], dict[str, Fitted], dict[int, float], dict[str, Any]]:
-    """Per cylinder the moving mass ``m`` (``what="mass"``, from the steps of the fastest
-    slide) or the Stribeck velocity ``v_s`` (``what="stribeck"``, from the slower slides,
-    the mass fixed) from the pressure steps while sliding.
+def fit_mass(records: list[Record], rig: RigParams, offsets: np.ndarray,
+             statics: dict[int, tuple[float, float]], payload_kg: float, dt: float,
+             stiction: dict[int, Stiction] | None = None
+             ) -> tuple[dict[int, float], dict[str, Fitted], dict[int, float], dict[str, Any]]:
+    """Per cylinder the moving mass ``m`` from the pressure steps of the fastest slide.
 
     From 50 ms before the step on, the whole record is simulated with the twin's own
     compiled kernels (:func:`tumourmimic.twin._kernels.simulate`) on the rig calibrated so
     far (valves, volumes, friction, payload), driven by the recorded valve inputs; the
     start is the measured state (positions, pressures, the speed from a line fit, the
     bristles at their steady deflection, the spools at the inputs held while sliding).
-    The parameter minimises the residual of the position (in units of its resolution)
-    and the cylinder's two pressures (in units of their noise). At the fastest slide
-    (about 40 mm/s, several ``v_s``) the Stribeck term ``(F_S - F_C) e^{-(v/v_s)^2}`` has
-    died away, so the mass does not depend on ``v_s``; at the slower slide (10-20 mm/s)
-    it still acts, and with the mass known it gives ``v_s``.
+    ``m`` minimises the residual of the position (in units of its resolution) and the
+    cylinder's two pressures (in units of their noise). At the fastest slide (about
+    40 mm/s, several ``v_s``) the Stribeck term ``(F_S - F_C) e^{-(v/v_s)^2}`` has died
+    away, so the mass does not depend on ``v_s`` (at 10-20 mm/s it still does: with a
+    nominal ``v_s`` the mass came out up to 24 % off).
     """
     out: dict[int, float] = {}
     fitted: dict[str, Fitted] = {}
@@ -537,13 +538,14 @@ def fit_steps(records: list[Record], rig: RigParams, offsets: np.ndarray,
     figure: dict[str, Any] = {}
     p_scale = max(rig.sensors.pressure_noise_pa, 50.0)
     base = with_friction(replace(rig, load=replace(rig.load, payload_mass_kg=payload_kg)),
-                         statics, stiction or {}, masses or {})
-    key = "reduced_mass_kg" if what == "mass" else "stribeck_velocity_m_s"
+                         statics, stiction or {}, {})
+    key = "reduced_mass_kg"
     for i in range(N_CYLINDERS):
         if i not in statics:
             continue
         q = _position_quantum(rig, i)
-        data = _step_starts(records, rig, offsets, i, dt, what == "mass")
+        data = (_step_starts(records, rig, offsets, i, dt, fast=True)
+                or _step_starts(records, rig, offsets, i, dt, fast=False))
         if not data:
             continue
         c0 = base.cylinders[i]
@@ -585,7 +587,7 @@ def fit_steps(records: list[Record], rig: RigParams, offsets: np.ndarray,
         val = getattr(c0, key) * math.exp(res.x[0])
         out[i] = val
         fitted[f"cylinder_{i + 1}.{key}"] = Fitted(
-            val, val * (math.exp(ci[0]) - 1), "kg" if what == "mass" else "m/s", "step")
+            val, val * (math.exp(ci[0]) - 1), "kg", "step")
         sims = simulate(res.x)
         rms[i] = float(np.sqrt(np.mean(np.concatenate(
             [(sx - d[3]) ** 2 for (sx, _), d in zip(sims, data, strict=True)]))))
@@ -655,24 +657,20 @@ def calibrate(records: list[Record], nominal: RigParams, dt: float = 1e-3) -> Ca
         params.update(fitted_f)
         residuals["sweep_force_rms_n"] = rms_f
         figures["sweep"] = points
-    # 5. F_S (breakaway) with the nominal v_s and mass; the mass from the fastest steps
-    # (no Stribeck term there); v_s from the slower steps; F_S again with both.
+    # 5. F_S (breakaway) with the nominal mass; the mass from the fastest steps (no
+    # Stribeck term there); F_S again with the mass. v_s stays nominal: the slow force
+    # ramp makes F_S nearly independent of it (module docstring).
     f_static, _ = fit_static_force(records, rig, offsets, statics, {}, payload, dt)
     stiction = {i: Stiction(f, rig.cylinders[i].stribeck_velocity_m_s, 1.0)
                 for i, f in f_static.items()}
-    masses, fitted_m, rms_m, fig_m = fit_steps(records, rig, offsets, statics, payload, dt,
-                                               stiction, what="mass")
-    v_s, fitted_v, _, _ = fit_steps(records, rig, offsets, statics, payload, dt, stiction,
-                                    masses, what="stribeck")
-    stiction = {i: replace(st, stribeck_velocity_m_s=v_s.get(i, st.stribeck_velocity_m_s))
-                for i, st in stiction.items()}
+    masses, fitted_m, rms_m, fig_m = fit_mass(records, rig, offsets, statics, payload, dt,
+                                              stiction)
     f_static, fitted_s = fit_static_force(
         records, with_friction(rig, statics, stiction, masses), offsets, statics, masses,
         payload, dt)
     stiction = {i: replace(st, static_force_n=f_static.get(i, st.static_force_n))
                 for i, st in stiction.items()}
     params.update(fitted_m)
-    params.update(fitted_v)
     params.update(fitted_s)
     for i, r in rms_m.items():
         residuals[f"cylinder_{i + 1}_step_position_rms_m"] = r
