@@ -44,13 +44,15 @@ from matplotlib.figure import Figure
 from tumourmimic import __version__
 from tumourmimic.errors import ResultsFileError
 from tumourmimic.io.atomic import atomic_path, write_text_atomic
+from tumourmimic.io.digest import file_sha256
 from tumourmimic.report.gamma import gamma_passes
+from tumourmimic.report.qa_tolerances import (
+    DEFAULT_MIN_PASS_RATE,
+    DEFAULT_TOLERANCE_MM,
+    DEFAULT_TOLERANCE_MS,
+)
 
 AXES = ("LR", "AP", "CC")
-DEFAULT_TOLERANCE_MM = 0.5
-DEFAULT_TOLERANCE_MS = 100.0
-#: Required 3D gamma pass rate for PASS, percent (the customary 95 % of gamma tests).
-DEFAULT_MIN_PASS_RATE = 95.0
 #: The settings that identify a run (keys of ``summary.json`` / the HDF5 attributes).
 SETTINGS_KEYS = ("controller", "ilc", "trials_requested", "motion", "rig", "true_rig", "seed",
                  "sensor_noise", "parameter_mismatch", "rate_hz", "settle_time_s", "scoring",
@@ -86,14 +88,6 @@ class RunRecord:
     def trials(self) -> list[Piece]:
         """The completed trials, in order."""
         return [p for p in self.pieces if p.kind == "trial" and p.complete]
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _attr(v: Any) -> Any:
@@ -155,7 +149,7 @@ def load_run(results_dir: str | Path) -> RunRecord:
         summary = json.loads(str(attrs.get("summary_json", "{}")))
     figures = [d / n for n in ("tracking.png", "error.png", "pneumatics.png",
                                "convergence.png") if (d / n).is_file()]
-    return RunRecord(d, attrs, summary, pieces, _sha256(h5), figures)
+    return RunRecord(d, attrs, summary, pieces, file_sha256(h5), figures)
 
 
 def settings_record(run: RunRecord) -> dict[str, Any]:
@@ -291,10 +285,14 @@ def compute_qa(run: RunRecord, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
                        f"at t = {float(det.get('t_s', float('nan'))):.3f} s")
     stopped = s.get("stopped")
     if stopped:
+        # trials_done counts the trials finished when the stop was asked for; a stop lets
+        # the trial under way finish, so the record counts the completed trials themselves
+        where = (f"trial {stopped['trial']}" if stopped.get("trial") else
+                 str(stopped.get("piece", "?")))
         reasons.append(f"ended by the operator: {stopped.get('action')} at t = "
-                       f"{float(stopped.get('t_s', float('nan'))):.3f} s after "
-                       f"{stopped.get('trials_done')} of {stopped.get('trials_requested')} "
-                       f"trials")
+                       f"{float(stopped.get('t_s', float('nan'))):.3f} s in {where}; "
+                       f"{len(run.trials)} of {stopped.get('trials_requested')} trials "
+                       "completed")
     if any(p.kind == "interrupted" for p in pieces) and not (fault.get("detected") or stopped):
         reasons.append("a piece of the run is incomplete")
     settings = settings_record(run)
@@ -309,7 +307,7 @@ def compute_qa(run: RunRecord, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
         "report_created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "motion": settings["motion"],
         "rig": settings["rig"],
-        "plant": settings["true_rig"] or "?",
+        "plant": _plant(s, settings),
     }
     return QAResult(
         identification=ident, settings=settings, settings_sha256=settings_hash(settings),
@@ -323,6 +321,16 @@ def compute_qa(run: RunRecord, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
         timeline={"t": t, "r_ref": r_ref, "r_true": r_true, "counted": counted,
                   "passes": passes_all},
     )
+
+
+def _plant(summary: dict[str, Any], settings: dict[str, Any]) -> str:
+    """What the run drove: the twin's true rig, or the I/O box (``run/console --io``)."""
+    rt = summary.get("realtime")
+    if rt:
+        # the runner's twin settings (mismatch, noise) did not act on a remote plant
+        return (f"I/O box {rt.get('io')} ({rt.get('mode')}; the box says: "
+                f"{rt.get('box_rig')})")
+    return str(settings["true_rig"] or "?")
 
 
 # ----------------------------------------------------------------------------- figures
