@@ -28,6 +28,7 @@ def test_the_box_never_imports_the_controller():
 
 
 def test_the_remote_loop_never_imports_the_twin():
-    bad = {m for m in _imports(REALTIME / "loop.py")
-           if m.startswith(("tumourmimic.twin", "tumourmimic.realtime.box"))}
-    assert not bad
+    for name in ("loop.py", "identify.py", "worker.py", "handshake.py"):
+        bad = {m for m in _imports(REALTIME / name)
+               if m.startswith(("tumourmimic.twin", "tumourmimic.realtime.box"))}
+        assert not bad, name
