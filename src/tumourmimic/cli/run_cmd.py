@@ -104,7 +104,7 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
     motion by the chosen controller; with ILC every trial learns from the last. Errors
     are the end effector's, from the twin's TRUE state, in mm.
     """
-    from tumourmimic.control.parameters import load_controller_params
+    from tumourmimic.cli import interrupts
     from tumourmimic.control.valve_map import check_map_fits_rig, load_valve_map
     from tumourmimic.experiment.runner import RunSettings, run_experiment
     from tumourmimic.learning import storage
@@ -114,30 +114,12 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
 
     faults = tuple(parse_fault(text) for text in fault_texts)
     n_trials, seed_n, duration_s = trials, seed, duration
-    from tumourmimic.cli import interrupts
-    from tumourmimic.io.atomic import check_output_path
-
-    save_path = output_path(save_learned, "--save-learned", (".npz",))
-    if save_path is not None:
-        check_output_path(save_path, "--save-learned", force=force)
-    if out_dir is not None:
-        check_output_path(out_dir, "--out", force=force, directory=True)
-    if (save_learned or learned_path) and ilc == "off":
-        raise ControllerParameterError("needs ILC on (--ilc heuristic or norm-optimal)",
-                                       source="--save-learned" if save_learned else "--learned")
+    save_path = _checked_outputs(save_learned, learned_path, out_dir, force, ilc)
 
     nominal = load_rig(rig_path)
-    params = load_controller_params(controller_path, profile=profile)
-    # option value, field of CascadedParams (SI), factor from the option's unit (the
-    # file's); an error names the field, and the CLI the option
-    changes = {}
-    for value, field in ((bandwidth, "outer_bandwidth_hz"),
-                         (observer_bandwidth, "observer_bandwidth_hz"),
-                         (pressure_time_constant, "pressure_time_constant_s")):
-        if value is not None:
-            changes[field] = value * key_of(CascadedParams, field).scale
-    if changes:
-        params = params.with_cascaded(**changes)
+    params = _controller_params(controller_path, profile, {
+        "outer_bandwidth_hz": bandwidth, "observer_bandwidth_hz": observer_bandwidth,
+        "pressure_time_constant_s": pressure_time_constant})
     choice = build_motion(source, motion_opts, seed_n, source_option="--motion")
     valve_map = None
     if valves_path:
@@ -171,24 +153,12 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
 
         plant = open_remote_plant(io_url, faults=faults, controller=controller,
                                   valve_map=valve_map)
-    bar = None
-
-    def progress(stage: str, done: int) -> None:
-        # the bar appears with the first finished stage, so that an error found while
-        # the run is set up is the only line printed
-        nonlocal bar
-        if as_json:
-            return
-        if bar is None:
-            bar = click.progressbar(length=n_trials + 1, label="running", file=sys.stderr,
-                                    show_pos=True)
-            bar.__enter__()
-        bar.update(1)
+    bar = _ProgressBar(n_trials + 1, quiet=as_json)
 
     # SIGINT / SIGTERM during the closed loop: the hook asks for an e-stop (cli.interrupts)
     guard = interrupts.active()
     try:
-        result = run_experiment(choice.motion, nominal, settings, progress=progress,
+        result = run_experiment(choice.motion, nominal, settings, progress=bar.progress,
                                 on_chunk=guard.chunk_hook if guard is not None else None,
                                 plant=plant)
     finally:
@@ -196,8 +166,7 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
             plant.close()
         if guard is not None:
             guard.end_of_run()
-        if bar is not None:
-            bar.__exit__(None, None, None)
+        bar.close()
     if guard is not None and guard.signum is not None:
         _interrupted(result, guard.signum, out_dir, force)
 
@@ -210,12 +179,7 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
             guard.check(f"the complete results were written to {out_dir}")
     if save_path is not None and result.learner is not None:
         assert ids is not None
-        best = result.learner.best_flag()
-        storage.save_correction(save_path, best, storage.CorrectionMetadata(
-            motion_id=ids[0], rig_id=ids[1], rate_hz=params.rates.control_rate_hz,
-            n_samples=ids[2], periodic=ids[3], algorithm=ilc, trials=n_trials,
-            rms_mm=tuple(t.metrics.rms_mm for t in result.trials[-1:]),
-            extra={"motion": result.schedule.motion.description, "rig": nominal.name}))
+        _save_learned(save_path, result, ids, params.rates.control_rate_hz, ilc, n_trials)
         written.append(save_path)
 
     summary = result.summary()
@@ -225,6 +189,74 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
         _print(summary, written)
     if result.ended_by_fault:
         sys.exit(EXIT_FAULT)
+
+
+def _checked_outputs(save_learned: str | None, learned_path: str | None, out_dir: str | None,
+                     force: bool, ilc: str) -> Path | None:
+    # Refuse output paths before anything runs (a refused command changes nothing on
+    # disk); returns the --save-learned path.
+    from tumourmimic.io.atomic import check_output_path
+
+    save_path = output_path(save_learned, "--save-learned", (".npz",))
+    if save_path is not None:
+        check_output_path(save_path, "--save-learned", force=force)
+    if out_dir is not None:
+        check_output_path(out_dir, "--out", force=force, directory=True)
+    if (save_learned or learned_path) and ilc == "off":
+        raise ControllerParameterError("needs ILC on (--ilc heuristic or norm-optimal)",
+                                       source="--save-learned" if save_learned else "--learned")
+    return save_path
+
+
+def _controller_params(controller_path: str | None, profile: str,
+                       overrides: dict[str, float | None]) -> Any:
+    # The settings file or profile, with the options given on the command line: each
+    # ``overrides`` entry is a field of CascadedParams (SI) and the option's value in the
+    # file's unit; an error names the field, and the CLI the option.
+    from tumourmimic.control.parameters import load_controller_params
+
+    params = load_controller_params(controller_path, profile=profile)
+    changes = {field: value * key_of(CascadedParams, field).scale
+               for field, value in overrides.items() if value is not None}
+    return params.with_cascaded(**changes) if changes else params
+
+
+def _save_learned(path: Path, result: Any, ids: tuple[str, str, int, bool], rate_hz: float,
+                  ilc: str, n_trials: int) -> None:
+    # The best learned correction, with what it belongs to (motion, rig, rate, samples).
+    from tumourmimic.learning import storage
+
+    storage.save_correction(path, result.learner.best_flag(), storage.CorrectionMetadata(
+        motion_id=ids[0], rig_id=ids[1], rate_hz=rate_hz, n_samples=ids[2],
+        periodic=ids[3], algorithm=ilc, trials=n_trials,
+        rms_mm=tuple(t.metrics.rms_mm for t in result.trials[-1:]),
+        extra={"motion": result.schedule.motion.description, "rig": result.nominal.name}))
+
+
+class _ProgressBar:
+    """The run's progress bar on stderr, one step per finished stage.
+
+    The bar appears with the first finished stage, so that an error found while the run
+    is set up is the only line printed; ``quiet`` (``--json``) shows none.
+    """
+
+    def __init__(self, length: int, *, quiet: bool):
+        self.length = length
+        self.quiet = quiet
+        self._bar: Any = None
+
+    def progress(self, stage: str, done: int) -> None:
+        if self.quiet:
+            return
+        if self._bar is None:
+            self._bar = click.progressbar(length=self.length, label="running",
+                                          file=sys.stderr, show_pos=True)
+            self._bar.__enter__()
+        self._bar.update(1)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.__exit__(None, None, None)
 
 
 def _interrupted(result: Any, signum: int, out_dir: str | None, force: bool) -> None:

@@ -75,6 +75,10 @@ class Number(click.FloatRange):
     def get_metavar(self, param: click.Parameter, ctx: click.Context | None = None) -> str:
         return "NUMBER"
 
+    def _describe_range(self) -> str:
+        # click writes "x<=None" for a range without ends: say nothing there instead
+        return "" if self.min is None and self.max is None else super()._describe_range()
+
 
 class Count(click.IntRange):
     """A whole number inside ``[min, max]``."""

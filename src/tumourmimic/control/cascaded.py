@@ -115,7 +115,7 @@ from tumourmimic.control.stepping import KernelStepping
 from tumourmimic.control.valve_map import ValveMap
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.rig._kinematics_kernels import pack_kinematics
-from tumourmimic.rig.params import CylinderParams, RigParams
+from tumourmimic.rig.params import CylinderParams, RigParams, ValveParams
 from tumourmimic.rig.ports import N_VALVE_INPUTS
 
 __all__ = [
@@ -157,16 +157,21 @@ def pack_cascaded_params(nominal: RigParams, settings: ControllerParams) -> np.n
     _pack_globals(p, nominal, settings)
     for i, cyl in enumerate(nominal.cylinders):
         _pack_cylinder(p, CP_CYL + N_CC * i, i, cyl, nominal, settings)
-    dt = settings.rates.dt_s
     for kv, v in enumerate(nominal.valves):
-        c = settings.cascaded.for_cylinder(kv // 2)  # valves 2 i, 2 i + 1 feed cylinder i
-        o = CP_VALVE + N_CV * kv
-        # The spool as a first-order lag of the same low-frequency phase (the second-order
-        # spool's 2 zeta / w_n): what a 1 kHz pressure loop can model of a 100 Hz spool.
-        p[o + CV_SPOOL_A] = math.exp(-dt / v.spool_lag_s)
-        p[o + CV_KP], p[o + CV_SPOOL_GAIN] = pressure_loop_gains(
-            dt, v.spool_lag_s, c.pressure_time_constant_s, c.spool_pole_s)
+        _pack_valve(p, CP_VALVE + N_CV * kv, kv, v, settings)
     return p
+
+
+def _pack_valve(p: np.ndarray, o: int, kv: int, v: ValveParams,
+                settings: ControllerParams) -> None:
+    # The CV_* block of valve kv at p[o:]: its spool model and pressure-loop gains.
+    c = settings.cascaded.for_cylinder(kv // 2)  # valves 2 i, 2 i + 1 feed cylinder i
+    dt = settings.rates.dt_s
+    # The spool as a first-order lag of the same low-frequency phase (the second-order
+    # spool's 2 zeta / w_n): what a 1 kHz pressure loop can model of a 100 Hz spool.
+    p[o + CV_SPOOL_A] = math.exp(-dt / v.spool_lag_s)
+    p[o + CV_KP], p[o + CV_SPOOL_GAIN] = pressure_loop_gains(
+        dt, v.spool_lag_s, c.pressure_time_constant_s, c.spool_pole_s)
 
 
 def _pack_globals(p: np.ndarray, nominal: RigParams, settings: ControllerParams) -> None:

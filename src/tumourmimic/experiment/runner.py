@@ -541,6 +541,65 @@ def _series_tripped(piece: Piece, res: ClosedLoopResult, t0: float, r_ref: np.nd
     }
 
 
+def _valve_map(settings: RunSettings, true_rig: RigParams, ctrl_rig: RigParams,
+               plant: Any) -> ValveMap | None:
+    # The cascaded controller's valve inverse: given, or identified on the plant it runs on
+    # (the twin offline, the box behind --io); the PID needs none.
+    if settings.controller != "cascaded" or settings.valve_map is not None:
+        return settings.valve_map
+    if plant is None:
+        return identify_on_twin(true_rig, ctrl_rig, seed=settings.seed).valve_map
+    return plant.identify_valves(ctrl_rig)
+
+
+def _learner(settings: RunSettings, schedule: Schedule) -> ILCLearner | None:
+    # One learner for the trials (None without ILC), started from a stored correction.
+    if settings.ilc == "off":
+        return None
+    learner = ILCLearner(schedule.trial_samples, schedule.dt_s, learner_settings(
+        settings.ilc, schedule.periodic, settings.ilc_settings))
+    if settings.learned_flag is not None:
+        learner.load_correction(settings.learned_flag)
+    return learner
+
+
+def _fade_in(schedule: Schedule) -> np.ndarray:
+    # (4, n) flag of the window that fades a loaded correction in over the lead-in.
+    return step(np.arange(schedule.trial_samples) * schedule.dt_s, schedule.lead_s)
+
+
+def _fade_out(schedule: Schedule) -> np.ndarray:
+    # (4, n) flag of 1 - step: the last correction faded out over the lead-out.
+    w = -step(np.arange(schedule.trial_samples) * schedule.dt_s, schedule.trial_s)
+    w[0] += 1.0
+    return w
+
+
+def _valve_budget_check(u: np.ndarray, dt: float, nominal: RigParams) -> dict[str, Any]:
+    # A trial's valve activity against the rig's valve-duty budget.
+    activity = valve_activity(u, dt, dead_zone=nominal.valves[0].dead_zone,
+                              cutoff_hz=nominal.valve_budget.hf_cutoff_hz)
+    return budget_check(activity, nominal.valve_budget)
+
+
+def _detected_fault(trip: dict[str, Any] | None) -> dict[str, Any] | None:
+    # The supervisor's report of a detected fault; an e-stop the chunk hook asked for is
+    # no fault (it is reported as the run's ``stop``).
+    if trip is not None and trip["name"] == "operator-stop":
+        return None
+    return trip
+
+
+def _stop_report(stop: dict[str, Any] | None,
+                 interrupted: dict[str, Any] | None) -> dict[str, Any] | None:
+    # What an operator's stop or e-stop did: an e-stop after the last piece acted on nothing.
+    if stop is None:
+        return None
+    if stop["action"] == ESTOP and interrupted is None:
+        return {**stop, "action_taken": "none: the run had ended"}
+    return {**stop, "safe_state": SAFE_STATE if stop["action"] == ESTOP else None}
+
+
 def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
                    progress: Callable[[str, int], None] | None = None,
                    on_chunk: ChunkHook | None = None,
@@ -587,10 +646,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
 
     ctrl_rig = settings.controller_rig or nominal
     ident0 = time.perf_counter()
-    valve_map = settings.valve_map
-    if settings.controller == "cascaded" and valve_map is None:
-        valve_map = (identify_on_twin(true_rig, ctrl_rig, seed=settings.seed).valve_map
-                     if plant is None else plant.identify_valves(ctrl_rig))
+    valve_map = _valve_map(settings, true_rig, ctrl_rig, plant)
     ident_s = time.perf_counter() - ident0
     if progress:
         progress("identified", 0)
@@ -605,12 +661,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     dt = schedule.dt_s
     n = schedule.trial_samples
 
-    learner = None
-    if settings.ilc != "off":
-        learner = ILCLearner(n, dt, learner_settings(settings.ilc, schedule.periodic,
-                                                     settings.ilc_settings))
-        if settings.learned_flag is not None:
-            learner.load_correction(settings.learned_flag)
+    learner = _learner(settings, schedule)
 
     def correction(trial_index: int) -> np.ndarray:
         if learner is None:
@@ -694,8 +745,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     # lead-in, with a loaded correction faded in on periodic runs
     delta = None
     if learner is not None and schedule.periodic and settings.learned_flag is not None:
-        w = step(np.arange(n) * dt, schedule.lead_s)[:, :, None]
-        delta = leibniz(w, correction(0))
+        delta = leibniz(_fade_in(schedule)[:, :, None], correction(0))
     t0 = loop.time_s
     res, x_ref, x_d = run_piece(lead, delta)
     if loop.tripped:
@@ -719,9 +769,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         if learner is not None:
             learner.update(j - 1, x_ref[0], res.x_meas)
         series = _series(piece, res, t0, r_ref, x_ref[0], x_d[0]) if settings.record else None
-        activity = (budget_check(valve_activity(res.u, dt, dead_zone=nominal.valves[0].dead_zone,
-                                                cutoff_hz=nominal.valve_budget.hf_cutoff_hz),
-                                 nominal.valve_budget)
+        activity = (_valve_budget_check(res.u, dt, nominal)
                     if j == schedule.trials or settings.record else None)
         if schedule.periodic and j > schedule.trials - REPEATABLE_TRIALS:
             scored_errors.append((res.r_true - r_ref)[piece.scored] * 1e3)
@@ -732,10 +780,7 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     if lead_out is not None and not loop.tripped:
         delta = None
         if learner is not None:
-            w = step(np.arange(n) * dt, schedule.trial_s)
-            w = -w
-            w[0] += 1.0
-            delta = leibniz(w[:, :, None], correction(len(trials)))
+            delta = leibniz(_fade_out(schedule)[:, :, None], correction(len(trials)))
         t0 = loop.time_s
         res, x_ref, x_d = run_piece(lead_out, delta)
         if loop.tripped:
@@ -747,13 +792,8 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
     # the learner counts trials from 0; the summary from 1, like the trial list
     events = ([{**ev.as_dict(), "trial": ev.trial + 1} for ev in learner.events]
               if learner is not None else [])
-    trip = loop.trip_report()
-    if trip is not None and trip["name"] == "operator-stop":
-        trip = None  # an e-stop the hook asked for, not a detected fault: see ``stop``
-    if stop is not None and stop["action"] == ESTOP and interrupted is None:
-        stop = {**stop, "action_taken": "none: the run had ended"}
-    elif stop is not None:
-        stop = {**stop, "safe_state": SAFE_STATE if stop["action"] == ESTOP else None}
+    trip = _detected_fault(loop.trip_report())
+    stop = _stop_report(stop, interrupted)
     return RunResult(
         settings=settings, schedule=schedule, nominal=nominal, true_rig=true_rig,
         trials=trials, unscored=unscored,
