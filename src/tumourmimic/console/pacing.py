@@ -53,8 +53,13 @@ class Pacer:
         return self._w0 + (t_sim_s - self._t0) / self.speed + self._paused
 
     def wait_until(self, t_sim_s: float) -> float:
-        """Block until ``t_sim_s`` is due (or ``wake`` is set); return the lateness, s."""
+        """Block until ``t_sim_s`` is due (or ``wake`` is set); return the lateness, s.
+
+        Unpaced (``speed`` None) nothing is ever late: a chunk is due when it comes.
+        """
         target = self.due(t_sim_s)
+        if self.speed is None:
+            return 0.0
         remaining = target - self.clock()
         if remaining > 0:
             self.wake.wait(remaining)

@@ -38,13 +38,16 @@ true state: the live "true" line and the per-trial errors are then those of the 
 and the page and ``summary.json`` (``error_basis``) say so.
 
 A server-side reader thread drains the worker's messages into a :class:`RunState` that
-every browser tab reads: a closed tab changes nothing, two tabs see the same run.
+every browser tab reads: a closed tab changes nothing, two tabs see the same run. The
+messages go through a pipe that the worker writes in its own thread (no queue feeder
+thread): against a wall-clock box the loop's real-time thread shares the interpreter lock
+with the threads of the worker process, and a feeder thread, of ordinary priority,
+preempted while it holds the lock, stalls the loop for milliseconds (late cycles).
 """
 
 from __future__ import annotations
 
 import collections
-import contextlib
 import datetime as _dt
 import multiprocessing as mp
 import queue
@@ -92,9 +95,9 @@ def _bar_gauge(p_pa: np.ndarray) -> np.ndarray:
 
 
 def worker_main(req: RunRequest, events: Any, control: Any, estop: Any) -> None:
-    """Run ``req`` (in the worker process); every message goes to ``events``."""
+    """Run ``req`` (in the worker process); every message goes to ``events`` (a pipe)."""
     def send(kind: str, **data: Any) -> None:
-        events.put({"type": kind, **data})
+        events.send({"type": kind, **data})
 
     try:
         _run(req, send, control, estop)
@@ -332,7 +335,7 @@ class LiveRun:
         """Start ``req`` in a new worker process; refused while one runs."""
         if self.busy:
             raise RuntimeError("a run is under way")
-        events = self._ctx.Queue()
+        events, to_server = self._ctx.Pipe(duplex=False)
         self._control = self._ctx.Queue()
         self._estop = self._ctx.Event()
         fresh = RunState(request=req, status="starting the worker", running=True,
@@ -340,9 +343,10 @@ class LiveRun:
                          out_dir=req.out_dir)
         self.state = fresh
         self._proc = self._ctx.Process(target=worker_main, name="tumourmimic-console-run",
-                                       args=(req, events, self._control, self._estop),
+                                       args=(req, to_server, self._control, self._estop),
                                        daemon=True)
         self._proc.start()
+        to_server.close()  # the worker holds the writing end: its exit ends the pipe
         self._reader = threading.Thread(target=self._read, args=(events, self._proc, fresh),
                                         name="tumourmimic-console-reader", daemon=True)
         self._reader.start()
@@ -375,19 +379,18 @@ class LiveRun:
         done = False
         while True:
             try:
-                msg = events.get(timeout=0.25)
-            except queue.Empty:
-                if not proc.is_alive():
-                    # drain what is left, then finish
-                    with contextlib.suppress(queue.Empty):
-                        while True:
-                            _apply(st, events.get_nowait())
-                            done = done or st.summary is not None
-                    break
-                continue
+                if not events.poll(0.25):
+                    if proc.is_alive():
+                        continue
+                    if not events.poll(0):
+                        break
+                msg = events.recv()
+            except (EOFError, OSError):  # the worker has ended and everything is read
+                break
             _apply(st, msg)
             if msg["type"] in ("done", "error"):
                 done = True
+        events.close()
         proc.join(5.0)
         with st.lock:
             st.running = False
