@@ -8,9 +8,10 @@ heuristic ILC); prints the `realtime` figures, the exit status (and what tripped
 3D RMS of every trial against the offline run with the same seed (`tumourmimic run
 --trials N --seed 0 --valves V --json`). Targets of the paced figures: deadline misses
 <= 0.1 % of the cycles, cycle jitter p99 <= 100 us, mean 3D RMS within 20 % of offline.
-`--faults` adds a run with `--loss 0.01` and a run in which the box is killed 10 s into
-its session (exit status, the one-line report, the finished trials on disk, and the
-runner's own detection latency: from its last valid frame to the trip). The machine's
+`--faults` adds a run with `--loss 0.01` and a run in which the box is killed 15 s into
+its session, about trial 2 or 3 of 4 (exit status, the one-line report, the finished
+trials on disk, and the runner's own detection latency: from its last valid frame to the
+trip). The machine's
 load (`os.getloadavg`) is printed with each run: quote it with the figures. Last, the
 figures over all runs (median, min, max of the jitter percentiles; misses over all
 cycles; RMS ratios) and whether each target holds.
@@ -102,7 +103,7 @@ def _paced_run(valves: str, trials: int, box_args: tuple[str, ...] = ()) -> dict
             "box_log": box_log.strip().splitlines()[-3:]}
 
 
-def _kill_run(valves: str, trials: int = 3, after_s: float = 10.0) -> dict:
+def _kill_run(valves: str, trials: int = 4, after_s: float = 15.0) -> dict:
     """`run --io URL --out DIR` against a paced box SIGKILLed ``after_s`` into its session.
 
     The detection latency is the runner's own figure (``fault.detected.after_last_frame_ms``,
