@@ -188,7 +188,9 @@ class LinkPlant:
         if newest.status & pr.ST_SAFE:
             why = "watchdog" if newest.status & pr.ST_WATCHDOG else "safe state"
             raise self._fail(f"the I/O box closed its valves during the valve identification "
-                             f"({why}, sample {newest.seq})")
+                             f"({why}, sample {newest.seq}): this host missed its commands "
+                             "for the watchdog time; give an identified map with --valves "
+                             "FILE")
         if self._hold and not newest.status & pr.ST_PISTONS_HELD and newest.cmd_seq >= seq \
                 and newest.cmd_seq != pr.NO_SEQ:
             raise self._fail("the box did not confirm the pistons held (status bit "
@@ -231,13 +233,29 @@ def identify_over_link(url: str, nominal: Any, *, error: type[Exception],
     ``settings``: :class:`~tumourmimic.control.identification.IdentificationSettings`
     (default: the offline identification's).
     """
-    from tumourmimic.control.identification import IdentificationSettings, identify_valves
+    import gc
+    from dataclasses import replace
+
+    from tumourmimic.control.identification import (
+        IdentificationSettings,
+        fit_valve_map,
+        run_sweeps,
+    )
 
     settings = settings or IdentificationSettings()
     plant = LinkPlant(url, dt_s=settings.dt_s, error=error)
+    # as identify_valves, but the session ends (BYE) before the fit, so that the box is not
+    # left waiting for commands; no garbage-collector pause while the box is driven
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
     try:
         info = {"plant": f"I/O box {url} ({plant.ack.rig_id})",
                 "mode": "lock-step" if plant.lockstep else "paced"}
-        return identify_valves(plant, nominal, settings, info)
+        sweeps, volumes = run_sweeps(plant, nominal, settings)
     finally:
         plant.close()
+        if gc_was_enabled:
+            gc.enable()
+    result = fit_valve_map(sweeps, volumes, nominal, settings, info)
+    simulated = sum(float(s.t_s[-1]) + settings.precondition_s for s in sweeps)
+    return replace(result, simulated_s=simulated)
