@@ -26,6 +26,7 @@ inject transport faults. ``docs/io-protocol.md`` describes the protocol.
 from __future__ import annotations
 
 import collections
+import gc
 import select
 import socket
 import sys
@@ -428,6 +429,19 @@ class IOBox:
     def _serve_paced(self, until: Callable[[], bool] | None) -> None:
         if self.realtime:
             self.scheduler = claim_realtime(BOX_PRIORITY, core=0)
+        # A full collection of this process's heap (numba, numpy, scipy loaded) takes
+        # milliseconds: longer than the host's lost-box timeout. The serving loop makes
+        # no reference cycles, so the collector stays off while it serves.
+        gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.disable()
+        try:
+            self._serve_paced_loop(until)
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+
+    def _serve_paced_loop(self, until: Callable[[], bool] | None) -> None:
         T = self.period_s
         tick = clock() + T
         while until is None or not until():
