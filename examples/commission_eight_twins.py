@@ -254,14 +254,17 @@ def figure(results: list[dict], path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, type=Path)
-    ap.add_argument("--seeds", default="100-107")
+    ap.add_argument("--seeds", default="100-107", help="LO-HI, or a list in the order to do")
     ap.add_argument("--scale", type=float, default=2.0)
     ap.add_argument("--trials", type=int, default=4)
     ap.add_argument("--baseline-only", action="store_true")
     ap.add_argument("--figure", type=Path, default=None)
     args = ap.parse_args()
-    lo, _, hi = args.seeds.partition("-")
-    seeds = list(range(int(lo), int(hi or lo) + 1))
+    if "," in args.seeds:  # an order of its own: "106,103,100"
+        seeds = [int(v) for v in args.seeds.split(",")]
+    else:
+        lo, _, hi = args.seeds.partition("-")
+        seeds = list(range(int(lo), int(hi or lo) + 1))
     args.out.mkdir(parents=True, exist_ok=True)
     store = args.out / "results.json"
     previous: dict[int, dict] = {}

@@ -24,7 +24,8 @@ EXIT_STOPPED = 3
               help="Commissioning folder: commission.h5, report.json (and truth.toml on "
               "the twin).")
 @click.option("--io", "io_url", metavar="udp://HOST:PORT",
-              help="Commission a remote rig through the UDP I/O path (not available yet).")
+              help="Commission a remote rig through the UDP I/O path (refused: the protocol "
+              "cannot hold pistons yet).")
 @click.option("--rig", "rig_path", metavar="FILE",
               help="Nominal rig TOML (default: the shipped rig); on the twin, the true rig "
               "is drawn from it as in 'run'.")
@@ -66,9 +67,10 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: int
     from tumourmimic.rig.mismatch import ParameterMismatch
 
     if io_url is not None:
-        raise TumourMimicError("commissioning a remote rig needs the real-time UDP runner, "
-                               "which this version does not have; run on the twin (no --io)",
-                               source="--io")
+        raise TumourMimicError("commissioning over the I/O link is not available: protocol "
+                               "version 1 has no command to hold the pistons, which the "
+                               "supply, blocked-piston, sweep and step experiments need; run "
+                               "on the twin (no --io)", source="--io")
     seed_n = seed
     scale = (mismatch_scale
              if mismatch_scale is not None else 1.0)

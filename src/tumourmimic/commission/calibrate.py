@@ -526,11 +526,13 @@ def fit_mass(records: list[Record], rig: RigParams, offsets: np.ndarray,
     far (valves, volumes, friction, payload), driven by the recorded valve inputs; the
     start is the measured state (positions, pressures, the speed from a line fit, the
     bristles at their steady deflection, the spools at the inputs held while sliding).
-    ``m`` minimises the residual of the position (in units of its resolution) and the
-    cylinder's two pressures (in units of their noise). At the fastest slide (about
-    40 mm/s, several ``v_s``) the Stribeck term ``(F_S - F_C) e^{-(v/v_s)^2}`` has died
-    away, so the mass does not depend on ``v_s`` (at 10-20 mm/s it still does: with a
-    nominal ``v_s`` the mass came out up to 24 % off).
+    ``m``, jointly with a factor on ``sigma_2`` (kept from the sweeps in the rig; it only
+    frees the transient), minimises the residual of the position (in units of its
+    resolution) and the cylinder's two pressures (in units of their noise). At the
+    fastest slide (about 40 mm/s, several ``v_s``) the Stribeck term
+    ``(F_S - F_C) e^{-(v/v_s)^2}`` has died away, so the mass does not depend on ``v_s``
+    (at 10-20 mm/s it still does: with a nominal ``v_s`` the mass came out up to 24 %
+    off).
     """
     out: dict[int, float] = {}
     fitted: dict[str, Fitted] = {}
@@ -539,7 +541,6 @@ def fit_mass(records: list[Record], rig: RigParams, offsets: np.ndarray,
     p_scale = max(rig.sensors.pressure_noise_pa, 50.0)
     base = with_friction(replace(rig, load=replace(rig.load, payload_mass_kg=payload_kg)),
                          statics, stiction or {}, {})
-    key = "reduced_mass_kg"
     for i in range(N_CYLINDERS):
         if i not in statics:
             continue
@@ -553,12 +554,13 @@ def fit_mass(records: list[Record], rig: RigParams, offsets: np.ndarray,
         def simulate(theta: np.ndarray, data: list = data, i: int = i, c0: Any = c0
                      ) -> list[tuple[np.ndarray, np.ndarray]]:
             cy = list(base.cylinders)
-            cy[i] = replace(c0, **{key: getattr(c0, key) * math.exp(theta[0])})
+            cy[i] = replace(c0, reduced_mass_kg=c0.reduced_mass_kg * math.exp(theta[0]),
+                            lugre_sigma2_n_s_m=c0.lugre_sigma2_n_s_m * math.exp(theta[1]))
             trial = replace(base, cylinders=tuple(cy))  # type: ignore[arg-type]
             packed = tk.pack_params(trial)
             out = []
             for n_rec, (r, k0, v0, _, p_meas, x0) in enumerate(data):
-                v0 = v0 + 1e-3 * theta[1 + n_rec]  # nuisance: the start speed, mm/s
+                v0 = v0 + 1e-3 * theta[2 + n_rec]  # nuisance: the start speed, mm/s
                 state = measured_state(trial, x0, p_meas[0], r.u[k0])
                 state[i, tk.V] = v0
                 ci = trial.cylinders[i]
@@ -577,16 +579,19 @@ def fit_mass(records: list[Record], rig: RigParams, offsets: np.ndarray,
                 parts.append(((ps - d[4][:, 2 * i:2 * i + 2]) / p_scale).ravel())
             return np.concatenate(parts)
 
-        # theta: log factor of the parameter, then one start-speed correction (mm/s) per
+        # theta: log factors of m and sigma_2 (the two trade off in the transient: the
+        # speed settles with m / sigma_2; sigma_2 from the sweeps alone left the mass
+        # 10-25 % off on a light piston), then one start-speed correction (mm/s) per
         # record: the line fit's speed error would otherwise drift the simulated position.
-        n_par = 1 + len(data)
+        n_par = 2 + len(data)
         res = least_squares(residual, np.zeros(n_par),
-                            bounds=([-1.6] + [-5.0] * len(data), [1.6] + [5.0] * len(data)),
-                            x_scale=[0.1] + [0.5] * len(data), diff_step=1e-3)
+                            bounds=([-1.6, -1.0] + [-5.0] * len(data),
+                                    [1.6, 1.0] + [5.0] * len(data)),
+                            x_scale=[0.1, 0.1] + [0.5] * len(data), diff_step=1e-3)
         ci = _ci(res)
-        val = getattr(c0, key) * math.exp(res.x[0])
+        val = c0.reduced_mass_kg * math.exp(res.x[0])
         out[i] = val
-        fitted[f"cylinder_{i + 1}.{key}"] = Fitted(
+        fitted[f"cylinder_{i + 1}.reduced_mass_kg"] = Fitted(
             val, val * (math.exp(ci[0]) - 1), "kg", "step")
         sims = simulate(res.x)
         rms[i] = float(np.sqrt(np.mean(np.concatenate(
