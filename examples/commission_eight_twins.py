@@ -15,7 +15,7 @@ Prints two Markdown tables (fit errors per twin, RMS per twin) and writes them w
 JSON to ``--out``. Usage::
 
     PYTHONPATH=src python3 examples/commission_eight_twins.py --out /tmp/eight [--seeds 100-107]
-        [--baseline-only] [--figure docs/commission_eight.png]
+        [--baseline-only] [--tables-only] [--figure docs/commission_eight.png]
 
 One twin at a time, one process at a time (the figures are wall times: the load average
 of ``uptime`` is written next to each). ``--baseline-only`` does only the runs that do not
@@ -259,6 +259,8 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=4)
     ap.add_argument("--baseline-only", action="store_true")
     ap.add_argument("--figure", type=Path, default=None)
+    ap.add_argument("--tables-only", action="store_true",
+                    help="run nothing: tables and figure from --out/results.json")
     args = ap.parse_args()
     if "," in args.seeds:  # an order of its own: "106,103,100"
         seeds = [int(v) for v in args.seeds.split(",")]
@@ -270,14 +272,14 @@ def main() -> None:
     previous: dict[int, dict] = {}
     if store.is_file():
         previous = {r["seed"]: r for r in json.loads(store.read_text())}
-    for seed in seeds:
+    for seed in [] if args.tables_only else seeds:
         res = one_twin(seed, args.out, args.scale, args.trials, previous.get(seed),
                        args.baseline_only)
         previous[seed] = res
         # after every twin: a crash or a deadline loses at most one twin's work
         store.write_text(json.dumps([previous[k] for k in sorted(previous)], indent=2))
         print(f"seed {seed} done (load {_load():.1f})", flush=True)
-    results = [previous[k] for k in sorted(previous)]
+    results = [previous[k] for k in sorted(previous) if k in seeds]
     text = tables(results)
     (args.out / "table.md").write_text(text + "\n")
     if args.figure is not None:

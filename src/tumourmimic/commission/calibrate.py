@@ -24,15 +24,13 @@ experiments that see it, in the order the experiments were designed for:
    with :math:`w_i(x)` the load per kilogram of payload from the kinematics; per cylinder
    ``F_C`` and ``sigma_2``, one payload mass ``m_p`` for all (both directions separate
    friction from load);
-5. static friction (``breakaway``): the piston's motion under the MEASURED pneumatic
-   force ramp is simulated with the LuGre model (:func:`_mechanics`); ``F_S`` is the value
-   for which it breaks away at the measured force (:func:`fit_static_force`);
+5. static friction (``breakaway``): the largest net force before the piston moves
+   0.3 mm under the slow force ramp, both directions (:func:`fit_static_force`);
 6. mass (``step``): the pressure steps while sliding are simulated with the twin's own
    kernels on the rig calibrated so far, from the measured state, driven by the recorded
    valve inputs; ``m`` (and one start-speed correction per record) from the steps at the
    fastest slide, about 40 mm/s, where the Stribeck term has died away (the slower
-   slide's steps only when both fast ones were dropped) (:func:`fit_mass`); ``F_S`` is
-   fitted again with the mass.
+   slide's steps only when both fast ones were dropped) (:func:`fit_mass`).
 
 Not identified, kept nominal (and said so in the report): ``sigma_0`` (the encoders of
 cylinders 1 and 2 resolve about 19 um of piston travel, coarser than the pre-sliding
@@ -54,7 +52,6 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import numba
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -327,47 +324,6 @@ def fit_friction_static(points: dict[int, np.ndarray], nominal: RigParams
 # ----------------------------------------------------------------------------- mechanics
 
 
-@numba.njit(cache=True)
-def _mech_rhs(x: float, v: float, z: float, f: float, m: float, fc: float, fs: float,
-              vs: float, s0: float, s1: float, s2: float) -> tuple[float, float, float]:
-    g = fc + (fs - fc) * math.exp(-(v / vs) ** 2)
-    zd = v - s0 * abs(v) * z / g
-    return v, (f - (s0 * z + s1 * zd + s2 * v)) / m, zd
-
-
-@numba.njit(cache=True)
-def _mechanics(force: np.ndarray, load: np.ndarray, x0: float, v0: float, z0: float, m: float,
-               fc: float, fs: float, vs: float, s0: float, s1: float, s2: float,
-               dt: float, substeps: int, out: np.ndarray) -> None:
-    """Piston position under a given pneumatic force: RK4 of the LuGre mechanics.
-
-    ``m x'' = F(t) - F_load(t) - (sigma_0 z + sigma_1 z' + sigma_2 v)``,
-    ``z' = v - sigma_0 |v| z / g(v)`` (the twin's equations without the end stops),
-    force minus load linear between samples. ``out[k]``: position at sample ``k``.
-    """
-    x, v, z = x0, v0, z0
-    h = dt / substeps
-    out[0] = x
-    for k in range(force.shape[0] - 1):
-        f0 = force[k] - load[k]
-        df = (force[k + 1] - load[k + 1]) - f0
-        for j in range(substeps):
-            fa = f0 + df * j / substeps
-            fm = f0 + df * (j + 0.5) / substeps
-            fb = f0 + df * (j + 1.0) / substeps
-            a1, b1, c1 = _mech_rhs(x, v, z, fa, m, fc, fs, vs, s0, s1, s2)
-            a2, b2, c2 = _mech_rhs(x + 0.5 * h * a1, v + 0.5 * h * b1, z + 0.5 * h * c1, fm,
-                                   m, fc, fs, vs, s0, s1, s2)
-            a3, b3, c3 = _mech_rhs(x + 0.5 * h * a2, v + 0.5 * h * b2, z + 0.5 * h * c2, fm,
-                                   m, fc, fs, vs, s0, s1, s2)
-            a4, b4, c4 = _mech_rhs(x + h * a3, v + h * b3, z + h * c3, fb,
-                                   m, fc, fs, vs, s0, s1, s2)
-            x += h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
-            v += h / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4)
-            z += h / 6.0 * (c1 + 2 * c2 + 2 * c3 + c4)
-        out[k + 1] = x
-
-
 def _position_quantum(nominal: RigParams, i: int) -> float:
     # m: one encoder count in piston travel (cylinders 1, 2), the sensor's noise (3)
     if i < 2:
@@ -391,58 +347,36 @@ def fit_static_force(records: list[Record], nominal: RigParams, offsets: np.ndar
                      statics: dict[int, tuple[float, float]], masses: dict[int, float],
                      payload_kg: float, dt: float, move_m: float = 3e-4
                      ) -> tuple[dict[int, float], dict[str, Fitted]]:
-    """Per cylinder ``F_S`` from the breakaway records.
-
-    The LuGre piston breaks away a little below ``F_S`` under a slow force ramp (its
-    bristles creep), so ``F_S`` is the value for which the model, driven by the measured
-    force ramp, breaks away (moves ``move_m``) at the measured net force: a root of
-    :math:`F_{b,sim}(F_S) - F_{b,meas}` per record (:func:`scipy.optimize.brentq`),
+    r"""Per cylinder ``F_S`` from the breakaway records: the largest net force
+    ``F - F_load`` (towards the ramp's direction) before the piston has moved ``move_m``,
     averaged over the two directions.
-    """
-    from scipy.optimize import brentq
 
+    Under a slow force ramp the LuGre bristles deflect quasi-statically,
+    :math:`F = F_S (1 - e^{-\sigma_0 x / F_S})`, until the creep speed nears ``v_s`` and
+    the piston breaks away: the peak force is ``F_S (1 - \epsilon)``, with
+    :math:`\epsilon` a few per cent at the 4 N/s ramp (the creep at breakaway is
+    ``v = \dot F / (\sigma_0 \epsilon)``). The reading needs neither ``sigma_0`` nor
+    ``v_s``, which are not identified; a LuGre simulation of the ramp with their nominal
+    values (tried) missed ``F_S`` by up to 40 % on a low-friction cylinder. ``masses`` and
+    ``statics`` are not used (kept for the call's symmetry with the other fits).
+    """
+    del statics, masses, dt
     out: dict[int, float] = {}
     fitted: dict[str, Fitted] = {}
     for i in range(N_CYLINDERS):
-        if i not in statics:
-            continue
-        c = nominal.cylinders[i]
-        fc, s2 = statics[i]
-        m = masses.get(i, c.reduced_mass_kg)
-        roots = []
+        peaks = []
         for r in records:
             if r.kind != "breakaway" or int(r.meta["cylinder"]) != i:
                 continue
             x, f, ld = _force_and_load(r, nominal, offsets, payload_kg, i)
-            k, fb = breakaway_force(x, f, ld, move_m)
-            if k < 0:
+            k, _ = breakaway_force(x, f, ld, move_m)
+            if k < 1:
                 continue
-            n = min(x.shape[0], k + round(0.2 / dt))
-            fn, ldn = f[:n], ld[:n]
-            z0 = (fn[0] - ldn[0]) / c.lugre_sigma0_n_m
-
-            def gap(fs: float, fn: np.ndarray = fn, ldn: np.ndarray = ldn, x0: float = x[0],
-                    z0: float = z0, fb: float = fb, m: float = m, fc: float = fc,
-                    s2: float = s2, c: Any = c) -> float:
-                sim = np.empty(fn.shape[0])
-                zc = max(-fs / c.lugre_sigma0_n_m, min(fs / c.lugre_sigma0_n_m, z0))
-                _mechanics(fn, ldn, x0, 0.0, zc, m, fc, fs, c.stribeck_velocity_m_s,
-                           c.lugre_sigma0_n_m, c.lugre_sigma1_n_s_m, s2, dt, 10, sim)
-                ks, fbs = breakaway_force(sim, fn, ldn, move_m)
-                if ks < 0:
-                    return 1.0  # no breakaway within the record: F_S too high
-                return abs(fbs) - abs(fb)
-
-            lo, hi = fc * 1.0001, max(3.0 * abs(fb), fc * 3.0)
-            try:
-                if gap(lo) < 0 < gap(hi):
-                    roots.append(brentq(gap, lo, hi, xtol=1e-4))
-            except ValueError:
-                continue
-        if roots:
-            fs = float(np.mean(roots))
-            half = (1.96 * float(np.std(roots, ddof=1)) / math.sqrt(len(roots))
-                    if len(roots) > 1 else math.inf)
+            peaks.append(float(np.max(int(r.meta["direction"]) * (f[:k] - ld[:k]))))
+        if peaks:
+            fs = float(np.mean(peaks))
+            half = (1.96 * float(np.std(peaks, ddof=1)) / math.sqrt(len(peaks))
+                    if len(peaks) > 1 else math.inf)
             out[i] = fs
             fitted[f"cylinder_{i + 1}.static_force_n"] = Fitted(fs, half, "N", "breakaway")
     return out, fitted
@@ -662,19 +596,13 @@ def calibrate(records: list[Record], nominal: RigParams, dt: float = 1e-3) -> Ca
         params.update(fitted_f)
         residuals["sweep_force_rms_n"] = rms_f
         figures["sweep"] = points
-    # 5. F_S (breakaway) with the nominal mass; the mass from the fastest steps (no
-    # Stribeck term there); F_S again with the mass. v_s stays nominal: the slow force
-    # ramp makes F_S nearly independent of it (module docstring).
-    f_static, _ = fit_static_force(records, rig, offsets, statics, {}, payload, dt)
+    # 5. F_S (breakaway, the peak force before the piston moves), then the mass from the
+    # fastest steps (no Stribeck term there). v_s stays nominal (module docstring).
+    f_static, fitted_s = fit_static_force(records, rig, offsets, statics, {}, payload, dt)
     stiction = {i: Stiction(f, rig.cylinders[i].stribeck_velocity_m_s, 1.0)
                 for i, f in f_static.items()}
     masses, fitted_m, rms_m, fig_m = fit_mass(records, rig, offsets, statics, payload, dt,
                                               stiction)
-    f_static, fitted_s = fit_static_force(
-        records, with_friction(rig, statics, stiction, masses), offsets, statics, masses,
-        payload, dt)
-    stiction = {i: replace(st, static_force_n=f_static.get(i, st.static_force_n))
-                for i, st in stiction.items()}
     params.update(fitted_m)
     params.update(fitted_s)
     for i, r in rms_m.items():
