@@ -649,27 +649,37 @@ def exp_breakaway(s: Session) -> None:
             meta: dict[str, Any] = {"cylinder": i, "direction": direction,
                                     "rate_n_s": st.breakaway_rate_n_s}
             t = 0.0
+            tripped: CommissioningError | None = None
             try:
-                while t < st.breakaway_max_s:
-                    s.hold(inputs(t), chunk * st.dt_s, where=where, chunk_s=chunk * st.dt_s,
-                           rows_u=rows_u, rows_s=rows_s)
-                    t += chunk * st.dt_s
-                    if abs(s.x()[i] - x0) >= st.breakaway_stop_m:
-                        break
-            except CommissioningError as err:
-                if err.check != "speed":
-                    raise
-                # The supervisor has closed every valve; the jump that follows (the piston
-                # coasting against the trapped air) is recorded for 50 ms, valves closed.
+                try:
+                    while t < st.breakaway_max_s:
+                        s.hold(inputs(t), chunk * st.dt_s, where=where,
+                               chunk_s=chunk * st.dt_s, rows_u=rows_u, rows_s=rows_s)
+                        t += chunk * st.dt_s
+                        if abs(s.x()[i] - x0) >= st.breakaway_stop_m:
+                            break
+                except CommissioningError as err:
+                    if err.check != "speed":
+                        raise
+                    tripped = err
+                # Valves closed (the safe state); the jump that follows, the piston coasting
+                # against the trapped air, is recorded for 50 ms without the speed check
+                # (closing the valves is all it could do); positions still checked.
                 coast = _hold_inputs(s.plant, np.zeros(N_VALVE_INPUTS), st.dt_s, 50,
                                      s.sensors)
                 rows_u.append(np.zeros((coast.shape[0], N_VALVE_INPUTS)))
                 rows_s.append(coast)
                 s.sensors = coast[-1]
-                if direction * (s.x()[i] - x0) < st.breakaway_move_m:
-                    raise  # not a jump in the ramp's direction: a real fault
-                meta["tripped"] = str(err)
-                s.say(f"{where}: breakaway jump, {err.message}; record kept")
+                xc = s.x(coast)
+                if np.any((xc < s.full_window[0]) | (xc > s.full_window[1])):
+                    raise s.stop(f"cylinder {i + 1} left its stroke after the breakaway; "
+                                 "valves closed", where=where)
+                if tripped is not None:
+                    if direction * (s.x()[i] - x0) < st.breakaway_move_m:
+                        raise s.stop(f"{tripped.message} before breaking away in the "
+                                     "ramp's direction", where=where)
+                    meta["tripped"] = str(tripped)
+                    s.say(f"{where}: breakaway jump, {tripped.message}; record kept")
             finally:
                 if rows_u:
                     s.records.append(Record(name, "breakaway", np.vstack(rows_u),
