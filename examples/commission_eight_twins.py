@@ -142,6 +142,12 @@ def _worst(errors: dict[str, float], suffix: str) -> float:
     return max(vals) if vals else float("nan")
 
 
+def _missing(cal: dict, suffix: str) -> list[str]:
+    """Toleranced parameters of the group that the calibration could not fit."""
+    return [k.split(".")[0] for k in cal["within_tolerance_each"]
+            if k.endswith(suffix) and cal["errors_vs_truth"].get(k) is None]
+
+
 def _fmt_time(res: dict, key: str) -> str:
     if key + "_s" not in res:
         return "-"
@@ -162,7 +168,9 @@ def tables(results: list[dict]) -> str:
         cells = []
         for _, suffix, _, unit in GROUPS:
             w = _worst(e, suffix)
-            cells.append(f"{w * 1e6:.1f}" if unit == "um" else f"{w * 100:.1f}")
+            txt = f"{w * 1e6:.1f}" if unit == "um" else f"{w * 100:.1f}"
+            missing = _missing(res["calibration"], suffix)
+            cells.append(txt + (f" (not fitted: {', '.join(missing)})" if missing else ""))
         ok = "yes" if res["calibration"]["within_tolerance"] else "NO"
         lines.append(f"| {res['seed']} | " + " | ".join(cells) + f" | {ok} | "
                      f"{_fmt_time(res, 'commission')} | {_fmt_time(res, 'calibrate')} |")
@@ -217,6 +225,10 @@ def figure(results: list[dict], path: Path) -> None:
     width = 0.8 / len(GROUPS)
     for j, (label, suffix, tol, _) in enumerate(GROUPS):
         vals = [_worst(r["calibration"]["errors_vs_truth"], suffix) / tol for r in cal]
+        for n, r in enumerate(cal):
+            if _missing(r["calibration"], suffix):
+                ax.text(n + (j - len(GROUPS) / 2 + 0.5) * width, 0.02, "not fitted",
+                        rotation=90, fontsize=6, ha="center", va="bottom")
         ax.bar(np.arange(len(cal)) + (j - len(GROUPS) / 2 + 0.5) * width, vals, width,
                label=label)
     ax.axhline(1.0, color="k", lw=1, ls="--")
