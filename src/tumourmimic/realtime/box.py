@@ -115,6 +115,8 @@ class SimulatedPlant:
     def reset(self) -> np.ndarray:
         """At rest at home, pressures balancing the load, faults re-armed; the readings."""
         self.state[:] = equilibrium_state(self.true_params)
+        for i in range(N_CYLINDERS):  # every piston released
+            self._base[tk.cylinder_offset(i) + tk.TC_CLAMPED] = 0.0
         self._params[:] = self._base
         self._fault_table = fl.pack_faults(self.faults)
         self.contact[0] = 0.0
@@ -125,6 +127,26 @@ class SimulatedPlant:
         fl.apply_sensor_faults(self._fault_table, 0.0, self._params, self.sensors)
         self._fill_evaluation()
         return self.sensors
+
+    @property
+    def pistons_held(self) -> bool:
+        return bool(self._base[tk.cylinder_offset(0) + tk.TC_CLAMPED])
+
+    def hold_pistons(self, hold: bool) -> None:
+        """Block (True) or release (False) the three pistons where they are.
+
+        As :meth:`tumourmimic.twin.plant.Twin.clamp_piston` and ``release_piston`` (what
+        the offline identification calls): a clamp stops the piston and its bristles and
+        reads the sensors (one noise row per cylinder), so that an identification over
+        the link in lock-step draws the same noise stream as the offline one.
+        """
+        for i in range(N_CYLINDERS):
+            flag = tk.cylinder_offset(i) + tk.TC_CLAMPED
+            self._base[flag] = self._params[flag] = 1.0 if hold else 0.0
+            if hold:
+                self.state[i, tk.V] = 0.0
+                self.state[i, tk.Z] = 0.0
+                tk.read_sensors(self.state, self._params, self._noise_row(), self.sensors)
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """Hold the valve inputs ``u`` (6,) over one sample; the readings after it."""
@@ -232,6 +254,7 @@ class IOBox:
         self.enabled = False
         self.u_hold = np.zeros(N_VALVE_INPUTS)
         self._u_next: np.ndarray | None = None
+        self._stepped = False
         self._cmd_late = False
         self._last_cmd_seq = -1
         self._last_cmd_t = 0.0
@@ -256,6 +279,8 @@ class IOBox:
             s |= pr.ST_LOCKSTEP
         if self.plant.fault_armed:
             s |= pr.ST_FAULT_INJECTED
+        if self.plant.pistons_held:
+            s |= pr.ST_PISTONS_HELD
         return s
 
     def _send_sensor(self, t_sample: float, missing: bool = False) -> None:
@@ -300,6 +325,7 @@ class IOBox:
         self.enabled = True
         self.plant.reset()
         caps = ((pr.CAP_EVALUATION if self.evaluation else 0) | pr.CAP_SIMULATED
+                | pr.CAP_HOLD_PISTONS
                 | (pr.CAP_LOCKSTEP if self.lockstep else 0))
         ack = pr.encode_hello_ack(hello.session, capabilities=caps,
                                   period_ns=round(self.period_s * 1e9),
@@ -360,6 +386,9 @@ class IOBox:
         rtt = max(0, round((now - float(self._sent_t[seq % _RING])) * 1e6))
         u = np.asarray(cmd.u) if cmd.flags & pr.CMD_ENABLE else np.zeros(N_VALVE_INPUTS)
         self.enabled = bool(cmd.flags & pr.CMD_ENABLE)
+        hold = bool(cmd.flags & pr.CMD_HOLD_PISTONS)
+        if hold != self.plant.pistons_held:  # from this interval on
+            self.plant.hold_pistons(hold)
         if self.lockstep:
             self._applied_seq, self._rtt_us = seq, rtt
             self.plant.step(u)
@@ -367,8 +396,14 @@ class IOBox:
             self._send_sensor(now)
             return
         if seq == self.k:
+            # integrate the interval [t_k, t_k+1) with u_k now, not at the tick: the
+            # state at t_k+1 is the same, and at the tick only the frame is left to send,
+            # so the box's computing time does not delay its sensor frames
             self._u_next = u
             self._next_rtt_us = rtt
+            if not self.safe:
+                self.plant.step(u)
+                self._stepped = True
         else:  # answers an older frame: late, but the newest command wins
             self.stats["late_cmds"] += 1
             self._cmd_late = True
@@ -431,18 +466,19 @@ class IOBox:
                 continue
             # the tick: integrate the interval that just ended, read, send
             missing = False
-            if self.safe:
-                u = np.zeros(N_VALVE_INPUTS)
-            elif self._u_next is not None:
-                u = self._u_next
-                self.u_hold = u
+            if self._stepped:  # the command came in time: the interval is integrated
+                self.u_hold = self._u_next
                 self._applied_seq, self._rtt_us = self.k, self._next_rtt_us
                 self._cmd_late = False
             else:
-                u = self.u_hold
-                missing = self._armed and not self._cmd_late
+                if self.safe:
+                    u = np.zeros(N_VALVE_INPUTS)
+                else:
+                    u = self.u_hold
+                    missing = self._armed and not self._cmd_late
+                self.plant.step(u)
             self._u_next = None
-            self.plant.step(u)
+            self._stepped = False
             self.k += 1
             self._send_sensor(tick, missing)
             self._cmd_late = False if missing else self._cmd_late
