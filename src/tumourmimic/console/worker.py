@@ -48,6 +48,7 @@ preempted while it holds the lock, stalls the loop for milliseconds (late cycles
 from __future__ import annotations
 
 import collections
+import dataclasses
 import datetime as _dt
 import multiprocessing as mp
 import queue
@@ -92,6 +93,23 @@ class RunRequest:
 
 def _bar_gauge(p_pa: np.ndarray) -> np.ndarray:
     return (p_pa - 101325.0) * 1e-5
+
+
+_CHUNK_ROWS = ("t_s", "r_ref", "x_d", "sensors", "u", "x_true", "p_true")
+
+
+def _rows(chunk: Any, index: np.ndarray) -> Any:
+    """The chunk reduced to the rows ``index`` (its derived positions computed for those)."""
+    return dataclasses.replace(chunk, **{
+        n: None if getattr(chunk, n) is None else getattr(chunk, n)[index] for n in _CHUNK_ROWS})
+
+
+def _joined(chunks: list[Any]) -> Any:
+    """Consecutive chunks of one piece as one chunk."""
+    first = chunks[0]
+    return dataclasses.replace(first, **{
+        n: None if getattr(first, n) is None else np.concatenate([getattr(c, n) for c in chunks])
+        for n in _CHUNK_ROWS})
 
 
 def worker_main(req: RunRequest, events: Any, control: Any, estop: Any) -> None:
@@ -181,7 +199,7 @@ def _run_on(req: RunRequest, send: Any, control: Any, estop: Any, choice: Any, n
                      "trials: stop the run instead)", paused=False)
         send("plant", url=req.io_url, mode="paced" if box["paced"] else "lock-step",
              rig_id=loop.ack.rig_id, scored_on="sensors" if box["sensors_only"] else "true")
-    acc: dict[int, list[float]] = {}  # trial -> [sum |e|^2, max |e|, samples, next index]
+    acc: dict[int, list[Any]] = {}  # trial -> its chunks so far
 
     def read_commands() -> None:
         while True:
@@ -214,30 +232,31 @@ def _run_on(req: RunRequest, send: Any, control: Any, estop: Any, choice: Any, n
         late = pacer.wait_until(t_end)
         if estop.is_set():
             return estop_now(chunk, t_end)
-        r_meas = chunk.r_meas
-        # a box without the evaluation channel: the sensors are all there is
-        r_true = r_meas if box["sensors_only"] else chunk.r_true
-        # every step-th sample of the run (a chunk may hold none of them)
+        # the live plots: every step-th sample of the run (a chunk may hold none of them).
+        # Positions are mapped for those rows only, and a trial's error once at its end:
+        # the mapping is the hook's costliest part, and against a wall-clock box the hook
+        # shares the interpreter lock with the real-time loop.
         sl = np.flatnonzero(np.round(chunk.t_s / dt).astype(np.int64) % step == 0)
         if sl.size:
-            send("chunk", t=chunk.t_s[sl].copy(), piece=chunk.piece, trial=chunk.trial,
-                 r_ref=chunk.r_ref[sl] * 1e3, r_true=r_true[sl] * 1e3, r_meas=r_meas[sl] * 1e3,
-                 p_bar=_bar_gauge(chunk.p_meas[sl]), u=chunk.u[sl].copy(),
+            shown = _rows(chunk, sl)
+            r_meas = shown.r_meas
+            # a box without the evaluation channel: the sensors are all there is
+            r_true = r_meas if box["sensors_only"] else shown.r_true
+            send("chunk", t=shown.t_s.copy(), piece=chunk.piece, trial=chunk.trial,
+                 r_ref=shown.r_ref * 1e3, r_true=r_true * 1e3, r_meas=r_meas * 1e3,
+                 p_bar=_bar_gauge(shown.p_meas), u=shown.u.copy(),
                  safe_state=bool(chunk.safe_state), due_wall=time.time() - late, late_s=late)
         if chunk.piece == "trial" and not chunk.safe_state:
-            a = acc.setdefault(chunk.trial, [0.0, 0.0, 0.0, 0.0])
-            k0 = int(a[3])
-            k1 = k0 + len(chunk.t_s)
-            use = scored[k0:k1]
-            e = np.linalg.norm(r_true - chunk.r_ref, axis=1)[use] * 1e3
-            if e.size:
-                a[0] += float(np.sum(e * e))
-                a[1] = max(a[1], float(np.max(e)))
-                a[2] += e.size
-            a[3] = k1
-            if k1 >= n_trial:
-                send("trial", trial=chunk.trial, rms_mm=float(np.sqrt(a[0] / max(a[2], 1))),
-                     max_mm=a[1])
+            parts = acc.setdefault(chunk.trial, [])
+            parts.append(chunk)  # views of the run's buffers, which never change again
+            if sum(len(c.t_s) for c in parts) >= n_trial:
+                whole = _joined(parts)
+                del acc[chunk.trial]
+                r = whole.r_meas if box["sensors_only"] else whole.r_true
+                e = np.linalg.norm(r - whole.r_ref, axis=1)[scored[:len(r)]] * 1e3
+                send("trial", trial=chunk.trial,
+                     rms_mm=float(np.sqrt(np.mean(e * e))) if e.size else 0.0,
+                     max_mm=float(np.max(e)) if e.size else 0.0)
                 if flags["pause"] and chunk.trial < req.trials and not flags["stop"]:
                     _pause(chunk.trial)
         if flags["stop"]:
