@@ -21,7 +21,8 @@ from tumourmimic.errors import ControllerParameterError
               "rig's box; docs/io-protocol.md) instead of the digital twin.")
 @click.option("--valves", "valves_path", metavar="FILE",
               help="Valve map for the cascaded controller (tumourmimic identify --out FILE); "
-              "needed with --io while the valves cannot be identified over the link.")
+              "without it the valves are identified on the plant (with --io: over the "
+              "link).")
 def console(host: str, port: int, results_dir: str, token: str | None, io_url: str | None,
             valves_path: str | None) -> None:
     """Serve the operator console (motion, run, results) on http://HOST:PORT.
