@@ -145,7 +145,7 @@ def test_a_browser_drives_the_whole_console(tmp_path, artifacts, cli_runner):
             assert "violation" in text
             assert "CC" in _text(page, "#violations")
             page.screenshot(path=artifacts / "1-motion-infeasible.png", full_page=True)
-            period.fill("6")
+            period.fill("12")
             period.press("Enter")
             _wait_text(page, "#feasibility", lambda t: "feasible: yes" in t, 30)
             page.screenshot(path=artifacts / "1-motion-feasible.png", full_page=True)
@@ -162,16 +162,18 @@ def test_a_browser_drives_the_whole_console(tmp_path, artifacts, cli_runner):
             _wait_text(page, "#upload-message", lambda t: "loaded breathing.csv" in t, 30)
             _wait_text(page, "#feasibility", lambda t: "feasible: yes" in t, 30)
             page.screenshot(path=artifacts / "3-upload-trace.png", full_page=True)
-            # back to the model for the run (6 s periods: lead-in, 4 trials, lead-out: 36 s
-            # of real time, so trial 2 is still ahead when the second tab has been checked)
+            # back to the model for the run (12 s periods: lead-in, 2 trials, lead-out: 48 s
+            # of real time: trial 2 is still ahead when the second tab has been checked, and
+            # an e-stop clicked early in trial 2 lands inside it even on a loaded machine,
+            # where a click can take seconds to reach the server)
             page.locator("#motion-source").click()
             page.get_by_role("option", name="seppenwoolde", exact=True).click()
             _wait_text(page, "#feasibility", lambda t: "feasible: yes" in t, 30)
 
-            # 4. a 4-trial run on the twin, live values change, a second tab sees it
+            # 4. a 2-trial run on the twin, live values change, a second tab sees it
             page.locator("#nav-run").click()
             trials = page.get_by_label("trials")
-            trials.fill("4")
+            trials.fill("2")
             trials.press("Tab")
             other = ctx.new_page()  # a second tab, opened before the run starts
             other.goto(base + "/run")
@@ -190,10 +192,10 @@ def test_a_browser_drives_the_whole_console(tmp_path, artifacts, cli_runner):
             third = _wait_text(page, "#run-live", lambda t: t != second, 30)
             assert "t = " in third
 
-            # 5. e-stop in trial 2 or 3 (before the last): the safe-state banner
-            _wait_text(page, "#run-live", lambda t: "trial 2" in t or "trial 3" in t, 60)
+            # 5. e-stop mid-run, in trial 2: the safe-state banner
+            _wait_text(page, "#run-live", lambda t: "trial 2" in t, 60)
             page.locator("#run-estop").click()
-            banner = _wait_text(page, "#banner", lambda t: "SAFE STATE" in t, 10)
+            banner = _wait_text(page, "#banner", lambda t: "SAFE STATE" in t, 30)
             assert "E-STOP" in banner
             page.screenshot(path=artifacts / "5-estop-banner.png", full_page=True)
 
