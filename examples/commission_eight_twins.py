@@ -15,7 +15,7 @@ Prints two Markdown tables (fit errors per twin, RMS per twin) and writes them w
 JSON to ``--out``. Usage::
 
     PYTHONPATH=src python3 examples/commission_eight_twins.py --out /tmp/eight [--seeds 100-107]
-        [--baseline-only] [--figure docs/commission_eight.png]
+        [--baseline-only] [--tables-only] [--figure docs/commission_eight.png]
 
 One twin at a time, one process at a time (the figures are wall times: the load average
 of ``uptime`` is written next to each). ``--baseline-only`` does only the runs that do not
@@ -142,6 +142,12 @@ def _worst(errors: dict[str, float], suffix: str) -> float:
     return max(vals) if vals else float("nan")
 
 
+def _missing(cal: dict, suffix: str) -> list[str]:
+    """Toleranced parameters of the group that the calibration could not fit."""
+    return [k.split(".")[0] for k in cal["within_tolerance_each"]
+            if k.endswith(suffix) and cal["errors_vs_truth"].get(k) is None]
+
+
 def _fmt_time(res: dict, key: str) -> str:
     if key + "_s" not in res:
         return "-"
@@ -162,7 +168,9 @@ def tables(results: list[dict]) -> str:
         cells = []
         for _, suffix, _, unit in GROUPS:
             w = _worst(e, suffix)
-            cells.append(f"{w * 1e6:.1f}" if unit == "um" else f"{w * 100:.1f}")
+            txt = f"{w * 1e6:.1f}" if unit == "um" else f"{w * 100:.1f}"
+            missing = _missing(res["calibration"], suffix)
+            cells.append(txt + (f" (not fitted: {', '.join(missing)})" if missing else ""))
         ok = "yes" if res["calibration"]["within_tolerance"] else "NO"
         lines.append(f"| {res['seed']} | " + " | ".join(cells) + f" | {ok} | "
                      f"{_fmt_time(res, 'commission')} | {_fmt_time(res, 'calibrate')} |")
@@ -217,6 +225,10 @@ def figure(results: list[dict], path: Path) -> None:
     width = 0.8 / len(GROUPS)
     for j, (label, suffix, tol, _) in enumerate(GROUPS):
         vals = [_worst(r["calibration"]["errors_vs_truth"], suffix) / tol for r in cal]
+        for n, r in enumerate(cal):
+            if _missing(r["calibration"], suffix):
+                ax.text(n + (j - len(GROUPS) / 2 + 0.5) * width, 0.02, "not fitted",
+                        rotation=90, fontsize=6, ha="center", va="bottom")
         ax.bar(np.arange(len(cal)) + (j - len(GROUPS) / 2 + 0.5) * width, vals, width,
                label=label)
     ax.axhline(1.0, color="k", lw=1, ls="--")
@@ -254,27 +266,32 @@ def figure(results: list[dict], path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, type=Path)
-    ap.add_argument("--seeds", default="100-107")
+    ap.add_argument("--seeds", default="100-107", help="LO-HI, or a list in the order to do")
     ap.add_argument("--scale", type=float, default=2.0)
     ap.add_argument("--trials", type=int, default=4)
     ap.add_argument("--baseline-only", action="store_true")
     ap.add_argument("--figure", type=Path, default=None)
+    ap.add_argument("--tables-only", action="store_true",
+                    help="run nothing: tables and figure from --out/results.json")
     args = ap.parse_args()
-    lo, _, hi = args.seeds.partition("-")
-    seeds = list(range(int(lo), int(hi or lo) + 1))
+    if "," in args.seeds:  # an order of its own: "106,103,100"
+        seeds = [int(v) for v in args.seeds.split(",")]
+    else:
+        lo, _, hi = args.seeds.partition("-")
+        seeds = list(range(int(lo), int(hi or lo) + 1))
     args.out.mkdir(parents=True, exist_ok=True)
     store = args.out / "results.json"
     previous: dict[int, dict] = {}
     if store.is_file():
         previous = {r["seed"]: r for r in json.loads(store.read_text())}
-    for seed in seeds:
+    for seed in [] if args.tables_only else seeds:
         res = one_twin(seed, args.out, args.scale, args.trials, previous.get(seed),
                        args.baseline_only)
         previous[seed] = res
         # after every twin: a crash or a deadline loses at most one twin's work
         store.write_text(json.dumps([previous[k] for k in sorted(previous)], indent=2))
         print(f"seed {seed} done (load {_load():.1f})", flush=True)
-    results = [previous[k] for k in sorted(previous)]
+    results = [previous[k] for k in sorted(previous) if k in seeds]
     text = tables(results)
     (args.out / "table.md").write_text(text + "\n")
     if args.figure is not None:
