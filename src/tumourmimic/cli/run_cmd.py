@@ -151,8 +151,7 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
     if io_url is not None:
         from tumourmimic.realtime.cli_support import open_remote_plant
 
-        plant = open_remote_plant(io_url, faults=faults, controller=controller,
-                                  valve_map=valve_map)
+        plant = open_remote_plant(io_url, faults=faults)
     bar = _ProgressBar(n_trials + 1, quiet=as_json)
 
     # SIGINT / SIGTERM during the closed loop: the hook asks for an e-stop (cli.interrupts)

@@ -158,8 +158,7 @@ def _run(req: RunRequest, send: Any, control: Any, estop: Any) -> None:
     if req.io_url:
         from tumourmimic.realtime.cli_support import open_remote_plant
 
-        plant = open_remote_plant(req.io_url, faults=faults, controller=req.controller,
-                                  valve_map=valve_map)
+        plant = open_remote_plant(req.io_url, faults=faults)
     try:
         _run_on(req, send, control, estop, choice, nominal, settings, params, plant)
     finally:

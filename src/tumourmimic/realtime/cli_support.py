@@ -13,8 +13,7 @@ class IOOptionError(TumourMimicError):
     """An ``--io`` run asked for something the I/O link cannot do."""
 
 
-def open_remote_plant(url: str, *, faults: tuple[Any, ...], controller: str,
-                      valve_map: Any) -> RemotePlant:
+def open_remote_plant(url: str, *, faults: tuple[Any, ...]) -> RemotePlant:
     """Check the options of an ``--io`` run; the :class:`RemotePlant` for the runner."""
     try:
         pr.parse_url(url)
