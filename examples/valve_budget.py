@@ -10,12 +10,20 @@ Sub-commands::
     python3 examples/valve_budget.py search  --controller cascaded|pid [--evals 30]
     python3 examples/valve_budget.py seeds   [--trials 4] [--seeds 0-7] [--motion default|fast]
     python3 examples/valve_budget.py pareto  [--out docs/pareto.png] [--trials 3]
+    python3 examples/valve_budget.py variants --variant 'NAME:field=value;field=value' ...
+                                     [--seeds 0-7] [--motions default,fast] [--trials 2]
 
 ``search``: the same effort for both controllers: a coarse grid over the controller's
 activity-setting parameters (3^3 points), then Nelder-Mead (``scipy.optimize``) from the
 best grid point, on the tuning seeds 0 and 1 (2 trials each, default motion); the
 objective is the mean 3D RMS plus a penalty of 1 mm per unit of relative excess over
 either budget limit, so that no point outside the budget can win against one inside.
+
+``variants``: one-at-a-time changes of the cascaded settings (SI field names of
+:class:`~tumourmimic.control.parameters.CascadedParams`, values as Python literals, e.g.
+``'ff:friction_feedforward=0.5;friction_stribeck=1.0'``; a variant named ``pid`` runs the
+PID with the same settings file), each on the same seeds and motions; prints one JSON line
+per run and a summary per variant: mean RMS over seeds 0-3 (search) and 4-7 (held out).
 
 ``pareto``: each controller swept along ONE knob that trades accuracy for valve activity
 (cascaded: the pressure-loop time constant, the rest as shipped; PID: a common factor on
@@ -100,6 +108,12 @@ SPACES: dict[str, list[tuple[str, float, float]]] = {
     "cascaded": [("outer_bandwidth_hz", 20.0, 45.0),
                  ("observer_bandwidth_hz", 120.0, 250.0),
                  ("pressure_time_constant_s", 2.5e-3, 8e-3)],
+    # the damping of the position loop and the stiffness (mean chamber pressure) against
+    # the stick-slip, with the pressure loop's speed that sets the valve activity; outer
+    # and observer bandwidth as shipped
+    "cascaded-damping": [("outer_damping", 1.0, 3.0),
+                         ("pressure_time_constant_s", 3e-3, 12e-3),
+                         ("pressure_level_pa", 0.8e5, 1.7e5)],
     "pid": [("kp_per_mm", 0.4, 2.4),
             ("kd_s_per_mm", 0.004, 0.06),
             ("derivative_filter_ms", 0.5, 8.0)],
@@ -114,8 +128,9 @@ SMOOTHING = {"cascaded": {"pressure_observer_hz": 30.0, "deadzone_linear_fractio
              "pid": {"deadband_width": 0.1}}
 
 
-def with_point(controller: str, base: ControllerParams, x: np.ndarray) -> ControllerParams:
-    names = [n for n, _, _ in SPACES[controller]]
+def with_point(controller: str, base: ControllerParams, x: np.ndarray,
+               space: str | None = None) -> ControllerParams:
+    names = [n for n, _, _ in SPACES[space or controller]]
     values = dict(zip(names, (float(v) for v in np.exp(x)), strict=True))
     if controller == "cascaded":
         # the spool is not inverted: the second pole of the pressure loop stays at the
@@ -130,18 +145,18 @@ def with_point(controller: str, base: ControllerParams, x: np.ndarray) -> Contro
 
 
 def search(controller: str, evals: int, seeds: list[int], trials: int,
-           base: ControllerParams) -> None:
+           base: ControllerParams, space_name: str | None = None) -> None:
     from itertools import product
 
     from scipy.optimize import minimize
-    space = SPACES[controller]
+    space = SPACES[space_name or controller]
     lo = np.log([s[1] for s in space])
     hi = np.log([s[2] for s in space])
     log: list[tuple[list[float], float, dict[str, float]]] = []
 
     def objective(x: np.ndarray) -> float:
         x = np.clip(x, lo, hi)
-        p = with_point(controller, base, x)
+        p = with_point(controller, base, x, space_name)
         runs = [evaluate(controller, p, s, "default", trials) for s in seeds]
         r = {k: statistics.fmean(run[k] for run in runs) for k in ("rms_mm", "hf_rms")}
         r["reversals_per_s"] = max(run["reversals_per_s"] for run in runs)
@@ -184,6 +199,49 @@ def seeds_table(params: ControllerParams, trials: int, seeds: list[int], motion_
             print(json.dumps({"controller": controller, "motion": motion_name, "seed": seed,
                               **{k: (round(v, 5) if isinstance(v, float) else v)
                                  for k, v in r.items() if k != "trials_rms_mm"}}), flush=True)
+
+
+def parse_variant(text: str, base: ControllerParams) -> tuple[str, str, ControllerParams]:
+    """``NAME:field=value;...`` -> (name, controller, settings); ``pid`` is the PID."""
+    import ast
+    name, _, body = text.partition(":")
+    if name == "pid":
+        return name, "pid", base
+    changes = {}
+    for item in filter(None, body.split(";")):
+        key, _, value = item.partition("=")
+        changes[key.strip()] = ast.literal_eval(value.strip())
+    return name, "cascaded", base.with_cascaded(**changes) if changes else base
+
+
+def variants(specs: list[str], trials: int, seeds: list[int], motions: list[str],
+             base: ControllerParams) -> None:
+    summary = []
+    for spec in specs:
+        name, controller, params = parse_variant(spec, base)
+        for motion_name in motions:
+            runs = []
+            for seed in seeds:
+                r = evaluate(controller, params, seed, motion_name, trials)
+                runs.append((seed, r))
+                print(json.dumps({"variant": name, "motion": motion_name, "seed": seed,
+                                  **{k: (round(v, 5) if isinstance(v, float) else v)
+                                     for k, v in r.items() if k != "trials_rms_mm"}}),
+                      flush=True)
+
+            def mean(group: list[int], runs: list = runs) -> float:
+                vals = [r["rms_mm"] for s, r in runs if s in group]
+                return round(statistics.fmean(vals), 4) if vals else math.nan
+            summary.append({"variant": name, "motion": motion_name,
+                            "rms_seeds_0_3": mean([0, 1, 2, 3]),
+                            "rms_seeds_4_7": mean([4, 5, 6, 7]),
+                            "worst_max_mm": round(max(r["max_mm"] for _, r in runs), 3),
+                            "worst_hf_rms": round(max(r["hf_rms"] for _, r in runs), 3),
+                            "worst_reversals_per_s": max(r["reversals_per_s"] for _, r in runs),
+                            "within_budget": sum(bool(r["within_budget"]) for _, r in runs),
+                            "runs": len(runs)})
+    for row in summary:
+        print(json.dumps({"summary": True, **row}), flush=True)
 
 
 # ------------------------------------------------------------------ Pareto front
@@ -260,6 +318,8 @@ def main() -> None:
     s.add_argument("--evals", type=int, default=30)
     s.add_argument("--seeds", default="0,1")
     s.add_argument("--trials", type=int, default=2)
+    s.add_argument("--space", default=None, choices=sorted(SPACES),
+                   help="search space (default: the controller's own)")
     t = sub.add_parser("seeds")
     t.add_argument("--trials", type=int, default=4)
     t.add_argument("--seeds", default="0-7")
@@ -269,16 +329,29 @@ def main() -> None:
     p.add_argument("--out", default="docs/pareto.png")
     p.add_argument("--trials", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
-    for q in (s, t, p):
+    v = sub.add_parser("variants")
+    v.add_argument("--variant", action="append", required=True,
+                   help="NAME:field=value;field=value (SI field names; 'base:' = as shipped)")
+    v.add_argument("--trials", type=int, default=2)
+    v.add_argument("--seeds", default="0-7")
+    v.add_argument("--motions", default="default,fast")
+    for q in (s, t, p, v):
         q.add_argument("--controller-config", default=None,
                        help="controller TOML (the shipped one when omitted)")
     args = parser.parse_args()
     base = load_controller_params(args.controller_config)
     if args.cmd == "search":
-        search(args.controller, args.evals, parse_seeds(args.seeds), args.trials, base)
+        if args.space and not args.space.startswith(args.controller):
+            raise SystemExit(f"valve_budget: space {args.space!r} is not one of "
+                             f"{args.controller}'s")
+        search(args.controller, args.evals, parse_seeds(args.seeds), args.trials, base,
+               args.space)
     elif args.cmd == "seeds":
         seeds_table(base, args.trials, parse_seeds(args.seeds), args.motion,
                     args.controllers.split(","))
+    elif args.cmd == "variants":
+        variants(args.variant, args.trials, parse_seeds(args.seeds), args.motions.split(","),
+                 base)
     else:
         pareto(args.out, args.trials, args.seed, base)
 

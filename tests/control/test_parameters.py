@@ -67,9 +67,9 @@ def test_missing_file(tmp_path):
 def _per_cylinder_text() -> str:
     text = _default_text()
     for old, new in (("outer_bandwidth_hz = 30.0", "outer_bandwidth_hz = [30.0, 30.0, 22.0]"),
-                     ("pressure_level_bar = 1.0", "pressure_level_bar = [1.0, 1.0, 1.5]"),
-                     ("pressure_time_constant_ms = 4.47",
-                      "pressure_time_constant_ms = [4.47, 4.47, 8.0]")):
+                     ("pressure_level_bar = 1.6", "pressure_level_bar = [1.6, 1.6, 1.8]"),
+                     ("pressure_time_constant_ms = 5.0",
+                      "pressure_time_constant_ms = [5.0, 5.0, 8.0]")):
         assert old in text
         text = text.replace(old, new, 1)
     return text
@@ -80,7 +80,7 @@ def test_per_cylinder_lists_parse_and_resolve():
     assert p.outer_bandwidth_hz == (30.0, 30.0, 22.0)
     assert p.for_cylinder(0).outer_bandwidth_hz == 30.0
     assert p.for_cylinder(2).outer_bandwidth_hz == 22.0
-    assert p.for_cylinder(2).pressure_level_pa == pytest.approx(1.5e5)   # bar -> Pa
+    assert p.for_cylinder(2).pressure_level_pa == pytest.approx(1.8e5)   # bar -> Pa
     assert p.for_cylinder(2).pressure_time_constant_s == pytest.approx(8.0e-3)  # ms -> s
     assert p.for_cylinder(1).integral_ratio == p.integral_ratio       # a scalar stays
     # three equal values are the scalar
@@ -94,7 +94,7 @@ def test_per_cylinder_lists_parse_and_resolve():
      "cascaded.outer_bandwidth_hz", "cylinder 3"),
     ("outer_bandwidth_hz = 30.0", "outer_bandwidth_hz = [41.0, 41.0]",
      "cascaded.outer_bandwidth_hz", "one per cylinder"),
-    ("spool_pole_ms = 2.23", "spool_pole_ms = [2.23, 4.6, 2.23]",
+    ("spool_pole_ms = 2.23", "spool_pole_ms = [2.23, 5.2, 2.23]",
      "cascaded.spool_pole_ms", "cylinder 2"),
 ])
 def test_bad_per_cylinder_values_name_key_and_cylinder(old, new, key, words):
@@ -120,7 +120,7 @@ def test_per_cylinder_settings_reach_only_their_cylinder(nominal):
     o = k.CP_CYL + 2 * k.N_CC
     # slower outer loop: k0 = w^2 scales with (22 / 30)^2
     assert per[o + k.CC_K0] == pytest.approx(base[o + k.CC_K0] * (22.0 / 30.0) ** 2)
-    # level condition S = (A_A + A_B) p_level (absolute): higher with 1.5 bar gauge
+    # level condition S = (A_A + A_B) p_level (absolute): higher with 1.8 bar gauge
     assert per[o + k.CC_LEVEL_SUM] > base[o + k.CC_LEVEL_SUM]
     # slower pressure loop: smaller pressure gain on both valves of cylinder 3
     assert (per[valves[2]][k.CV_KP::k.N_CV] < base[valves[2]][k.CV_KP::k.N_CV]).all()

@@ -2,7 +2,7 @@
 
 Stated performance at the default settings (the valves' spool lag, dead zone and the
 pressure-sensor noise of the twin included): 10-90 % rise time <= 25 ms (the shipped
-loop has its pole at 4.47 ms and the spool pole at the spool's own lag, tuned under the
+loop has its pole at 5 ms and the spool pole at the spool's own lag, tuned under the
 valve-duty budget; it was <= 4 ms at
 the earlier, chattering 0.53 ms), overshoot
 <= 1 kPa, mean error over the last 50 ms <= 0.5 kPa, on all six chambers.
