@@ -263,32 +263,38 @@ def pareto_points(controller: str, base: ControllerParams) -> list[tuple[str, Co
     return out
 
 
-def pareto(out: str, trials: int, seed: int, base: ControllerParams) -> None:
+def pareto(out: str, trials: int, seed: int, base: ControllerParams,
+           pid_extra: ControllerParams | None = None,
+           pid_extra_label: str = "pid (other)") -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     results: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    # a second PID family (another [pid] table) swept the same way
+    families = [("cascaded", "cascaded", base), ("pid", "pid", base)]
+    if pid_extra is not None:
+        families.append((pid_extra_label, "pid", pid_extra))
     for motion_name in ("default", "fast"):
-        for controller in ("cascaded", "pid"):
+        for family, controller, fam_base in families:
             rows = []
-            for label, params in pareto_points(controller, base):
+            for label, params in pareto_points(controller, fam_base):
                 r = evaluate(controller, params, seed, motion_name, trials)
                 r["label"] = label
                 rows.append(r)
-                print(json.dumps({"motion": motion_name, "controller": controller,
+                print(json.dumps({"motion": motion_name, "controller": family,
                                   "label": label,
                                   **{k: (round(v, 5) if isinstance(v, float) else v)
                                      for k, v in r.items() if k != "trials_rms_mm"}}),
                       flush=True)
-            results[(motion_name, controller)] = rows
+            results[(motion_name, family)] = rows
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
     titles = {"default": "default motion (4 s; 2/4/12 mm)",
               "fast": "faster motion (2.5 s; 2/5/16 mm)"}
     for ax, motion_name in zip(axes, ("default", "fast"), strict=True):
-        for controller, style in (("cascaded", "o-"), ("pid", "s--")):
-            rows = results[(motion_name, controller)]
+        for (family, _, _), style in zip(families, ("o-", "s--", "^:"), strict=False):
+            rows = [r for r in results[(motion_name, family)] if math.isfinite(r["rms_mm"])]
             ax.plot([r["hf_rms"] for r in rows], [r["rms_mm"] for r in rows], style,
-                    label=controller)
+                    label=family)
         ax.axvline(BUDGET.hf_rms_max, color="grey", lw=1)
         ax.text(BUDGET.hf_rms_max, ax.get_ylim()[1], " budget", va="top", color="grey")
         ax.set_xscale("log")
@@ -329,6 +335,9 @@ def main() -> None:
     p.add_argument("--out", default="docs/pareto.png")
     p.add_argument("--trials", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pid-extra", default=None,
+                   help="controller TOML whose [pid] is swept as a second PID curve")
+    p.add_argument("--pid-extra-label", default="pid (other)")
     v = sub.add_parser("variants")
     v.add_argument("--variant", action="append", required=True,
                    help="NAME:field=value;field=value (SI field names; 'base:' = as shipped)")
@@ -353,7 +362,8 @@ def main() -> None:
         variants(args.variant, args.trials, parse_seeds(args.seeds), args.motions.split(","),
                  base)
     else:
-        pareto(args.out, args.trials, args.seed, base)
+        extra = load_controller_params(args.pid_extra) if args.pid_extra else None
+        pareto(args.out, args.trials, args.seed, base, extra, args.pid_extra_label)
 
 
 if __name__ == "__main__":
