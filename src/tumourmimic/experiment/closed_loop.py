@@ -6,7 +6,8 @@ numba loop runs, per control sample ``k`` (``t_k = k T``, default ``T`` = 1 ms):
 .. code-block:: text
 
     sensors_k = read_sensors(twin state at t_k)            # noise drawn up front, seeded
-    u_k       = controller kernel(sensors_k, ref[:, k, :])  # valve vector (6,)
+    u_k       = control_sample(sensors_k, ref[:, k, :])    # control.sample: controller
+                                                           # and supervisor; (6,)
     twin state -> t_{k+1}: RK4 with u_k held              # twin._kernels.advance_work
 
 so the valve inputs computed from the readings at ``t_k`` act over ``[t_k, t_k+1)`` (no
@@ -46,6 +47,7 @@ import numpy as np
 
 from tumourmimic._kernel_cache import guard_kernel_cache
 from tumourmimic.control import _kernels as ck
+from tumourmimic.control import sample as cs
 from tumourmimic.control import supervisor as sv
 from tumourmimic.control import tuning
 from tumourmimic.control.cascaded import D_F_U, D_P_D, CascadedController
@@ -158,17 +160,6 @@ class ClosedLoopResult:
         return float(np.sqrt(np.mean(e * e))), float(np.max(e))
 
 
-_KIND = {"cascaded": 0, "pid": 1}
-
-
-@nb.njit(cache=True, _nrt=False)
-def _control(kind, state, params, table, sensors, ref, u, diag):
-    if kind == 0:
-        ck.cascaded_step(state, params, table, sensors, ref, u, diag)
-    else:
-        ck.pid_step(state, params, table, sensors, ref, u, diag)
-
-
 @nb.njit(cache=True, _nrt=False)
 def _run(kind, ctrl_state, ctrl_params, table, twin_state, base_params, twin_params, faults,
          sv_on, sv_state, sv_params, t0, dt, n_sub, noise, ref, k_start, k_stop, hold_left,
@@ -205,18 +196,9 @@ def _run(kind, ctrl_state, ctrl_params, table, twin_state, base_params, twin_par
             v_true[k, i] = twin_state[i, tk.V]
             p_true[k, 2 * i] = twin_state[i, tk.P_A]
             p_true[k, 2 * i + 1] = twin_state[i, tk.P_B]
-        for j in range(N_SENSORS):
-            sensors_out[k, j] = sensors[j]
-        if tripped:
-            u[:] = 0.0
-        else:
-            _control(kind, ctrl_state, ctrl_params, table, sensors, ref[k], u, diag)
-            if sv_on:
-                tripped = sv.supervisor_step(sv_state, sv_params, t, sensors, ref[k, 0], u)
-        for j in range(N_VALVE_INPUTS):
-            u_out[k, j] = u[j]
-        for j in range(ck.N_DIAG):
-            diag_out[k, j] = diag[j]
+        tripped = cs.control_sample(kind, ctrl_state, ctrl_params, table, sv_on, sv_state,
+                                    sv_params, t, tripped, sensors, ref[k], u, diag, k,
+                                    sensors_out, u_out, diag_out)
         fl.apply_param_faults(faults, t, base_params, twin_params)
         fl.apply_valve_faults(faults, t, u, u_valve)
         tk.advance_contacts(twin_state, u_valve, twin_params, dt, n_sub, work, v_before,
@@ -233,13 +215,10 @@ def _run(kind, ctrl_state, ctrl_params, table, twin_state, base_params, twin_par
 @nb.njit(cache=True)
 def _reset(kind, ctrl_state, ctrl_params, table, twin_state, twin_params, noise0, sensors):
     tk.read_sensors(twin_state, twin_params, noise0, sensors)
-    if kind == 0:
-        ck.cascaded_reset(ctrl_state, ctrl_params, table, sensors)
-    else:
-        ck.pid_reset(ctrl_state, ctrl_params, table, sensors)
+    cs.controller_reset(kind, ctrl_state, ctrl_params, table, sensors)
 
 
-guard_kernel_cache(__name__, tk, ck, fl, sv, ports)
+guard_kernel_cache(__name__, tk, ck, fl, sv, ports, cs)
 
 
 class ClosedLoop:
@@ -285,10 +264,10 @@ class ClosedLoop:
                 f"the control period {self.dt_s * 1e3:g} ms must be a whole number of twin "
                 f"steps ({step_s * 1e3:g} ms)", source="rates.control_rate_hz")
         self._n_sub = int(n_sub)
-        if controller.name not in _KIND:
+        if controller.name not in cs.CONTROLLER_KINDS:
             raise ControllerParameterError(f"unknown controller {controller.name!r}",
                                            source="controller")
-        self._kind = _KIND[controller.name]
+        self._kind = cs.CONTROLLER_KINDS[controller.name]
         self._twin_base = tk.pack_params(true_params)
         self._twin_params = self._twin_base.copy()
         self.faults = tuple(faults)

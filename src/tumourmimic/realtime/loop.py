@@ -10,8 +10,9 @@ motions, ILC, supervisor and result files against a box behind the UDP protocol
 .. code-block:: text
 
     sensor frame k (readings at t_k [, true state])   <- box
-    u_k = compiled controller step(readings, ref[k])     # the kernels of the offline loop
-    supervisor step (trip: u = 0, the safe state)        # same kernel, same order
+    u_k = control_sample(readings, ref[k])               # control.sample, as offline:
+                                                         # controller, then supervisor
+                                                         # (trip: u = 0, the safe state)
     command frame k (u_k, enable)                        -> box, which holds u_k over T
 
 Two modes, chosen by the box in the handshake:
@@ -45,16 +46,14 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-import numba as nb
 import numpy as np
 
-from tumourmimic._kernel_cache import guard_kernel_cache
 from tumourmimic.control import _kernels as ck
+from tumourmimic.control import sample as cs
 from tumourmimic.control import supervisor as sv
 from tumourmimic.control.cascaded import D_F_U, D_P_D
 from tumourmimic.errors import TumourMimicError
-from tumourmimic.experiment import closed_loop as cl
-from tumourmimic.experiment.closed_loop import _KIND, DEFAULT_HOLD_S, ClosedLoopResult, _control
+from tumourmimic.experiment.closed_loop import DEFAULT_HOLD_S, ClosedLoopResult
 from tumourmimic.realtime import protocol as pr
 from tumourmimic.realtime import worker
 from tumourmimic.realtime.handshake import handshake
@@ -122,30 +121,6 @@ def _extrapolate(row: np.ndarray, h: float) -> np.ndarray:
 
 class IOError_(TumourMimicError):
     """The I/O box could not be reached or does not speak the protocol."""
-
-
-@nb.njit(cache=True)
-def _cycle(kind, ctrl_state, ctrl_params, table, sensors, ref, k, u, diag, sv_on, sv_state,
-           sv_params, t, tripped, i, sensors_out, u_out, diag_out):
-    # One control sample exactly as the offline loop does it (closed_loop._run), recorded
-    # at row i. Returns whether the supervisor has tripped.
-    for j in range(N_SENSORS):
-        sensors_out[i, j] = sensors[j]
-    if tripped:
-        for j in range(N_VALVE_INPUTS):
-            u[j] = 0.0
-    else:
-        _control(kind, ctrl_state, ctrl_params, table, sensors, ref[k], u, diag)
-        if sv_on:
-            tripped = sv.supervisor_step(sv_state, sv_params, t, sensors, ref[k, 0], u)
-    for j in range(N_VALVE_INPUTS):
-        u_out[i, j] = u[j]
-    for j in range(diag.shape[0]):
-        diag_out[i, j] = diag[j]
-    return tripped
-
-
-guard_kernel_cache(__name__, cl, ck, sv)
 
 
 #: The arrays of a job (shape after the sample axis), in the order of its job file.
@@ -216,7 +191,7 @@ class RemoteLoop:
         self.controller = controller
         self.nominal = nominal
         self.dt_s = float(controller.dt_s)
-        self._kind = _KIND[controller.name]
+        self._kind = cs.CONTROLLER_KINDS[controller.name]
         self.supervise = bool(supervise)
         self._sv_params = sv.pack_supervisor_params(nominal, self.dt_s)
         self.supervisor_state = sv.new_supervisor_state()
@@ -292,9 +267,9 @@ class RemoteLoop:
         rows = np.zeros((1, N_SENSORS)), np.zeros((1, N_VALVE_INPUTS)), np.zeros((1, ck.N_DIAG))
         ref = np.zeros((1, 4, N_CYLINDERS))
         ref[0, 0] = self.nominal.geometry.home_cylinder_position_m
-        _cycle(self._kind, c.state.copy(), c.param_vector, c.table, self._sensors, ref, 0,
-               self._u.copy(), self._diag.copy(), self.supervise,
-               self.supervisor_state.copy(), self._sv_params, 0.0, False, 0, *rows)
+        cs.control_sample(self._kind, c.state.copy(), c.param_vector, c.table, self.supervise,
+                          self.supervisor_state.copy(), self._sv_params, 0.0, False,
+                          self._sensors, ref[0], self._u.copy(), self._diag.copy(), 0, *rows)
 
     # ------------------------------------------------------------------ transport
     def _recv(self) -> pr.Frame | None:
@@ -374,10 +349,7 @@ class RemoteLoop:
 
     def _reset_controller(self) -> None:
         c = self.controller
-        if self._kind == 0:
-            ck.cascaded_reset(c.state, c.param_vector, c.table, self._sensors)
-        else:
-            ck.pid_reset(c.state, c.param_vector, c.table, self._sensors)
+        cs.controller_reset(self._kind, c.state, c.param_vector, c.table, self._sensors)
         sv.supervisor_reset(self.supervisor_state, self._sv_params, self._sensors)
         self._hold_left = self._hold_samples
         self._frozen = np.zeros((4, 1, N_CYLINDERS))
@@ -556,9 +528,9 @@ class RemoteLoop:
             i = row
             self._bridge_ev[i] = self._ev
             out = (self._bridge_sensors, self._bridge_u, self._bridge_diag)
-        tripped = _cycle(self._kind, c.state, c.param_vector, c.table, self._sensors, ref, k,
-                         self._u, self._diag, self.supervise, self.supervisor_state,
-                         self._sv_params, t, before, i, *out)
+        tripped = cs.control_sample(self._kind, c.state, c.param_vector, c.table,
+                                    self.supervise, self.supervisor_state, self._sv_params, t,
+                                    before, self._sensors, ref[k], self._u, self._diag, i, *out)
         tripped = tripped or self.tripped
         if job is not None:
             if tripped and not before and job.k_trip is None:
