@@ -172,6 +172,7 @@ from scipy.linalg import expm
 
 from tumourmimic.control._kernels import observer_update
 from tumourmimic.rig.params import Geometry
+from tumourmimic.rig.slider_crank import crank_constants, crank_length
 
 __all__ = ["cell_filter_noise", "cell_kalman_reference", "cell_quantum_m", "discrete_model",
            "error_dynamics", "lugre_error_dynamics", "lugre_observer_gain",
@@ -234,12 +235,10 @@ def cell_quantum_m(geometry: Geometry, cylinder: int, quantum_rad: float) -> flo
     slider-crank ``x_C = sqrt(a^2 + r^2 - 2 a r cos(theta + gamma0))`` of ``cylinder``
     (0 or 1) at ``theta_0 = 0``; about ``a r sin(gamma0) / s q_theta``.
     """
-    a = geometry.base_distance_m[cylinder]
-    r = geometry.lever_arm_m[cylinder]
-    g0 = geometry.crank_angle_home_rad[cylinder]
+    a, r, g0, _, _ = crank_constants(geometry, cylinder)
 
     def s(theta: float) -> float:
-        return math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(theta + g0))
+        return float(crank_length(a, r, math.cos(theta + g0)))
 
     return abs(s(0.5 * quantum_rad) - s(-0.5 * quantum_rad))
 

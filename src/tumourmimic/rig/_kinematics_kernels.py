@@ -1,7 +1,9 @@
 r"""The compiled slider-crank kinematics that the twin, the controllers and the supervisor share.
 
 The same maps as :mod:`tumourmimic.rig.kinematics` (see ``docs/MODEL.md``, "Kinematics"),
-one point at a time, float64 only, no allocation, never raising. Each user packs the
+one point at a time, float64 only, no allocation, never raising. The slider-crank law is
+the one of :mod:`tumourmimic.rig.slider_crank`, compiled here (numpy runs the same
+functions over arrays in :mod:`tumourmimic.rig.kinematics`). Each user packs the
 geometry into its own parameter vector with :func:`pack_kinematics`, a block of
 ``N_KN`` entries (prefix ``KN_``) that holds the two slider-cranks of cylinders 1 and 2
 (``N_CR`` entries each, prefix ``CR_``, crank ``i`` at ``KN_CRANK + N_CR i``) and the rod.
@@ -19,9 +21,9 @@ Beyond the crank's reach (possible only past the end stops, since
 :func:`crank_angle` saturates at the dead point instead of returning NaN, so that a
 compiled loop never carries NaN forward.
 
-The scalar helpers are inlined into their callers (numba compiles inlined code with the
-caller's flags, so the twin's fast-math kernels and the controller's exact ones each get
-their own arithmetic from one source).
+The scalar helpers, and the law's functions in them, are inlined into their callers
+(numba compiles inlined code with the caller's flags, so the twin's fast-math kernels and
+the controller's exact ones each get their own arithmetic from one source).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from numba import njit
 
 from tumourmimic._kernel_cache import guard_kernel_cache
 from tumourmimic._layout import Slots
+from tumourmimic.rig import slider_crank
 from tumourmimic.rig.params import Geometry
 
 __all__ = [
@@ -83,22 +86,27 @@ def pack_kinematics(geometry: Geometry, out: np.ndarray, start: int) -> None:
     start : int, index of the block's first entry
     """
     for i in range(2):
-        a = geometry.base_distance_m[i]
-        r = geometry.lever_arm_m[i]
-        g0 = geometry.crank_angle_home_rad[i]
+        a, r, g0, s_home, x_home = slider_crank.crank_constants(geometry, i)
         o = start + KN_CRANK + N_CR * i
         out[o + CR_A] = a
         out[o + CR_R] = r
         out[o + CR_GAMMA0] = g0
         out[o + CR_COS_G0] = math.cos(g0)
         out[o + CR_SIN_G0] = math.sin(g0)
-        out[o + CR_S_HOME] = math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(g0))
-        out[o + CR_X_HOME] = geometry.home_cylinder_position_m[i]
+        out[o + CR_S_HOME] = s_home
+        out[o + CR_X_HOME] = x_home
     out[start + KN_ROD_HOME] = geometry.rod_length_home_m
     out[start + KN_X3_HOME] = geometry.home_cylinder_position_m[2]
 
 
 _inline = njit(cache=True, inline="always")
+
+# the law, compiled (inlined: each caller's own flags apply)
+_crank_length = _inline(slider_crank.crank_length)
+_crank_cosine = _inline(slider_crank.crank_cosine)
+_crank_sine_squared = _inline(slider_crank.crank_sine_squared)
+_cylinder_length = _inline(slider_crank.cylinder_length)
+_piston_position = _inline(slider_crank.piston_position)
 
 
 @njit(cache=True, _nrt=False)
@@ -107,10 +115,8 @@ def crank_position(p: np.ndarray, o: int, phi: float) -> float:
 
     ``T1^-1`` of one rotary axis: ``x_C = s(phi) - s_home + x_C,home``.
     """
-    a = p[o + CR_A]
-    r = p[o + CR_R]
-    s = math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(phi + p[o + CR_GAMMA0]))
-    return s - p[o + CR_S_HOME] + p[o + CR_X_HOME]
+    s = _crank_length(p[o + CR_A], p[o + CR_R], math.cos(phi + p[o + CR_GAMMA0]))
+    return _piston_position(s, p[o + CR_S_HOME], p[o + CR_X_HOME])
 
 
 @_inline
@@ -141,10 +147,9 @@ def crank_angle(x: float, a: float, r: float, cos_g0: float, sin_g0: float, s_ho
     cos_phi, sin_phi : float, cosine and sine of the rod angle (alpha or beta)
     dphi_dx : float, rad/m
     """
-    s = s_home + (x - x_home)
-    c = (a * a + r * r - s * s) / (2.0 * a * r)
-    c = min(1.0, max(-1.0, c))
-    st = math.sqrt(max((1.0 - c) * (1.0 + c), 1e-300))
+    s = _cylinder_length(x, s_home, x_home)
+    c = min(1.0, max(-1.0, _crank_cosine(a, r, s)))
+    st = math.sqrt(max(_crank_sine_squared(c), 1e-300))
     # phi = theta - gamma0 by the difference formulas: no acos / sin / cos in the RHS.
     cos_phi = c * cos_g0 + st * sin_g0
     sin_phi = st * cos_g0 - c * sin_g0
@@ -158,4 +163,4 @@ def crank_angle_at(p: np.ndarray, o: int, x: float) -> tuple[float, float, float
                        p[o + CR_S_HOME], p[o + CR_X_HOME])
 
 
-guard_kernel_cache(__name__)
+guard_kernel_cache(__name__, slider_crank)

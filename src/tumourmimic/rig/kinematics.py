@@ -39,8 +39,9 @@ derivatives. Points outside a map's domain (a cylinder length the crank cannot r
 give NaN, never a silently clipped value; :func:`check_workspace_inside_strokes` is the
 gate that makes sure the workspace never gets there.
 
-The compiled scalar slider-crank maps that the hot loops share are in
-:mod:`tumourmimic.rig._kinematics_kernels`.
+The slider-crank law itself is written once, in :mod:`tumourmimic.rig.slider_crank`:
+these functions run it over arrays, the compiled point-wise kernels of the hot loops
+(:mod:`tumourmimic.rig._kinematics_kernels`) compile the same functions.
 """
 
 from __future__ import annotations
@@ -53,6 +54,14 @@ from numpy.typing import ArrayLike, NDArray
 from tumourmimic.errors import RigParameterError
 from tumourmimic.flags import ORDERS
 from tumourmimic.rig.params import Geometry, RigParams
+from tumourmimic.rig.slider_crank import (
+    crank_constants,
+    crank_cosine,
+    crank_length,
+    crank_sine_squared,
+    cylinder_length,
+    piston_position,
+)
 
 #: The crank must stay this far (rad) from its dead points gamma = 0, pi: there
 #: d theta / d x_C and the cylinder force that holds a load grow like 1 / sin(gamma).
@@ -71,25 +80,13 @@ def _points(x: ArrayLike, name: str) -> FloatArray:
     return arr
 
 
-def _crank(geometry: Geometry, i: int) -> tuple[float, float, float, float]:
-    """(a, r, gamma0, s(0)) of the slider-crank of cylinder ``i`` (0 or 1)."""
-    a = geometry.base_distance_m[i]
-    r = geometry.lever_arm_m[i]
-    g0 = geometry.crank_angle_home_rad[i]
-    return a, r, g0, math.sqrt(a * a + r * r - 2.0 * a * r * math.cos(g0))
-
-
-def _crank_length(gamma: FloatArray, a: float, r: float) -> FloatArray:
-    return np.sqrt(a * a + r * r - 2.0 * a * r * np.cos(gamma))
-
-
 def _crank_gamma(s: FloatArray, a: float, r: float) -> FloatArray:
     """Crank angle gamma in [0, pi] from the cylinder length s (law of cosines)."""
-    c = (a * a + r * r - s * s) / (2.0 * a * r)
+    c = crank_cosine(a, r, s)
     # atan2 with sin = sqrt((1 - c)(1 + c)) keeps full precision where arccos would lose
     # digits near c = +-1; |c| > 1 (out of reach) gives NaN.
     with np.errstate(invalid="ignore"):
-        return np.arctan2(np.sqrt((1.0 - c) * (1.0 + c)), c)
+        return np.arctan2(np.sqrt(crank_sine_squared(c)), c)
 
 
 def _crank_derivatives(gamma: FloatArray, a: float, r: float
@@ -102,7 +99,7 @@ def _crank_derivatives(gamma: FloatArray, a: float, r: float
     """
     ar = a * r
     sin_g, cos_g = np.sin(gamma), np.cos(gamma)
-    s = np.sqrt(a * a + r * r - 2.0 * ar * cos_g)
+    s = crank_length(a, r, cos_g)
     s1 = ar * sin_g / s
     s2 = (ar * cos_g - s1 * s1) / s
     s3 = (-ar * sin_g - 3.0 * s1 * s2) / s
@@ -139,9 +136,8 @@ def t1(x_c: ArrayLike, geometry: Geometry) -> FloatArray:
     x = _points(x_c, "x_c")
     phi = np.empty_like(x)
     for i in (0, 1):
-        a, r, g0, s_home = _crank(geometry, i)
-        s = x[..., i] - geometry.home_cylinder_position_m[i] + s_home
-        phi[..., i] = _crank_gamma(s, a, r) - g0
+        a, r, g0, s_home, x_home = crank_constants(geometry, i)
+        phi[..., i] = _crank_gamma(cylinder_length(x[..., i], s_home, x_home), a, r) - g0
     phi[..., 2] = geometry.rod_length_home_m + x[..., 2] - geometry.home_cylinder_position_m[2]
     return phi
 
@@ -172,9 +168,8 @@ def t1_inverse(phi: ArrayLike, geometry: Geometry) -> FloatArray:
     p = _points(phi, "phi")
     x = np.empty_like(p)
     for i in (0, 1):
-        a, r, g0, s_home = _crank(geometry, i)
-        x[..., i] = (_crank_length(p[..., i] + g0, a, r) - s_home
-                     + geometry.home_cylinder_position_m[i])
+        a, r, g0, s_home, x_home = crank_constants(geometry, i)
+        x[..., i] = piston_position(crank_length(a, r, np.cos(p[..., i] + g0)), s_home, x_home)
     x[..., 2] = p[..., 2] - geometry.rod_length_home_m + geometry.home_cylinder_position_m[2]
     return x
 
@@ -205,7 +200,7 @@ def t1_jacobian(x_c: ArrayLike, geometry: Geometry) -> FloatArray:
     phi = t1(x, geometry)
     jac = np.zeros((*x.shape, 3))
     for i in (0, 1):
-        a, r, g0, _ = _crank(geometry, i)
+        a, r, g0, _, _ = crank_constants(geometry, i)
         _, s1, _, _ = _crank_derivatives(phi[..., i] + g0, a, r)
         jac[..., i, i] = 1.0 / s1
     jac[..., 2, 2] = 1.0
@@ -238,7 +233,7 @@ def t1_inverse_jacobian(phi: ArrayLike, geometry: Geometry) -> FloatArray:
     p = _points(phi, "phi")
     jac = np.zeros((*p.shape, 3))
     for i in (0, 1):
-        a, r, g0, _ = _crank(geometry, i)
+        a, r, g0, _, _ = crank_constants(geometry, i)
         _, s1, _, _ = _crank_derivatives(p[..., i] + g0, a, r)
         jac[..., i, i] = s1
     jac[..., 2, 2] = 1.0
@@ -644,11 +639,10 @@ def cylinder_flag_from_end_effector(r_flag: ArrayLike, geometry: Geometry) -> Fl
     )
     out = np.empty_like(r)
     for i in (0, 1):
-        a, rr, g0, s_home = _crank(geometry, i)
+        a, rr, g0, s_home, x_home = crank_constants(geometry, i)
         theta = phi[i]
         s, s1, s2, s3 = _crank_derivatives(theta[0] + g0, a, rr)
-        out[..., i] = _jet_compose(s - s_home + geometry.home_cylinder_position_m[i],
-                                   s1, s2, s3, theta)
+        out[..., i] = _jet_compose(piston_position(s, s_home, x_home), s1, s2, s3, theta)
     out[..., 2] = phi[2]
     out[0, ..., 2] += geometry.home_cylinder_position_m[2] - geometry.rod_length_home_m
     return out[:k]
@@ -686,9 +680,9 @@ def end_effector_flag_from_cylinders(x_flag: ArrayLike, geometry: Geometry) -> F
     xf, k = _flag(x_flag, "x_flag")
     angles = []
     for i in (0, 1):
-        a, rr, g0, s_home = _crank(geometry, i)
+        a, rr, g0, s_home, x_home = crank_constants(geometry, i)
         xi = xf[..., i]
-        gamma = _crank_gamma(xi[0] - geometry.home_cylinder_position_m[i] + s_home, a, rr)
+        gamma = _crank_gamma(cylinder_length(xi[0], s_home, x_home), a, rr)
         _, s1, s2, s3 = _crank_derivatives(gamma, a, rr)
         th1 = xi[1] / s1
         th2 = (xi[2] - s2 * th1**2) / s1
@@ -738,12 +732,12 @@ def _check_geometry(params: RigParams, grid: FloatArray) -> None:
     phi = t2_inverse(grid + _home_offset(geo))
     margin = MIN_CRANK_DEAD_POINT_DISTANCE_RAD
     for i in (0, 1):
-        a, r, g0, s_home = _crank(geo, i)
+        a, r, g0, s_home, x_home = crank_constants(geo, i)
         gamma = phi[:, i] + g0
         # Over the whole stroke (the twin's piston may go anywhere between its end stops)
         # the crank must not pass a dead point either.
         stroke = params.cylinders[i].stroke_m
-        s_ends = np.array([0.0, stroke]) - geo.home_cylinder_position_m[i] + s_home
+        s_ends = cylinder_length(np.array([0.0, stroke]), s_home, x_home)
         gamma_ends = _crank_gamma(s_ends, a, r)
         lo, hi = float(gamma.min()), float(gamma.max())
         if not (margin <= lo and hi <= math.pi - margin):

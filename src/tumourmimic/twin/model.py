@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
+from tumourmimic.rig.slider_crank import crank_constants, crank_cosine
 from tumourmimic.twin._kernels import (
     M_A,
     M_B,
@@ -159,12 +160,11 @@ def valve_flows(state: np.ndarray, params: RigParams) -> np.ndarray:
 
 
 def _crank(x: float, params: RigParams, i: int) -> tuple[float, float]:
-    # Angle and d angle / dx of the slider-crank of cylinder i (0 or 1), trigonometric form.
-    g = params.geometry
-    a, r, g0 = g.base_distance_m[i], g.lever_arm_m[i], g.crank_angle_home_rad[i]
-    s_home = math.sqrt(a * a + r * r - 2 * a * r * math.cos(g0))
-    s = s_home + x - g.home_cylinder_position_m[i]
-    theta = math.acos((a * a + r * r - s * s) / (2 * a * r))
+    # Angle and d angle / dx of the slider-crank of cylinder i (0 or 1), trigonometric form
+    # (acos and sin, where the kernels use the difference formulas without trigonometry).
+    a, r, g0, s_home, x_home = crank_constants(params.geometry, i)
+    s = s_home + x - x_home
+    theta = math.acos(float(crank_cosine(a, r, s)))
     return theta - g0, s / (a * r * math.sin(theta))
 
 
