@@ -24,8 +24,8 @@ EXIT_STOPPED = 3
               help="Commissioning folder: commission.h5, report.json (and truth.toml on "
               "the twin).")
 @click.option("--io", "io_url", metavar="udp://HOST:PORT",
-              help="Commission a remote rig through the UDP I/O path (refused: the protocol "
-              "cannot hold pistons yet).")
+              help="Commission a remote rig through its UDP I/O box (a box that can hold "
+              "the pistons, e.g. 'tumourmimic twin serve'); no truth.toml.")
 @click.option("--rig", "rig_path", metavar="FILE",
               help="Nominal rig TOML (default: the shipped rig); on the twin, the true rig "
               "is drawn from it as in 'run'.")
@@ -67,10 +67,15 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: int
     from tumourmimic.rig.mismatch import ParameterMismatch
 
     if io_url is not None:
-        raise TumourMimicError("commissioning over the I/O link is not available: protocol "
-                               "version 1 has no command to hold the pistons, which the "
-                               "supply, blocked-piston, sweep and step experiments need; run "
-                               "on the twin (no --io)", source="--io")
+        ctx = click.get_current_context()
+        twin_only = [f"--{name.replace('_', '-')}" for name, given in (
+            ("seed", ctx.get_parameter_source("seed") != click.core.ParameterSource.DEFAULT),
+            ("mismatch_scale", mismatch_scale is not None), ("no_noise", no_noise),
+            ("broken", broken is not None)) if given]
+        if twin_only:
+            raise TumourMimicError(f"{', '.join(twin_only)} choose the digital twin's hidden "
+                                   "rig; a remote rig (--io) is what it is: give them to "
+                                   "'tumourmimic twin serve' instead", source="--io")
     seed_n = seed
     scale = (mismatch_scale
              if mismatch_scale is not None else 1.0)
@@ -93,11 +98,20 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: int
     # The folder appears only when its files are complete, also after a stop (it then
     # holds the records taken before it); an interrupt leaves no folder.
     stopped: CommissioningError | None = None
+    link = None
+    if io_url is not None:
+        from tumourmimic.commission.link import commission_over_link, open_link
+
+        link = open_link(io_url, settings)  # no box, wrong rate: one line, nothing written
     with atomic_directory(out, force=force) as tmp:
         try:
-            report = commission_on_twin(tmp, nominal, seed=seed_n, mismatch=mismatch,
-                                        sensor_noise=not no_noise, broken=broken,
-                                        settings=settings, progress=progress)
+            if link is not None:
+                report = commission_over_link(tmp, link, nominal, settings=settings,
+                                              progress=progress)
+            else:
+                report = commission_on_twin(tmp, nominal, seed=seed_n, mismatch=mismatch,
+                                            sensor_noise=not no_noise, broken=broken,
+                                            settings=settings, progress=progress)
         except CommissioningError as err:
             stopped = err
             report = json.loads((tmp / "report.json").read_text())
@@ -115,6 +129,10 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: int
         return
     click.echo(f"commissioning complete: {len(report['records'])} records, "
                f"{report['simulated_s']:.1f} s of rig time in {report['wall_s']:.1f} s")
-    click.echo(f"  wrote {out / 'commission.h5'}, {out / 'report.json'}, "
-               f"{out / 'truth.toml'} (evaluation only)")
+    if link is None:
+        click.echo(f"  wrote {out / 'commission.h5'}, {out / 'report.json'}, "
+                   f"{out / 'truth.toml'} (evaluation only)")
+    else:
+        click.echo(f"  wrote {out / 'commission.h5'}, {out / 'report.json'} (no truth: "
+                   "the box does not tell its parameters)")
     click.echo(f"next: tumourmimic calibrate {out} --out rig.toml")

@@ -50,12 +50,16 @@ class LinkPlant:
         The identification's sample time: the box must sample at this rate.
     error : type
         Exception raised (with ``source="--io"``) when the link fails.
+    activity : str
+        What drives the box (``"valve identification"``, ``"commissioning"``): the
+        messages name it.
     """
 
     def __init__(self, url: str, *, dt_s: float, error: type[Exception],
-                 connect_timeout_s: float = 5.0):
+                 connect_timeout_s: float = 5.0, activity: str = "valve identification"):
         host, port = pr.parse_url(url)
         self.url = url
+        self.activity = activity
         self.dt_s = float(dt_s)
         self._error = error
         self.sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET,
@@ -79,11 +83,12 @@ class LinkPlant:
             self.ack = self._hello(0, connect_timeout_s)
             if round(self.ack.period_ns) != round(self.dt_s * 1e9):
                 raise self._fail(f"the box samples at {self.ack.rate_hz:g} Hz, the "
-                                 f"identification at {1.0 / self.dt_s:g} Hz")
+                                 f"{activity} at {1.0 / self.dt_s:g} Hz")
             if not self.ack.capabilities & pr.CAP_HOLD_PISTONS:
-                raise self._fail("the box cannot hold the pistons, which the valve "
-                                 "identification needs: identify with the pistons clamped "
-                                 "on the rig and give the map with --valves FILE")
+                raise self._fail(f"the box cannot hold the pistons, which the {activity} "
+                                 "needs" + (": identify with the pistons clamped on the rig "
+                                            "and give the map with --valves FILE"
+                                            if activity == "valve identification" else ""))
         except BaseException:
             self.sock.close()
             raise
@@ -101,8 +106,8 @@ class LinkPlant:
         except (BlockingIOError, InterruptedError):
             return None
         except OSError as exc:
-            raise self._fail(f"the I/O box at {self.url} stopped answering during the valve "
-                             f"identification: {exc.strerror or exc}") from None
+            raise self._fail(f"the I/O box at {self.url} stopped answering during the "
+                             f"{self.activity}: {exc.strerror or exc}") from None
         frame, _why = pr.decode(self._rx, n)
         if frame is None or frame.session != self.session:
             return None
@@ -136,8 +141,8 @@ class LinkPlant:
         except BlockingIOError:
             pass
         except OSError as exc:
-            raise self._fail(f"the I/O box at {self.url} stopped answering during the valve "
-                             f"identification: {exc.strerror or exc}") from None
+            raise self._fail(f"the I/O box at {self.url} stopped answering during the "
+                             f"{self.activity}: {exc.strerror or exc}") from None
 
     # ------------------------------------------------------------------ Plant
     def reset(self) -> np.ndarray:
@@ -175,7 +180,7 @@ class LinkPlant:
             now = clock()
             if now - sent > LOST_AFTER_S:
                 raise self._fail(f"the I/O box at {self.url} stopped answering during the "
-                                 f"valve identification (no frame for {LOST_AFTER_S:g} s)")
+                                 f"{self.activity} (no frame for {LOST_AFTER_S:g} s)")
             if self.lockstep and now > resend:
                 self._send_command()
                 self.counts["resent"] += 1
@@ -187,10 +192,11 @@ class LinkPlant:
         self.counts["samples"] += 1
         if newest.status & pr.ST_SAFE:
             why = "watchdog" if newest.status & pr.ST_WATCHDOG else "safe state"
-            raise self._fail(f"the I/O box closed its valves during the valve identification "
+            raise self._fail(f"the I/O box closed its valves during the {self.activity} "
                              f"({why}, sample {newest.seq}): this host missed its commands "
-                             "for the watchdog time; give an identified map with --valves "
-                             "FILE")
+                             "for the watchdog time" + (
+                                 "; give an identified map with --valves FILE"
+                                 if self.activity == "valve identification" else ""))
         if self._hold and not newest.status & pr.ST_PISTONS_HELD and newest.cmd_seq >= seq \
                 and newest.cmd_seq != pr.NO_SEQ:
             raise self._fail("the box did not confirm the pistons held (status bit "
