@@ -127,8 +127,9 @@ def test_cli_errors_are_one_line(tmp_path):
     res = runner.invoke(main, ["calibrate", str(tmp_path), "--out", str(tmp_path / "r.toml")])
     assert res.exit_code == 2 and "not a commissioning folder" in res.output
     res = runner.invoke(main, ["commission", "--out", str(tmp_path / "y"), "--io",
-                               "udp://127.0.0.1:9"])
-    assert res.exit_code == 2 and "--io" in res.output
+                               "udp://127.0.0.1:9", "--mismatch-scale", "2"])
+    assert res.exit_code == 2 and "tumourmimic: error: --io: --mismatch-scale" in res.output
+    assert not (tmp_path / "y").exists()
 
 
 def test_nominal_rig_changes_the_controller_not_the_twin(nominal):
