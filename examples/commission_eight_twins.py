@@ -6,10 +6,13 @@ For every seed (default 100-107) at ``--mismatch-scale 2``:
    the one ``run --seed S --mismatch-scale 2`` drives);
 2. ``tumourmimic calibrate DIR --out DIR/rig.toml --json``: the fitted parameters, their
    errors against the evaluation-only ``truth.toml`` and ``within_tolerance``;
-3. three runs of the cascaded controller on the default motion, 4 trials, ILC off, on that
-   same twin: with the default nominal rig, with ``--nominal-rig DIR/rig.toml`` (the
-   calibrated one) and with ``--nominal-rig`` the true rig (the controller given the true
-   parameters). The error is the end effector's, from the twin's TRUE state.
+3. four runs of the cascaded controller on the default motion, 4 trials, ILC off, on that
+   same twin: with the default nominal rig, with ``--nominal-rig DIR/rig_controller.toml``
+   (the calibrated rig with the nominal masses the controller was tuned with, as
+   ``calibrate`` writes it for the controller), with ``--nominal-rig`` the true rig (the
+   controller given the true parameters) and with the true rig under the same rule (true
+   parameters, nominal masses). The error is the end effector's, from the twin's TRUE
+   state.
 
 Prints two Markdown tables (fit errors per twin, RMS per twin) and writes them with the raw
 JSON to ``--out``. Usage::
@@ -71,6 +74,19 @@ def _true_rig_file(d: Path, seed: int, scale: float) -> Path:
     return path
 
 
+def _nominal_masses(path: Path) -> Path:
+    """The rig file ``path`` with the nominal rig's reduced masses (the controller's rule)."""
+    import tomli_w
+
+    from tumourmimic.rig.params import read_rig_file
+
+    doc = tomllib.loads(path.read_text())
+    doc["cylinders"]["reduced_mass_kg"] = [c.reduced_mass_kg for c in read_rig_file().cylinders]
+    out = path.with_name(path.stem + "_nominal_masses.toml")
+    out.write_text(tomli_w.dumps(doc))
+    return out
+
+
 def _run(seed: int, scale: float, trials: int, extra: list[str]) -> dict:
     t0, load0 = time.perf_counter(), _load()
     r = _cli("run", "--ilc", "off", "--trials", str(trials), "--seed", str(seed),
@@ -103,7 +119,9 @@ def one_twin(seed: int, out: Path, scale: float, trials: int,
         if key in prev:
             res[key] = prev[key]
     true_rig = _true_rig_file(d, seed, scale)
-    for name, extra in (("default", []), ("true", ["--nominal-rig", str(true_rig)])):
+    for name, extra in (("default", []), ("true", ["--nominal-rig", str(true_rig)]),
+                        ("true_nominal_masses",
+                         ["--nominal-rig", str(_nominal_masses(true_rig))])):
         kept = prev.get("runs", {}).get(name)
         res["runs"][name] = kept if kept and "error" not in kept else _run(seed, scale,
                                                                            trials, extra)
@@ -120,7 +138,8 @@ def one_twin(seed: int, out: Path, scale: float, trials: int,
         if r.returncode != 0:
             res["error"] = r.stderr.strip()[-400:]
             return res
-    old_rig = (d / "rig.toml").read_text() if (d / "rig.toml").is_file() else None
+    ctrl = d / "rig_controller.toml"
+    old_rig = ctrl.read_text() if ctrl.is_file() else None
     t0, load0 = time.perf_counter(), _load()
     r = _cli("calibrate", str(d), "--out", str(d / "rig.toml"), "--json")
     if r.returncode != 0:
@@ -130,10 +149,9 @@ def one_twin(seed: int, out: Path, scale: float, trials: int,
     res["calibrate_s"] = time.perf_counter() - t0
     res["calibrate_load"] = (load0 + _load()) / 2
     kept = prev.get("runs", {}).get("calibrated")
-    same_rig = old_rig is not None and old_rig == (d / "rig.toml").read_text()
+    same_rig = old_rig is not None and old_rig == ctrl.read_text()
     res["runs"]["calibrated"] = (kept if kept and "error" not in kept and same_rig else
-                                 _run(seed, scale, trials,
-                                      ["--nominal-rig", str(d / "rig.toml")]))
+                                 _run(seed, scale, trials, ["--nominal-rig", str(ctrl)]))
     return res
 
 
@@ -191,9 +209,10 @@ def tables(results: list[dict]) -> str:
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     lines += ["", "Cascaded controller, default motion, 4 trials, ILC off, mean 3D RMS over "
               "the trials (mm, twin's true state):", "",
-              "| seed | default nominal | calibrated nominal | true parameters | "
-              "calibrated <= default | calibrated within 10 % of true |",
-              "|---|---|---|---|---|---|"]
+              "| seed | default nominal | calibrated (rig_controller.toml) | true parameters "
+              "| true, nominal masses | calibrated <= default | calibrated within 10 % of "
+              "true | ... of true, nominal masses |",
+              "|---|---|---|---|---|---|---|---|"]
     for res in results:
         r = res["runs"]
         try:
@@ -201,12 +220,14 @@ def tables(results: list[dict]) -> str:
         except KeyError:
             lines.append(f"| {res['seed']} | {r} |")
             continue
+        tn = r.get("true_nominal_masses", {}).get("rms_mm_mean", float("nan"))
         c = r.get("calibrated", {}).get("rms_mm_mean")
         if c is None:
-            lines.append(f"| {res['seed']} | {d:.4f} | - | {t:.4f} | - | - |")
+            lines.append(f"| {res['seed']} | {d:.4f} | - | {t:.4f} | {tn:.4f} | - | - | - |")
             continue
-        lines.append(f"| {res['seed']} | {d:.4f} | {c:.4f} | {t:.4f} | "
-                     f"{'yes' if c <= d else 'NO'} | {'yes' if c <= 1.1 * t else 'NO'} |")
+        lines.append(f"| {res['seed']} | {d:.4f} | {c:.4f} | {t:.4f} | {tn:.4f} | "
+                     f"{'yes' if c <= d else 'NO'} | {'yes' if c <= 1.1 * t else 'NO'} | "
+                     f"{'yes' if c <= 1.1 * tn else 'NO'} |")
     return "\n".join(lines)
 
 
@@ -236,11 +257,11 @@ def figure(results: list[dict], path: Path) -> None:
     ax.set(title="largest |error| / tolerance (<= 1 passes)", xlabel="twin (seed)")
     ax.legend(fontsize=7, ncol=2)
     ax = axes[1]
-    names = ("default", "calibrated", "true")
-    for j, n in enumerate(names):
+    names = {"default": "default nominal rig", "calibrated": "calibrated (nominal masses)",
+             "true": "true parameters", "true_nominal_masses": "true, nominal masses"}
+    for j, (n, label) in enumerate(names.items()):
         vals = [r["runs"].get(n, {}).get("rms_mm_mean", np.nan) * 1e3 for r in results]
-        ax.bar(np.arange(len(results)) + (j - 1) * 0.27, vals, 0.27,
-               label=f"{n} nominal rig" if n != "true" else "true parameters")
+        ax.bar(np.arange(len(results)) + (j - 1.5) * 0.2, vals, 0.2, label=label)
     ax.set_xticks(np.arange(len(results)), [str(r["seed"]) for r in results])
     ax.set(title="cascaded, default motion, 4 trials, ILC off", xlabel="twin (seed)",
            ylabel="mean 3D RMS, um (true state)")

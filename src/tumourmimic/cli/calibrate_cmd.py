@@ -48,4 +48,6 @@ def calibrate(commission_dir: str, out_path: str, as_json: bool) -> None:
     if "within_tolerance" in summary:
         click.echo(f"within tolerance of truth.toml (evaluation only): "
                    f"{'yes' if summary['within_tolerance'] else 'NO'}")
-    click.echo(f"  wrote {path}, {summary['figure']}")
+    click.echo(f"  wrote {path}, {summary['figure']}, {summary['controller_rig']} (for "
+               "'run --nominal-rig': the calibrated rig with the nominal masses, see its "
+               "header)")

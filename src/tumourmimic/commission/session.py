@@ -66,6 +66,27 @@ def commission_on_twin(out_dir: str | Path, nominal: RigParams, *, seed: int = 0
     return report
 
 
+#: Why the controller's rig keeps the nominal masses (the header of ``*_controller.toml``).
+CONTROLLER_RIG_NOTE = (
+    "For 'run --nominal-rig': the calibrated rig with the reduced masses of the nominal\n"
+    "rig the controller settings were tuned on. The cascaded position law is\n"
+    "F = m (a_ref - k1 e' - k0 e - ki int e) + F_U: the mass multiplies the tuned loop\n"
+    "gains, so a lighter calibrated mass softens the tuned loop (measured on the twin of\n"
+    "seed 101 at twice the mismatch, true masses 0.49-0.68 x nominal: 0.159 mm RMS with\n"
+    "the nominal rig, 0.283 mm with only the true masses, 0.154 mm with every other\n"
+    "true parameter). Use the masses of rig.toml after re-tuning the controller.")
+
+
+def controller_rig(calibrated: RigParams, nominal: RigParams) -> RigParams:
+    """The calibrated rig for the controller's nominal model: every fitted parameter except
+    the cylinders' reduced masses, which stay the nominal rig's (:data:`CONTROLLER_RIG_NOTE`)."""
+    from dataclasses import replace
+
+    cyl = tuple(replace(c, reduced_mass_kg=n.reduced_mass_kg)
+                for c, n in zip(calibrated.cylinders, nominal.cylinders, strict=True))
+    return replace(calibrated, cylinders=cyl)  # type: ignore[arg-type]
+
+
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
@@ -81,10 +102,13 @@ def calibrate_dir(directory: str | Path, out_path: str | Path) -> dict[str, Any]
               f"({len(data.records)} records, commissioning {data.status}). Parameters\n"
               "the records did not reach keep the nominal rig's values.")
     write_text_atomic(out, rig_to_toml(cal.rig, header))
+    ctrl_path = out.with_name(out.stem + "_controller.toml")
+    write_text_atomic(ctrl_path, rig_to_toml(controller_rig(cal.rig, data.nominal),
+                                             header + "\n\n" + CONTROLLER_RIG_NOTE))
     params = {k: {"value": _finite(v.value), "ci95": _finite(v.ci95), "unit": v.unit,
                   "from": v.source} for k, v in cal.parameters.items()}
     summary: dict[str, Any] = {
-        "out": str(out), "commission_dir": str(directory),
+        "out": str(out), "controller_rig": str(ctrl_path), "commission_dir": str(directory),
         "commissioning_status": data.status, "records": len(data.records),
         "wall_s": round(wall, 2), "parameters": params,
         "residuals": {k: _finite(v) for k, v in cal.residuals.items()},
