@@ -432,10 +432,7 @@ class ClosedLoop:
                 (self.supervisor_state[sv.S_T_TRIP] - self.time_s) / self.dt_s)
             self._hold_left = hold_left
             tripped_at = None if was_tripped else k_trip
-            frozen = self._frozen if was_tripped else ref[:, k_trip:k_trip + 1, :].copy()
-            ref = ref[:, :done].copy()
-            ref[0, k_trip:] = frozen[0]
-            ref[1:, k_trip:] = 0.0
+            ref = frozen_reference(ref, done, k_trip, self._frozen if was_tripped else None)
             self._frozen = ref[:, max(0, done - 1):done].copy()
             n = done
             x_true, v_true, p_true = x_true[:n], v_true[:n], p_true[:n]
@@ -447,15 +444,12 @@ class ClosedLoop:
             self._buffer = np.concatenate((noise[n + 1:], self._buffer))
         self._pending_noise = noise[n]
         geometry = self.true_params.geometry
-        phi = sensors[:, :3].copy()
-        x_meas = kinematics.t1_inverse(phi, geometry)
-        x_meas[:, 2] = sensors[:, 2]
         self.time_s += n * self.dt_s
         return ClosedLoopResult(
             t_s=np.arange(n) * self.dt_s,
             x_ref=ref[0].copy(),
             x_true=x_true,
-            x_meas=x_meas,
+            x_meas=measured_positions(sensors, geometry),
             r_true=kinematics.end_effector_from_cylinders(x_true, geometry),
             p_true=p_true,
             p_meas=sensors[:, 3:].copy(),
@@ -467,6 +461,30 @@ class ClosedLoop:
             tripped_at=tripped_at,
             geometry=geometry,
         )
+
+
+def frozen_reference(ref: np.ndarray, n: int, k_trip: int,
+                     frozen: np.ndarray | None = None) -> np.ndarray:
+    """The reference a tripped run applied: ``ref[:, :n]`` held from sample ``k_trip`` on.
+
+    From ``k_trip`` on the position is ``frozen[0]`` (default the reference at ``k_trip``,
+    shape (4, 1, 3) like a flag column) and the derivatives are zero: the safe state
+    freezes the reference. Returns a new array (4, n, 3).
+    """
+    if frozen is None:
+        frozen = ref[:, k_trip:k_trip + 1, :].copy()
+    out = ref[:, :n].copy()
+    out[0, k_trip:] = frozen[0]
+    out[1:, k_trip:] = 0.0
+    return out
+
+
+def measured_positions(sensors: np.ndarray, geometry: Geometry) -> np.ndarray:
+    """Cylinder positions (N, 3), m, from readings (N, 9): ``T1^-1`` of the encoder angles
+    (cylinders 1, 2) and the position sensor (cylinder 3)."""
+    x_meas = kinematics.t1_inverse(sensors[:, :3].copy(), geometry)
+    x_meas[:, 2] = sensors[:, 2]
+    return x_meas
 
 
 def simulate_closed_loop(true_params: RigParams, controller: CompiledController,

@@ -53,7 +53,12 @@ from tumourmimic.control import sample as cs
 from tumourmimic.control import supervisor as sv
 from tumourmimic.control.cascaded import D_F_U, D_P_D
 from tumourmimic.errors import TumourMimicError
-from tumourmimic.experiment.closed_loop import DEFAULT_HOLD_S, ClosedLoopResult
+from tumourmimic.experiment.closed_loop import (
+    DEFAULT_HOLD_S,
+    ClosedLoopResult,
+    frozen_reference,
+    measured_positions,
+)
 from tumourmimic.realtime import protocol as pr
 from tumourmimic.realtime import worker
 from tumourmimic.realtime.handshake import handshake
@@ -482,18 +487,13 @@ class RemoteLoop:
         k_trip = 0 if was_tripped else job.k_trip
         if k_trip is not None:
             tripped_at = None if was_tripped else k_trip
-            frozen = self._frozen if was_tripped else ref[:, k_trip:k_trip + 1, :].copy()
-            ref = ref[:, :n].copy()
-            ref[0, k_trip:] = frozen[0]
-            ref[1:, k_trip:] = 0.0
+            ref = frozen_reference(ref, n, k_trip, self._frozen if was_tripped else None)
             if n:
                 self._frozen = ref[:, n - 1:n].copy()
         elif n:
             self._frozen = ref[:, n - 1:n].copy()
         geometry = self.nominal.geometry
-        phi = sensors[:, :3].copy()
-        x_meas = kinematics.t1_inverse(phi, geometry)
-        x_meas[:, 2] = sensors[:, 2]
+        x_meas = measured_positions(sensors, geometry)
         if self.evaluation:
             x_true = ev[:, pr.EVAL_X:pr.EVAL_X + 3].copy()
             v_true = ev[:, pr.EVAL_V:pr.EVAL_V + 3].copy()
