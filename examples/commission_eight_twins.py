@@ -211,8 +211,9 @@ def tables(results: list[dict]) -> str:
               "the trials (mm, twin's true state):", "",
               "| seed | default nominal | calibrated (rig_controller.toml) | true parameters "
               "| true, nominal masses | calibrated <= default | calibrated within 10 % of "
-              "true | ... of true, nominal masses |",
-              "|---|---|---|---|---|---|---|---|"]
+              "true | ... of true, nominal masses | calibrated with the fitted masses "
+              "(rig.toml) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for res in results:
         r = res["runs"]
         try:
@@ -223,11 +224,13 @@ def tables(results: list[dict]) -> str:
         tn = r.get("true_nominal_masses", {}).get("rms_mm_mean", float("nan"))
         c = r.get("calibrated", {}).get("rms_mm_mean")
         if c is None:
-            lines.append(f"| {res['seed']} | {d:.4f} | - | {t:.4f} | {tn:.4f} | - | - | - |")
+            lines.append(f"| {res['seed']} | {d:.4f} | - | {t:.4f} | {tn:.4f} | - | - | - "
+                         "| - |")
             continue
+        ca = r.get("calibrated_all_masses", {}).get("rms_mm_mean", float("nan"))
         lines.append(f"| {res['seed']} | {d:.4f} | {c:.4f} | {t:.4f} | {tn:.4f} | "
                      f"{'yes' if c <= d else 'NO'} | {'yes' if c <= 1.1 * t else 'NO'} | "
-                     f"{'yes' if c <= 1.1 * tn else 'NO'} |")
+                     f"{'yes' if c <= 1.1 * tn else 'NO'} | {ca:.4f} |")
     return "\n".join(lines)
 
 

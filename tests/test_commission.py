@@ -178,21 +178,6 @@ def test_breakaway_jump_of_a_light_piston_is_caught_and_the_record_kept(nominal)
         assert 0.0 < x[-1] < true.cylinders[2].stroke_m
 
 
-def test_slide_inputs_solve_the_sweeps_speed_line():
-    from tumourmimic.commission.experiments import slide_inputs
-
-    u = np.array([0.064, 0.07, 0.08, 0.095, 0.12])
-    speeds = np.column_stack((u, 0.5 * (u - 0.05)))  # m/s: 0.5 (m/s) per unit above 0.05
-    assert slide_inputs(speeds, (0.015, 0.04), (0.08, 0.16), low=0.056) == pytest.approx(
-        (0.08, 0.13))
-    # clipped to [low, high]; too few rows or a falling line: the defaults
-    assert slide_inputs(speeds, (0.001, 0.5), (0.08, 0.16), low=0.056, high=0.3) == (
-        pytest.approx(0.056), pytest.approx(0.3))
-    assert slide_inputs(speeds[:1], (0.015, 0.04), (0.08, 0.16), low=0.056) == (0.08, 0.16)
-    falling = np.column_stack((u, 0.1 - u))
-    assert slide_inputs(falling, (0.015, 0.04), (0.08, 0.16), low=0.056) == (0.08, 0.16)
-
-
 def test_controller_rig_keeps_the_nominal_masses_and_every_other_fit(nominal):
     from tumourmimic.commission.session import controller_rig
 
@@ -203,30 +188,3 @@ def test_controller_rig_keeps_the_nominal_masses_and_every_other_fit(nominal):
         assert replace(k, reduced_mass_kg=c.reduced_mass_kg) == c
     assert ctrl.valves == cal.valves and ctrl.load == cal.load
 
-
-@pytest.mark.slow
-def test_steps_of_a_light_piston_slide_at_the_speeds_its_sweeps_give(nominal):
-    """Seed 107 at twice the mismatch, cylinder 3 (0.125 kg): with the shipped slide inputs
-    it already slid at 66-71 mm/s before its fast steps and every one of them tripped the
-    80 mm/s limit. Chosen from its own sweeps, the slides run at about 15 and 40 mm/s and
-    the fast step is taken in both directions."""
-    from tumourmimic.commission.experiments import positions_from_sensors, run_commissioning
-    from tumourmimic.commission.twin_plant import commission_twin
-
-    true = apply_mismatch(nominal, ParameterMismatch().scaled(2.0), 107)
-    plant, _ = commission_twin(true, seed=107, sensor_noise=True)
-    st = CommissionSettings(experiments=("sweep", "step"), cylinders=(2,),
-                            sweep_vent_inputs=(0.07, 0.095, 0.12))
-    records = run_commissioning(plant, nominal, st)
-    steps = [r for r in records if r.kind == "step"]
-    for direction in (1, -1):
-        for k, target in enumerate(st.step_speeds_m_s):
-            rec = [r for r in steps if r.meta["direction"] == direction
-                   and r.meta["slide_index"] == k]
-            assert rec, f"no step at slide {k}, direction {direction}"
-            r = rec[-1]
-            assert r.meta["slide_speed_m_s"] == target
-            x = positions_from_sensors(r.sensors, nominal)[:, 2]
-            k0 = r.meta["step_sample"]
-            v = abs(x[k0] - x[k0 - 100]) / 0.1
-            assert v == pytest.approx(target, rel=0.3)

@@ -430,14 +430,10 @@ def _step_starts(records: list[Record], rig: RigParams, offsets: np.ndarray, i: 
     the step on (``v0`` the line-fit speed before it). ``fast``: only the steps from the
     fastest slide (True), only the slower ones (False), all (None)."""
     steps = [r for r in records if r.kind == "step" and int(r.meta["cylinder"]) == i]
-
-    def rank(r: Record) -> float:
-        # the slide's index (its vent input may differ per direction), else its input
-        return float(r.meta.get("slide_index", r.meta.get("slide_vent_input", 0.0)))
-    fastest = max((rank(r) for r in steps), default=0.0)
+    fastest = max((float(r.meta.get("slide_vent_input", 0.0)) for r in steps), default=0.0)
     data = []
     for r in steps:
-        is_fast = rank(r) >= fastest
+        is_fast = float(r.meta.get("slide_vent_input", 0.0)) >= fastest
         if fast is not None and is_fast != fast:
             continue
         x_all = positions_from_sensors(r.sensors, rig, offsets)

@@ -42,6 +42,7 @@ not fill the chambers, also ends it, with a message that says so.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -95,10 +96,6 @@ class CommissionSettings:
         sweeps' vent inputs (one step each: at the slower the Stribeck term still acts,
         at the faster, about 40 mm/s, it has died away), the pulse's vent input, and the
         times before, of and after it
-    step_speeds_m_s : m/s, the sliding speeds the steps aim at (slow, fast) when the
-        cylinder's own sweeps give its speed against the vent input (then the slide's
-        vent inputs are chosen per cylinder and direction, :func:`slide_inputs`);
-        ``step_vent_inputs`` otherwise
     """
 
     dt_s: float = 1.0e-3
@@ -121,7 +118,6 @@ class CommissionSettings:
     step_lead_s: float = 0.7
     step_on_s: float = 0.015
     step_record_s: float = 0.15
-    step_speeds_m_s: tuple[float, ...] = (0.015, 0.04)
     experiments: tuple[str, ...] = EXPERIMENTS
     cylinders: tuple[int, ...] = (0, 1, 2)
 
@@ -697,64 +693,14 @@ def exp_breakaway(s: Session) -> None:
             s.hold(np.zeros(N_VALVE_INPUTS), 0.1, where=where)
 
 
-def sweep_speeds(records: list[Record], nominal: RigParams, cylinder: int, direction: int,
-                 offsets: np.ndarray | None = None) -> np.ndarray:
-    """``(vent input, speed m/s)`` rows of the cylinder's untripped sweeps in ``direction``:
-    the median speed over the middle third of each sweep (the meter-out sweep's steady
-    part), read from the measured positions."""
-    rows = []
-    for r in records:
-        if (r.kind != "sweep" or "tripped" in r.meta or int(r.meta["cylinder"]) != cylinder
-                or int(r.meta["direction"]) != direction):
-            continue
-        x = positions_from_sensors(r.sensors, nominal, offsets)[:, cylinder]
-        n = x.shape[0]
-        if n < 90:
-            continue
-        mid = x[n // 3:2 * n // 3]
-        rows.append((float(r.meta["vent_input"]), abs(float(mid[-1] - mid[0]))
-                     / ((mid.shape[0] - 1) * 1e-3)))
-    return np.array(rows).reshape(-1, 2)
-
-
-def slide_inputs(speeds: np.ndarray, targets: tuple[float, ...], default: tuple[float, ...],
-                 low: float, high: float = 0.3) -> tuple[float, ...]:
-    """Vent inputs that slide a cylinder at the ``targets`` speeds (m/s).
-
-    The meter-out speed grows about linearly with the vent input above the dead zone
-    (choked vent flow): a line through the sweep's ``(vent input, speed)`` rows, solved
-    for each target, clipped to ``[low, high]``. Fewer than two rows, or a line that does
-    not rise: ``default``.
-    """
-    if speeds.shape[0] < 2 or len(targets) != len(default):
-        return default
-    slope, icpt = np.polyfit(speeds[:, 0], speeds[:, 1], 1)
-    if not slope > 0:
-        return default
-    return tuple(float(np.clip((v - icpt) / slope, low, high)) for v in targets)
-
-
 def exp_step(s: Session) -> None:
     """Pressure-difference steps while sliding: a meter-out sweep, then a short full
-    opening of the vent valve (the force steps up), then the sweep's vent input again.
-
-    The slides' vent inputs come from the cylinder's own sweeps when they were run
-    (:func:`slide_inputs`: about 15 and 40 mm/s, so that a light or free-running piston
-    is not already near the speed limit before its step), else from the settings."""
+    opening of the vent valve (the force steps up), then the sweep's vent input again."""
     st = s.settings
     lo, hi = st.stroke_window_m
-    dz = max(v.dead_zone for v in s.nominal.valves)
     for i in st.cylinders:
-        plan = []
-        for direction in (1, -1):
-            speeds = sweep_speeds(s.records, s.nominal, i, direction, s.offsets)
-            slides = slide_inputs(speeds, st.step_speeds_m_s, st.step_vent_inputs,
-                                  low=dz + 0.006)
-            aimed = slides != st.step_vent_inputs
-            plan += [((k, v), direction, st.step_speeds_m_s[k] if aimed else None)
-                     for k, v in enumerate(slides)]
-        plan.sort(key=lambda kd: (kd[0][0], -kd[1]))
-        for (k, slide), direction, speed in plan:
+        for (k, slide), direction in itertools.product(enumerate(st.step_vent_inputs),
+                                                       (1, -1)):
             where = (f"commission: pressure step, cylinder {i + 1}, "
                      f"{'+' if direction > 0 else '-'} direction, sliding vent input "
                      f"{slide:g}")
@@ -773,16 +719,12 @@ def exp_step(s: Session) -> None:
                     pulse = s.valves_for(i, 1.0, pulse_input, direction)
                     # the faster slide gets a shorter lead: the same travel before the step
                     lead = st.step_lead_s * min(st.step_vent_inputs) / slide
-                    if speed is not None:  # about 20 mm of slide before the step
-                        lead = min(st.step_lead_s, 0.02 / speed)
                     s.record(f"step_c{i + 1}_{'p' if direction > 0 else 'n'}{k}", "step",
                              [(base, lead), (pulse, st.step_on_s),
                               (base, st.step_record_s)],
                              where=where, meta={"cylinder": i, "direction": direction,
                                                 "vent_input": pulse_input,
                                                 "slide_vent_input": slide,
-                                                "slide_index": k,
-                                                "slide_speed_m_s": speed,
                                                 "step_sample": round(lead / st.dt_s)})
                     break
                 except CommissioningError as err:
