@@ -14,7 +14,9 @@ from tumourmimic.io import strict_json
 @click.argument("commission_dir", metavar="COMMISSION_DIR")
 @click.option("--out", "out_path", metavar="FILE.toml", required=True,
               help="Calibrated rig TOML (what 'run --rig' and 'run --nominal-rig' load); "
-              "FILE_report.json and FILE_fit.png are written next to it.")
+              "FILE_report.json, FILE_fit.png and FILE_controller.toml (the same with the "
+              "nominal masses the controller was tuned with: for 'run --nominal-rig') are "
+              "written next to it.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def calibrate(commission_dir: str, out_path: str, as_json: bool) -> None:
     """Fit masses, friction, valves, dead volumes and sensor offsets to the records.
