@@ -19,6 +19,7 @@ import contextlib
 import json
 import math
 import re
+import shutil
 import signal
 from collections.abc import Iterator
 from importlib import resources
@@ -52,22 +53,27 @@ def _commands() -> list[tuple[list[str], click.Command]]:
 
 COMMANDS = _commands()
 
-#: Commands whose valid runs are cheap enough here (with COST_LIMITS).
-RUNNABLE = {("motion",), ("twin",), ("run",), ("study",), ("identify",)}
+#: Commands whose valid runs are cheap enough here (with COST_LIMITS). Those that take
+#: arguments get real ones (:data:`ARGUMENTS`): a results folder, a plan, a recording.
+RUNNABLE = {("motion",), ("twin",), ("run",), ("study",), ("identify",), ("plan",),
+            ("report",), ("learn",), ("twin", "play")}
 
-#: Options held to cheap values (valid and a few invalid ones); the rest are random.
-COST_LIMITS: dict[str, st.SearchStrategy[Any]] = {
-    "trials": st.sampled_from(["1", "2", "0", "x"]),
-    "samples": st.sampled_from(["1", "0"]),
-    "workers": st.sampled_from(["1", "0"]),
-    "period": st.sampled_from(["1", "1.5", "0.1", "nan"]),
-    "duration": st.sampled_from(["0.5", "1", "3", "-1", "nan", "1e9"]),
-    "repeats": st.sampled_from(["1"]),
+#: Options held to cheap values, valid ones and a few refused ones; the rest are random.
+COST_LIMITS: dict[str, tuple[list[str], list[str]]] = {
+    "trials": (["1", "2"], ["0", "x"]),
+    "samples": (["1"], ["0"]),
+    "workers": (["1"], ["0"]),
+    "period": (["1", "1.5"], ["0.1", "nan"]),
+    "duration": (["0.5", "1", "3"], ["-1", "nan", "1e9"]),
+    "repeats": (["1"], []),
 }
 #: Options always given to a runnable command unless drawn (no noise: faster, same paths).
-ALWAYS = {("run",): ["--no-noise", "--period", "1"],
+ALWAYS = {("run",): ["--no-noise", "--period", "1", "--trials", "1"],
           ("study",): ["--period", "1", "--workers", "1", "--samples", "1", "--trials", "1"],
-          ("identify",): ["--no-noise"]}
+          ("identify",): ["--no-noise"],
+          ("plan",): ["--period", "1"],
+          ("twin",): ["--demo"],
+          ("twin", "play"): ["--no-noise"]}
 
 # ----------------------------------------------------------------------------- values
 
@@ -135,8 +141,11 @@ def _number_text(draw: Any, key: Key) -> str:
 
 
 @st.composite
-def toml_value(draw: Any, key: Key) -> str:
-    """A TOML value for ``key``: of its type (in or out of its range) or of another type."""
+def toml_value(draw: Any, key: Key, valid: bool = False) -> str:
+    """A TOML value for ``key``: of its type (in or out of its range) or of another type;
+    ``valid``: of its type and inside its range."""
+    if valid:
+        return _valid_toml_value(draw, key)
     kind = draw(st.sampled_from(["own", "own", "own", "list", "other"]))
     if kind == "other":
         return draw(st.sampled_from(['"text"', "true", "[]", "[1, 2]", "{a = 1}"]))
@@ -152,6 +161,24 @@ def toml_value(draw: Any, key: Key) -> str:
         n = draw(st.sampled_from([key.count, key.count, 1, key.count + 1]))
         return "[" + ", ".join(_number_text(draw, key) for _ in range(n)) + "]"
     return one
+
+
+def _valid_toml_value(draw: Any, key: Key) -> str:
+    if key.kind is bool:
+        return draw(st.sampled_from(["true", "false"]))
+    if key.kind is str:
+        return draw(st.sampled_from([f'"{c}"' for c in key.choices]))
+    if key.cylinders:
+        chosen = draw(st.sets(st.integers(1, key.count or 3), max_size=key.count or 3))
+        return "[" + ", ".join(str(v) for v in sorted(chosen)) + "]"
+    r = key.range
+    if r is None:
+        return repr(key.default) if isinstance(key.default, int | float) else "1.0"
+    lo, hi = r.low, r.high
+    v = draw(st.floats(lo, hi, allow_nan=False, allow_infinity=False,
+                       exclude_min=r.low_open,
+                       exclude_max=r.high_open))
+    return str(round(v)) if key.kind is int and math.isfinite(v) else repr(v)
 
 
 def _edit(text: str, table: str, key: str, value: str | None) -> str:
@@ -189,47 +216,101 @@ CONTROLLER_TABLES = {"rates": (cp.RateParams, None), "cascaded": (cp.CascadedPar
 
 
 @st.composite
-def rig_toml(draw: Any) -> str:
-    """The shipped rig with a few keys set to random values (or removed)."""
+def rig_toml(draw: Any, valid: bool = False) -> str:
+    """The shipped rig with a few keys set to random values (or removed); ``valid``: to
+    values of their type inside their range, none removed."""
     text = resources.files("tumourmimic").joinpath("data", "default_rig.toml").read_text()
-    for _ in range(draw(st.integers(0, 3))):
+    for _ in range(draw(st.integers(0, 1 if valid else 3))):
         table = draw(st.sampled_from(sorted(RIG_TABLES)))
         key = draw(st.sampled_from(sorted(keys_of(RIG_TABLES[table]).values(),
                                           key=lambda k: k.name)))
-        value = draw(st.one_of(toml_value(key), st.none()))
+        value = draw(toml_value(key, True) if valid else st.one_of(toml_value(key), st.none()))
         text = _edit(text, table, key.name, value)
     return text
 
 
 @st.composite
-def controller_toml(draw: Any) -> str:
-    """A shipped controller profile with a few keys set to random values (or removed)."""
+def controller_toml(draw: Any, valid: bool = False) -> str:
+    """A shipped controller profile with a few keys set to random values (or removed);
+    ``valid``: to values of their type inside their range, none removed."""
     name = draw(st.sampled_from(sorted(cp.PROFILES.values())))
     text = resources.files("tumourmimic").joinpath("data", name).read_text()
-    for _ in range(draw(st.integers(0, 3))):
+    for _ in range(draw(st.integers(0, 1 if valid else 3))):
         table = draw(st.sampled_from(sorted(CONTROLLER_TABLES)))
         cls, sub = CONTROLLER_TABLES[table]
         key = draw(st.sampled_from(sorted(keys_of(cls, sub).values(), key=lambda k: k.name)))
-        value = draw(st.one_of(toml_value(key), st.none()))
+        value = draw(toml_value(key, True) if valid else st.one_of(toml_value(key), st.none()))
         text = _edit(text, table, key.name, value)
     return text
 
 
+# ----------------------------------------------------------------------------- arguments
+
+
+@pytest.fixture(scope="module")
+def made_inputs(tmp_path_factory) -> dict[str, Path]:
+    """Real inputs for the commands that take arguments, made once by the CLI itself: a
+    results folder (1 trial), a plan (1 s period) and a recording of its first
+    desired trajectory on the twin."""
+    from click.testing import CliRunner
+
+    root = tmp_path_factory.mktemp("inputs")
+    runner = CliRunner()
+    steps = {
+        "results": ["run", "--trials", "1", "--period", "1", "--no-noise", "--ilc", "off",
+                    "--out", str(root / "results")],
+        "plan": ["plan", "--period", "1", "--format", "h5",
+                 "--out", str(root / "plan")],
+        "recording": ["twin", "play", str(root / "plan"), str(root / "plan" / "desired_001.h5"),
+                      "--no-noise", "--format", "h5", "--out", str(root / "recording.h5")],
+    }
+    for name, args in steps.items():
+        result = runner.invoke(main, args)
+        assert result.exit_code == 0, (name, result.output)
+    return {"results": root / "results", "plan": root / "plan",
+            "desired": root / "plan" / "desired_001.h5", "recording": root / "recording.h5"}
+
+
+def _plan_copy(made: dict[str, Path], tmp: Path) -> str:
+    # learn keeps its state in the plan folder: every example learns from a fresh copy
+    copy = tmp / "plan"
+    if not copy.exists():
+        shutil.copytree(made["plan"], copy)
+    return str(copy)
+
+
+#: The arguments of the runnable commands that take some: ``f(made_inputs, tmp)``.
+ARGUMENTS = {
+    ("report",): lambda made, tmp: [str(made["results"])],
+    ("learn",): lambda made, tmp: [_plan_copy(made, tmp), str(made["recording"])],
+    ("twin", "play"): lambda made, tmp: [str(made["plan"]), str(made["desired"])],
+}
+
+
 # ----------------------------------------------------------------------------- draws
 
-#: Options whose value is a file the command reads: the strategy of its text.
-INPUT_FILES = {"rig_path": rig_toml(), "controller_path": controller_toml()}
+#: Options whose value is a file the command reads: the strategy of its text (argument:
+#: only values of their type inside their range).
+INPUT_FILES = {"rig_path": rig_toml, "controller_path": controller_toml}
 #: Options whose value is a path to write.
-OUTPUT_NAMES = {"out_path": ["valves.toml", "v.txt"], "plot_path": ["p.png", "p.jpg"],
+OUTPUT_NAMES = {"out_path": ["valves.toml", "v.txt", "rec.h5", "report.pdf"],
+                "plot_path": ["p.png", "p.jpg"],
                 "export_path": ["m.csv"], "save_learned": ["l.npz"], "out_dir": ["R"]}
+#: The output of the plain form of the commands whose ``--out`` is required.
+PLAIN_OUT = {("plan",): "P", ("twin", "play"): "rec.mat", ("identify",): "valves.toml"}
 #: Other path options: a missing file or a directory.
 OTHER_PATHS = {"valves_path", "learned_path", "source"}
 
 
 @st.composite
-def command_args(draw: Any, path: list[str], command: click.Command, tmp: Path
-                 ) -> tuple[list[str], bool]:
-    """Arguments for ``command``; the flag: some value was one its click type refuses."""
+def command_args(draw: Any, path: list[str], command: click.Command, tmp: Path,
+                 valid: bool = False) -> tuple[list[str], bool]:
+    """Arguments for ``command``; the flag: some value was one its click type refuses.
+
+    ``valid``: every value is of the option's type and inside its range (numbers, TOML
+    keys), the form a user who read ``--help`` would type; paths other than the input
+    files and the outputs keep their defaults.
+    """
     runnable = tuple(path) in RUNNABLE
     args: list[str] = []
     refused = False
@@ -242,11 +323,12 @@ def command_args(draw: Any, path: list[str], command: click.Command, tmp: Path
             if draw(st.booleans()):
                 args.append(flag)
             continue
-        if not draw(st.integers(0, 3)) == 0 and name not in ("rig_path",):
-            continue   # most options keep their default
+        if (not draw(st.integers(0, 3)) == 0 and name not in ("rig_path",)
+                and not (runnable and param.required)):
+            continue   # most options keep their default; a required one is given
         if name in INPUT_FILES:
             file = tmp / f"{name}.toml"
-            file.write_text(draw(INPUT_FILES[name]), encoding="utf-8")
+            file.write_text(draw(INPUT_FILES[name](valid)), encoding="utf-8")
             args += [flag, str(file)]
             continue
         if name in OUTPUT_NAMES:
@@ -254,16 +336,20 @@ def command_args(draw: Any, path: list[str], command: click.Command, tmp: Path
             continue
         if name in OTHER_PATHS or param.type is click.STRING or isinstance(param.type,
                                                                            click.Path):
-            args += [flag, draw(st.sampled_from([str(tmp / "missing.toml"), str(tmp), "x"]))]
+            if not valid:
+                args += [flag, draw(st.sampled_from([str(tmp / "missing.toml"), str(tmp),
+                                                     "x"]))]
             continue
-        valid, invalid = valid_value(param), invalid_value(param)
+        good, bad = valid_value(param), invalid_value(param)
         choices = []
         if name in COST_LIMITS:
-            choices.append(COST_LIMITS[name])
-        elif valid is not None:
-            choices.append(valid)
-        if invalid is not None:
-            choices.append(invalid.map(lambda v: ("!", v)))
+            good = st.sampled_from(COST_LIMITS[name][0])
+            refusals = COST_LIMITS[name][1]
+            bad = st.sampled_from(refusals) if refusals else None
+        if good is not None:
+            choices.append(good)
+        if bad is not None and not valid:
+            choices.append(bad.map(lambda v: ("!", v)))
         if not choices:
             continue
         value = draw(st.one_of(*choices))
@@ -280,18 +366,23 @@ def command_args(draw: Any, path: list[str], command: click.Command, tmp: Path
         flag = param.opts[-1] if param.opts[-1].startswith("--") else param.opts[0]
         args += [flag, draw(invalid_value(param))]
         refused = True
-    extra = [a for a in ALWAYS.get(tuple(path), []) if a not in args]
-    # only the options that were not drawn
+    # the ALWAYS options that were not drawn, with their values
     drawn = {a for a in args if a.startswith("--")}
     fixed: list[str] = []
-    i = 0
-    while i < len(extra):
-        opt = extra[i]
-        has_value = i + 1 < len(extra) and not extra[i + 1].startswith("--")
-        if opt not in drawn:
-            fixed += extra[i:i + 2] if has_value else [opt]
-        i += 2 if has_value else 1
+    for option, value in _option_pairs(ALWAYS.get(tuple(path), [])):
+        if option not in drawn:
+            fixed += [option] if value is None else [option, value]
     return [*path, *fixed, *args], refused
+
+
+def _option_pairs(args: list[str]) -> list[tuple[str, str | None]]:
+    """``["--a", "1", "--b"]`` as ``[("--a", "1"), ("--b", None)]``."""
+    pairs: list[tuple[str, str | None]] = []
+    for i, a in enumerate(args):
+        if a.startswith("--"):
+            nxt = args[i + 1] if i + 1 < len(args) else None
+            pairs.append((a, None if nxt is None or nxt.startswith("--") else nxt))
+    return pairs
 
 
 def _reject_constant(name: str) -> None:
@@ -374,21 +465,38 @@ def test_every_command_refuses_bad_option_values_in_one_line(item, cli_runner, t
 
 @pytest.mark.slow
 @pytest.mark.parametrize("item", [c for c in COMMANDS if tuple(c[0]) in RUNNABLE], ids=_ids)
-def test_every_command_with_random_options_and_files(item, cli_runner, tmp_path_factory):
+def test_every_command_with_random_options_and_files(item, cli_runner, tmp_path_factory,
+                                                     made_inputs):
     """Random options (valid or not) and random TOML files: exit 0, 2 or 3, strict JSON."""
     path, command = item
+    arguments = ARGUMENTS.get(tuple(path))
 
     @settings(max_examples=6, deadline=None, derandomize=True,
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
     @given(data=st.data())
     def check(data: Any) -> None:
         tmp = tmp_path_factory.mktemp("cli")
-        args, refused = data.draw(command_args(path, command, tmp))
+        valid = data.draw(st.booleans())
+        args, refused = data.draw(command_args(path, command, tmp, valid))
+        if arguments is not None:
+            args = [*path, *arguments(made_inputs, tmp), *args[len(path):]]
         if "--json" not in args and data.draw(st.booleans()):
             args.append("--json")
         result = cli_runner.invoke(main, args)
         check_outcome(result, args, refused)
 
+    # The plain form first (the command's defaults, its cost limits): it must run, so
+    # that the random draws below vary a command that works.
+    tmp = tmp_path_factory.mktemp("cli")
+    plain = [*path, *(arguments(made_inputs, tmp) if arguments else []),
+             *ALWAYS.get(tuple(path), [])]
+    if tuple(path) in PLAIN_OUT:
+        plain += ["--out", str(tmp / PLAIN_OUT[tuple(path)])]
+    if "as_json" in {p.name for p in command.params}:
+        plain.append("--json")
+    result = cli_runner.invoke(main, plain)
+    check_outcome(result, plain, refused=False)
+    assert result.exit_code in (0, 3), (plain, result.output)
     check()
 
 

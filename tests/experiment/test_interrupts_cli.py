@@ -175,11 +175,10 @@ def test_sigint_while_the_hdf5_file_is_written_leaves_the_old_folder(tmp_path, m
 @pytest.mark.slow
 @pytest.mark.parametrize("signum, status, group", [
     (signal.SIGINT, 130, True),
-    # Known defect, not yet fixed: when SIGTERM reaches the command while the pool is still
-    # spawning a replacement worker, that child dies in multiprocessing's spawn_main
-    # (EOFError: Ran out of input) and prints its traceback; about 1 run in 5 here.
-    pytest.param(signal.SIGTERM, 143, False, marks=pytest.mark.xfail(
-        strict=False, reason="a worker still being spawned may print a traceback")),
+    # SIGTERM once caught a worker between its start and its start-up data (an EOFError
+    # traceback from multiprocessing's spawn_main, 1 run in 10): it is held back while
+    # workers start, so this case runs many times in the repeat test below.
+    (signal.SIGTERM, 143, False),
 ])
 def test_signal_during_a_study_with_workers(tmp_path, signum, status, group):
     """``study --samples 4 --trials 1 --workers 2 --out T``: Ctrl-C (SIGINT to the whole

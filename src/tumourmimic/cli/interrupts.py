@@ -18,7 +18,9 @@ The command group turns :class:`Interrupted` into one line on stderr,
 143 (SIGTERM), 128 plus the signal number as shells report it. No traceback.
 
 A signal that arrives while a finished folder is being swapped into place
-(:func:`tumourmimic.io.atomic.swap_in_progress`) waits for the swap to end.
+(:func:`tumourmimic.io.atomic.swap_in_progress`) waits for the swap to end. One that
+arrives inside a :func:`tumourmimic.held_signals.held` section (a worker process being
+started) is raised again when the section ends.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from collections.abc import Iterator
 from types import FrameType
 from typing import Any
 
+from tumourmimic import held_signals
 from tumourmimic.io import atomic
 
 #: The signals handled, and the exit status of each.
@@ -71,6 +74,9 @@ class InterruptGuard:
         return None if self.signum is None else signal.Signals(self.signum).name
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if held_signals.active():
+            held_signals.defer(signum)  # raised again, here, when the section ends
+            return
         self._count += 1
         if self.signum is None:
             self.signum = signum

@@ -58,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from tumourmimic import held_signals
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.experiment.runner import (
@@ -534,7 +535,9 @@ def run_study(motion: Motion, nominal: RigParams, settings: StudySettings, *,
                 else f"{type(pool).__module__}.{type(pool).__qualname__}")
         futures: list[cf.Future[SampleResult]] = []
         try:
-            with _workers_block_sigint(own):
+            # Held: a worker is started, then sent its start-up data; a signal between
+            # the two would leave it to die with a traceback (see held_signals).
+            with held_signals.held(), _workers_block_sigint(own):
                 futures = [pool.submit(_run_sample, task) for task in tasks]
             for future in cf.as_completed(futures):
                 results.append(future.result())
