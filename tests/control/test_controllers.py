@@ -10,17 +10,24 @@ import pytest
 
 from tumourmimic.control.cascaded import D_F_U, D_P_D, N_DIAG, CascadedController
 from tumourmimic.control.identification import nominal_valve_map
+from tumourmimic.control.parameters import load_controller_params
 from tumourmimic.control.pid import PIDController
 from tumourmimic.rig.kinematics import t1
 
 
-def _sensors_at_rest(nominal, x_c, p_a=2.0e5):
+def _sensors_at_rest(nominal, x_c):
+    # chamber pressures of zero net force on the shipped profile's pressure level:
+    # A_A p_A - A_B p_B = p_0 (A_A - A_B) and A_A p_A + A_B p_B = (A_A + A_B) (p_0 + level)
+    p_0 = nominal.pneumatics.ambient_pressure_pa
+    level = p_0 + load_controller_params().cascaded.pressure_level_pa
     phi = t1(np.asarray(x_c), nominal.geometry)
     s = np.empty(9)
     s[0], s[1], s[2] = phi[0], phi[1], x_c[2]
     for i, c in enumerate(nominal.cylinders):
+        a, b = c.area_a_m2, c.area_b_m2
+        p_a = ((a + b) * level + p_0 * (a - b)) / (2.0 * a)
         s[3 + 2 * i] = p_a
-        s[4 + 2 * i] = (c.area_a_m2 * p_a - 1e5 * (c.area_a_m2 - c.area_b_m2)) / c.area_b_m2
+        s[4 + 2 * i] = (a * p_a - p_0 * (a - b)) / b
     return s
 
 
