@@ -74,3 +74,22 @@ def test_without_the_guard_nothing_is_deferred():
     with pytest.raises(KeyboardInterrupt), held_signals.held():
         _send_and_wait(signal.SIGINT)
         raise AssertionError("not reached: KeyboardInterrupt is raised at once")
+
+
+class _SignalsWhileFinalised:
+    """An object whose finaliser receives the signal: Python cannot raise it there."""
+
+    def __del__(self):
+        _send_and_wait(signal.SIGTERM)
+
+
+def test_a_signal_swallowed_by_a_finaliser_is_raised_at_the_next_checkpoint():
+    guard = InterruptGuard()
+    with guard.installed():
+        obj = _SignalsWhileFinalised()
+        del obj  # the handler raises inside __del__: printed nowhere, the flag is set
+        assert guard.signal_name == "SIGTERM"
+        with pytest.raises(Interrupted) as caught:
+            held_signals.checkpoint()
+        assert caught.value.exit_status == 143
+    held_signals.checkpoint()  # no guard installed: nothing to raise

@@ -103,7 +103,8 @@ class InterruptGuard:
 
         sys.unraisablehook = unraisable
         try:
-            yield self
+            with held_signals.checked_by(self.check):
+                yield self
         finally:
             sys.unraisablehook = previous_hook
             for s, handler in previous.items():

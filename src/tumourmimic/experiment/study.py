@@ -539,10 +539,17 @@ def run_study(motion: Motion, nominal: RigParams, settings: StudySettings, *,
             # the two would leave it to die with a traceback (see held_signals).
             with held_signals.held(), _workers_block_sigint(own):
                 futures = [pool.submit(_run_sample, task) for task in tasks]
-            for future in cf.as_completed(futures):
-                results.append(future.result())
-                if progress:
-                    progress(results[-1], len(results), total)
+            pending = set(futures)
+            while pending:
+                # Wake now and then: a signal swallowed by a finaliser is raised here
+                # (held_signals.checkpoint), so a stop never waits for the whole study.
+                done, pending = cf.wait(pending, timeout=0.25,
+                                        return_when=cf.FIRST_COMPLETED)
+                held_signals.checkpoint()
+                for future in sorted(done, key=futures.index):
+                    results.append(future.result())
+                    if progress:
+                        progress(results[-1], len(results), total)
         except BaseException:
             for future in futures:
                 future.cancel()
