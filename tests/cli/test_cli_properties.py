@@ -73,7 +73,7 @@ ALWAYS = {("run",): ["--no-noise", "--period", "1", "--trials", "1"],
           ("identify",): ["--no-noise"],
           ("plan",): ["--period", "1"],
           ("twin",): ["--demo"],
-          ("twin", "play"): ["--no-noise"]}
+          ("twin", "play"): []}
 
 # ----------------------------------------------------------------------------- values
 
@@ -250,19 +250,22 @@ def controller_toml(draw: Any, valid: bool = False) -> str:
 @pytest.fixture(scope="module")
 def made_inputs(tmp_path_factory) -> dict[str, Path]:
     """Real inputs for the commands that take arguments, made once by the CLI itself: a
-    results folder (1 trial), a plan (1 s period) and a recording of its first
+    results folder (1 trial of the default motion), a plan (1 s period) and a recording of its first
     desired trajectory on the twin."""
     from click.testing import CliRunner
 
     root = tmp_path_factory.mktemp("inputs")
     runner = CliRunner()
     steps = {
-        "results": ["run", "--trials", "1", "--period", "1", "--no-noise", "--ilc", "off",
-                    "--out", str(root / "results")],
+        # With sensor noise (here and in twin play): without noise the supervisor's frozen-
+        # pressure check can trip on a chamber whose barely open valve moves its pressure
+        # by less than one 50 Pa quantum a sample (seen at 2 and 2.5 s periods and in
+        # twin play of a 1 s period).
+        "results": ["run", "--trials", "1", "--ilc", "off", "--out", str(root / "results")],
         "plan": ["plan", "--period", "1", "--format", "h5",
                  "--out", str(root / "plan")],
         "recording": ["twin", "play", str(root / "plan"), str(root / "plan" / "desired_001.h5"),
-                      "--no-noise", "--format", "h5", "--out", str(root / "recording.h5")],
+                      "--format", "h5", "--out", str(root / "recording.h5")],
     }
     for name, args in steps.items():
         result = runner.invoke(main, args)
