@@ -11,8 +11,9 @@ For every seed (default 100-107) at ``--mismatch-scale 2``:
    (the calibrated rig with the nominal masses the controller was tuned with, as
    ``calibrate`` writes it for the controller), with ``--nominal-rig`` the true rig (the
    controller given the true parameters) and with the true rig under the same rule (true
-   parameters, nominal masses). The error is the end effector's, from the twin's TRUE
-   state.
+   parameters, nominal masses); and a fifth with ``--nominal-rig DIR/rig.toml`` (the
+   calibrated rig with its fitted masses). The error is the end effector's, from the
+   twin's TRUE state.
 
 Prints two Markdown tables (fit errors per twin, RMS per twin) and writes them with the raw
 JSON to ``--out``. Usage::
@@ -140,6 +141,7 @@ def one_twin(seed: int, out: Path, scale: float, trials: int,
             return res
     ctrl = d / "rig_controller.toml"
     old_rig = ctrl.read_text() if ctrl.is_file() else None
+    old_full = (d / "rig.toml").read_text() if (d / "rig.toml").is_file() else None
     t0, load0 = time.perf_counter(), _load()
     r = _cli("calibrate", str(d), "--out", str(d / "rig.toml"), "--json")
     if r.returncode != 0:
@@ -152,6 +154,14 @@ def one_twin(seed: int, out: Path, scale: float, trials: int,
     same_rig = old_rig is not None and old_rig == ctrl.read_text()
     res["runs"]["calibrated"] = (kept if kept and "error" not in kept and same_rig else
                                  _run(seed, scale, trials, ["--nominal-rig", str(ctrl)]))
+    # the calibrated rig with its fitted masses (rig.toml): the controller's tuning is
+    # multiplied by them (see controller_mass_effect.py); kept for comparison
+    full = d / "rig.toml"
+    kept = prev.get("runs", {}).get("calibrated_all_masses")
+    same_full = old_full is not None and old_full == full.read_text()
+    res["runs"]["calibrated_all_masses"] = (
+        kept if kept and "error" not in kept and same_full else
+        _run(seed, scale, trials, ["--nominal-rig", str(full)]))
     return res
 
 

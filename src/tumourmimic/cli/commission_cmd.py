@@ -35,8 +35,8 @@ EXIT_STOPPED = 3
               help="Twin: the default mismatch ranges times K (default 1).")
 @click.option("--no-noise", is_flag=True, help="Twin: switch the sensor noise off.")
 @click.option("--experiments", metavar="LIST",
-              help="Comma-separated subset of supply,zero,blocked,sweep,breakaway,step "
-              "(default: all, in that order).")
+              help="Comma-separated subset of supply,zero,blocked,sweep,breakaway,step,"
+              "oscillation (default: all, in that order).")
 @click.option("--broken", type=click.Choice(["stuck-piston:1", "stuck-piston:2",
                                              "stuck-piston:3", "supply-off"]),
               help="Twin: break the rig (to check that commissioning stops cleanly).")
@@ -48,9 +48,9 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: int
     """Run the commissioning experiments on the rig (the digital twin by default).
 
     Blocked-piston charge/discharge (valves, dead volumes), constant-speed sweeps both
-    ways (friction), breakaway and pressure steps (static friction, mass), zero and scale
-    checks against the end stops (sensor offsets), each limited in force, speed and
-    stroke and watched by the commissioning supervisor. Fit the result with
+    ways (friction), breakaway (static friction), pressure steps and a modulated slide
+    (mass), zero and scale checks against the end stops (sensor offsets), each limited
+    in force, speed and stroke and watched by the commissioning supervisor. Fit the result with
     'tumourmimic calibrate DIR --out rig.toml'.
     """
     from dataclasses import replace

@@ -30,7 +30,12 @@ experiments that see it, in the order the experiments were designed for:
    kernels on the rig calibrated so far, from the measured state, driven by the recorded
    valve inputs; ``m`` (and one start-speed correction per record) from the steps at the
    fastest slide, about 40 mm/s, where the Stribeck term has died away (the slower
-   slide's steps only when both fast ones were dropped) (:func:`fit_mass`).
+   slide's steps only when both fast ones were dropped) (:func:`fit_mass`); replaced,
+   where the cylinder has ``oscillation`` records, by the mass read off their frequency
+   response (:func:`fit_mass_oscillation`): force and position at the modulation's
+   frequencies, :math:`\hat F = (k - m\omega^2 + i\omega c)\hat x`, with no friction or
+   pneumatic model (the steps' fit trades the mass against the friction transient and
+   the simulated valves: 15-33 % off on light pistons).
 
 Not identified, kept nominal (and said so in the report): ``sigma_0`` (the encoders of
 cylinders 1 and 2 resolve about 19 um of piston travel, coarser than the pre-sliding
@@ -536,6 +541,97 @@ def fit_mass(records: list[Record], rig: RigParams, offsets: np.ndarray,
     return out, fitted, rms, figure
 
 
+def oscillation_response(rec: Record, rig: RigParams, offsets: np.ndarray,
+                         payload_kg: float, dt: float, settle_s: float = 0.1,
+                         min_speed_m_s: float = 4e-3) -> list[tuple[float, complex, complex]]:
+    r"""Per excitation frequency of an ``oscillation`` record: ``(omega, X, H)``, with
+    ``X`` the complex amplitude of the position and ``H = F / X`` that of the net force
+    ``F_pneu - F_load`` over it (N/m); empty when the piston came near a stop (speed
+    below ``min_speed_m_s`` in the analysed part, or too few periods).
+
+    From ``settle_s`` after the modulation starts to the record's end, whole periods of
+    the lowest frequency, position and net force are each fitted (linear least squares)
+    by a cubic in time (the slide and the slow drift of the pressures) plus
+    :math:`a_j \cos \omega_j t + b_j \sin \omega_j t` per frequency; the complex amplitude
+    is :math:`a_j - i b_j`. On the sliding branch the piston obeys
+    :math:`m \ddot x = F - F_C\,\mathrm{sgn}\,v - \sigma_2 v - k x` (``k`` what the load
+    and a residual Stribeck slope leave), so :math:`H = k - m \omega^2 + i \omega c`.
+    """
+    i = int(rec.meta["cylinder"])
+    direction = int(rec.meta["direction"])
+    omegas = 2 * math.pi * np.asarray(rec.meta["freqs_hz"], dtype=float)
+    x, f, ld = _force_and_load(rec, rig, offsets, payload_kg, i)
+    k0 = int(rec.meta["modulation_sample"]) + round(settle_s / dt)
+    per = round(2 * math.pi / (omegas.min() * dt))
+    n = ((x.shape[0] - 1 - k0) // per) * per
+    if n < 4 * per:
+        return []
+    xs, fs = x[k0:k0 + n], (f - ld)[k0:k0 + n]
+    w = max(2, round(0.005 / dt))  # speed over 5 ms: two encoder counts at 8 mm/s
+    v = direction * (xs[w:] - xs[:-w]) / (w * dt)
+    if np.min(v) < min_speed_m_s:
+        return []
+    t = (np.arange(n) - 0.5 * (n - 1)) * dt
+    tn = t / max(abs(t[0]), dt)
+    cols = [np.ones(n), tn, tn**2, tn**3]
+    for om in omegas:
+        cols += [np.cos(om * t), np.sin(om * t)]
+    a = np.column_stack(cols)
+    cx, *_ = np.linalg.lstsq(a, xs, rcond=None)
+    cf, *_ = np.linalg.lstsq(a, fs, rcond=None)
+    out = []
+    for j, om in enumerate(omegas):
+        xa = complex(cx[4 + 2 * j], -cx[5 + 2 * j])
+        fa = complex(cf[4 + 2 * j], -cf[5 + 2 * j])
+        out.append((float(om), xa, fa / xa))
+    return out
+
+
+def fit_mass_oscillation(records: list[Record], rig: RigParams, offsets: np.ndarray,
+                         payload_kg: float, dt: float
+                         ) -> tuple[dict[int, float], dict[str, Fitted], dict[int, float]]:
+    r"""Per cylinder the moving mass from its ``oscillation`` records.
+
+    Every frequency of every record (:func:`oscillation_response`) gives
+    :math:`m_j = -\mathrm{Re}\,H_j / \omega_j^2` (the load's stiffness is already taken
+    out with ``F_load``; on the sliding branch nothing else is spring-like) and
+    :math:`c_j = \mathrm{Im}\,H_j / \omega_j` (reported, a check on ``sigma_2``). The mass
+    is their mean weighted by the inverse variance of a position-noise-limited
+    estimate, :math:`w_j = (|X_j| \omega_j^2 / |H_j|)^2`: the error of ``H`` scales with
+    ``|H| / |X|``. No friction or pneumatic model enters: the force comes from the
+    measured pressures. The 95 % interval is from the weighted scatter of the ``m_j``
+    (infinite with one). Returns the masses, the fitted entries (mass and ``c``) and the
+    weighted relative scatter of the ``m_j`` per cylinder.
+    """
+    out: dict[int, float] = {}
+    fitted: dict[str, Fitted] = {}
+    spread: dict[int, float] = {}
+    for i in range(N_CYLINDERS):
+        ms, cs, ws = [], [], []
+        for r in records:
+            if r.kind != "oscillation" or r.meta.get("tripped") \
+                    or int(r.meta["cylinder"]) != i:
+                continue
+            for om, xa, h in oscillation_response(r, rig, offsets, payload_kg, dt):
+                ms.append(-h.real / om**2)
+                cs.append(h.imag / om)
+                ws.append((abs(xa) * om**2 / abs(h)) ** 2)
+        if not ms:
+            continue
+        w = np.array(ws) / np.sum(ws)
+        m = float(w @ np.array(ms))
+        if not m > 0.0:
+            continue
+        n = len(ms)
+        sd = math.sqrt(float(w @ (np.array(ms) - m) ** 2) * n / (n - 1)) if n > 1 else math.inf
+        half = 1.96 * sd * math.sqrt(float(w @ w))
+        out[i] = m
+        fitted[f"cylinder_{i + 1}.reduced_mass_kg"] = Fitted(m, half, "kg", "oscillation")
+        fitted[f"cylinder_{i + 1}.oscillation_damping_n_s_m"] = Fitted(
+            float(w @ np.array(cs)), math.inf, "N s/m", "oscillation")
+        spread[i] = sd / m
+    return out, fitted, spread
+
 def breakaway_force(x: np.ndarray, f: np.ndarray, ld: np.ndarray, move_m: float
                     ) -> tuple[int, float]:
     """Sample and net force ``F - F_load`` at which ``|x - x_0|`` first reaches ``move_m``."""
@@ -603,6 +699,13 @@ def calibrate(records: list[Record], nominal: RigParams, dt: float = 1e-3) -> Ca
                 for i, f in f_static.items()}
     masses, fitted_m, rms_m, fig_m = fit_mass(records, rig, offsets, statics, payload, dt,
                                               stiction)
+    # The oscillation records, where present, give the mass without a friction model:
+    # they replace the steps' mass (the steps stay the fallback).
+    masses_o, fitted_o, spread_o = fit_mass_oscillation(records, rig, offsets, payload, dt)
+    masses.update(masses_o)
+    fitted_m.update(fitted_o)
+    for i, r in spread_o.items():
+        residuals[f"cylinder_{i + 1}_oscillation_mass_relative_sd"] = r
     params.update(fitted_m)
     params.update(fitted_s)
     for i, r in rms_m.items():

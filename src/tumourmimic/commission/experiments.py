@@ -28,6 +28,13 @@ default, a real rig through its I/O otherwise. The sequence (:func:`run_commissi
 6. ``step``: pressure-difference pulses while sliding, in both directions, at two sliding
    speeds; the response to the force step gives the moving mass (at the faster slide,
    where the Stribeck term has died away) and the Stribeck velocity (at the slower).
+7. ``oscillation``: a meter-out slide (the vent input that slid this cylinder at 25 mm/s
+   in its own sweeps and steps; the modulation speeds it up to about 40 mm/s) with the
+   vent input modulated by two sines (20 and 47 Hz); the speed never drops near zero, so
+   the friction stays in its smooth sliding branch and, at each excitation frequency,
+   the measured force and position obey
+   :math:`\hat F = (k - m \omega^2 + i \omega c) \hat x`: the moving mass without any
+   friction or pneumatic model.
 
 Safety: the commanded inputs are small where the piston moves (limited speed), the force
 against a stop is limited, every experiment except ``zero`` keeps the pistons inside
@@ -57,7 +64,7 @@ from tumourmimic.rig import kinematics
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
 from tumourmimic.rig.ports import N_SENSORS, N_VALVE_INPUTS, SENSOR_PRESSURE0
 
-EXPERIMENTS = ("supply", "zero", "blocked", "sweep", "breakaway", "step")
+EXPERIMENTS = ("supply", "zero", "blocked", "sweep", "breakaway", "step", "oscillation")
 
 
 class CommissioningError(TumourMimicError):
@@ -96,6 +103,13 @@ class CommissionSettings:
         sweeps' vent inputs (one step each: at the slower the Stribeck term still acts,
         at the faster, about 40 mm/s, it has died away), the pulse's vent input, and the
         times before, of and after it
+    oscillation_speed_m_s : m/s, mean sliding speed of the oscillation records
+    oscillation_freqs_hz : Hz, frequencies of the vent-input modulation
+    oscillation_amplitudes : valve-input amplitude of each sine (the vent valve's input
+        swings by their sum; larger at the higher frequency, where the chamber's pressure
+        answers less)
+    oscillation_lead_s : s, unmodulated slide before the modulation starts
+    oscillation_max_s : s, longest oscillation record
     """
 
     dt_s: float = 1.0e-3
@@ -118,6 +132,11 @@ class CommissionSettings:
     step_lead_s: float = 0.7
     step_on_s: float = 0.015
     step_record_s: float = 0.15
+    oscillation_speed_m_s: float = 0.025
+    oscillation_freqs_hz: tuple[float, ...] = (20.0, 47.0)
+    oscillation_amplitudes: tuple[float, ...] = (0.08, 0.16)
+    oscillation_lead_s: float = 0.3
+    oscillation_max_s: float = 2.0
     experiments: tuple[str, ...] = EXPERIMENTS
     cylinders: tuple[int, ...] = (0, 1, 2)
 
@@ -308,6 +327,45 @@ class Session:
                 self.hold(u6, seconds, where=where, window=window, rows_u=rows_u,
                           rows_s=rows_s, until=until if j == len(segments) - 1 else None,
                           chunk_s=chunk_s)
+        finally:
+            if rows_u:
+                rec = Record(name, kind, np.vstack(rows_u),
+                             np.vstack((start[None, :], np.vstack(rows_s))), dict(meta or {}))
+                rec.meta.setdefault("held", self.held)
+                self.records.append(rec)
+        return self.records[-1]
+
+    def play(self, name: str, kind: str, inputs: Callable[[int], np.ndarray], n: int, *,
+             where: str, meta: dict[str, Any] | None = None,
+             until: Callable[[np.ndarray], bool] | None = None) -> Record:
+        """Play ``inputs(k)`` for samples ``k = 0 .. n - 1`` (a new input every sample) and
+        store it as one record; supervised chunk by chunk like :meth:`hold`, ``until``
+        (readings so far) ends it early."""
+        dt = self.settings.dt_s
+        chunk = max(2, round(self.settings.chunk_s / dt))
+        start = self.sensors.copy()
+        rows_u: list[np.ndarray] = []
+        rows_s: list[np.ndarray] = []
+        try:
+            k = 0
+            while k < n:
+                first = len(rows_s)
+                for _ in range(min(chunk, n - k)):
+                    u6 = np.asarray(inputs(k), dtype=float)
+                    rows = _hold_inputs(self.plant, u6, dt, 1, self.sensors)
+                    rows_u.append(np.repeat(u6[None, :], rows.shape[0], axis=0))
+                    rows_s.append(rows)
+                    self.sensors = rows[-1]
+                    k += rows.shape[0]
+                new = np.vstack(rows_s[first:])
+                try:
+                    self.watchdog.check(self.x(new), new[:, SENSOR_PRESSURE0:], self.window,
+                                        where)
+                except CommissioningError:
+                    self.safe_state()
+                    raise
+                if until is not None and until(np.vstack(rows_s)):
+                    break
         finally:
             if rows_u:
                 rec = Record(name, kind, np.vstack(rows_u),
@@ -748,8 +806,123 @@ def exp_step(s: Session) -> None:
                   where=f"commission: pressure step, cylinder {i + 1}")
 
 
+def slide_speeds(records: list[Record], nominal: RigParams, offsets: np.ndarray,
+                 cylinder: int, direction: int, dt: float) -> np.ndarray:
+    """Rows ``(vent input, speed m/s)`` of the meter-out slides of one cylinder and
+    direction measured so far: the second half of every untripped sweep, and the lead of
+    every step before its pulse."""
+    rows = []
+    for r in records:
+        if r.meta.get("tripped") or int(r.meta.get("cylinder", -1)) != cylinder \
+                or int(r.meta.get("direction", 0)) != direction:
+            continue
+        x = positions_from_sensors(r.sensors, nominal, offsets)[:, cylinder]
+        if r.kind == "sweep":
+            a, b, u = x.shape[0] // 2, x.shape[0] - 1, float(r.meta["vent_input"])
+        elif r.kind == "step":
+            b = int(r.meta["step_sample"])
+            a, u = b - b // 3, float(r.meta["slide_vent_input"])
+        else:
+            continue
+        if b - a >= 20:
+            rows.append((u, direction * (x[b] - x[a]) / ((b - a) * dt)))
+    return np.array(rows).reshape(-1, 2)
+
+
+def vent_for_speed(points: np.ndarray, speed: float, default: float) -> float:
+    """The vent input that slides at ``speed`` (m/s): interpolated in the measured
+    ``(input, speed)`` rows (speed made non-decreasing in the input), extrapolated from
+    the two fastest, within ``[min input / 2, 0.3]``; ``default`` without two rows."""
+    pts = points[np.argsort(points[:, 0])] if points.size else points
+    if pts.shape[0] < 2:
+        return default
+    u, v = pts[:, 0], np.maximum.accumulate(pts[:, 1])
+    if speed <= v[-1] and v[-1] > v[0]:
+        out = float(np.interp(speed, v, u))
+    else:
+        slope = (v[-1] - v[-2]) / max(u[-1] - u[-2], 1e-9)
+        out = float(u[-1] + (speed - v[-1]) / slope) if slope > 0 else default
+    return float(min(max(out, 0.5 * u[0]), 0.3))
+
+
+def exp_oscillation(s: Session) -> None:
+    """A meter-out slide with the vent input modulated by a sum of sines, both directions.
+
+    The slide's vent input is the one that slid this cylinder at
+    :attr:`CommissionSettings.oscillation_speed_m_s` in its own sweeps and steps
+    (:func:`vent_for_speed`), so the speed stays well above the Stribeck velocity and,
+    with the modulation's speed swing, never near zero: the friction stays on its smooth
+    sliding branch ``F_C + sigma_2 v``. After :attr:`CommissionSettings.oscillation_lead_s`
+    the vent input follows
+    ``u_v + sum_j a_j sin(2 pi f_j t)`` (``a_j``
+    :attr:`CommissionSettings.oscillation_amplitudes`; at its peaks the vent valve briefly
+    feeds): at each ``f_j`` the force and the position oscillate, and their
+    ratio gives the mass (:func:`tumourmimic.commission.calibrate.fit_mass_oscillation`).
+    The record ends 2 mm before the stroke window's end, where every valve closes and the
+    piston coasts to rest (100 ms, positions checked). A speed trip drops the record
+    (kept, marked) like a sweep's.
+    """
+    st = s.settings
+    lo, hi = st.stroke_window_m
+    freqs = np.asarray(st.oscillation_freqs_hz, dtype=float)
+    amps = np.asarray(st.oscillation_amplitudes, dtype=float)
+    lead = round(st.oscillation_lead_s / st.dt_s)
+    feed0 = max(v.dead_zone for v in s.nominal.valves) + 0.02
+    for i in st.cylinders:
+        for direction in (1, -1):
+            pts = slide_speeds(s.records, s.nominal, s.offsets, i, direction, st.dt_s)
+            vent = vent_for_speed(pts, st.oscillation_speed_m_s, max(st.step_vent_inputs))
+            where = (f"commission: oscillation, cylinder {i + 1}, "
+                     f"{'+' if direction > 0 else '-'} direction, vent input {vent:.3f}")
+            s.say(where)
+            start = lo + 3e-3 if direction > 0 else hi - 3e-3
+            end = hi - 2.0e-3 if direction > 0 else lo + 2.0e-3
+            s.move_to(np.where(np.arange(N_CYLINDERS) == i, start, s.x()), where=where)
+            s.balance_chambers(i, where=where)
+
+            def inputs(k: int, i: int = i, direction: int = direction, vent: float = vent
+                       ) -> np.ndarray:
+                t = (k - lead) * st.dt_s
+                mod = float(amps @ np.sin(2 * math.pi * freqs * t)) if k >= lead else 0.0
+                # The feeding valve opens over the first half of the lead: a full opening
+                # from rest raises the force so fast that it overshoots F_S well before
+                # the piston answers, and a lightly damped piston surges past the limit.
+                feed = min(1.0, feed0 + (1.0 - feed0) * k / max(1, lead // 2))
+                return s.valves_for(i, feed, vent + mod, direction)
+
+            def past(rows: np.ndarray, i: int = i, end: float = end,
+                     direction: int = direction) -> bool:
+                return bool(direction * (s.x(rows[-1])[i] - end) >= 0.0)
+            try:
+                s.play(f"oscillation_c{i + 1}_{'p' if direction > 0 else 'n'}", "oscillation",
+                       inputs, round(st.oscillation_max_s / st.dt_s), where=where, until=past,
+                       meta={"cylinder": i, "direction": direction, "vent_input": vent,
+                             "amplitudes": [float(a) for a in amps],
+                             "freqs_hz": [float(f) for f in freqs],
+                             "modulation_sample": lead})
+            except CommissioningError as err:
+                if err.check != "speed":
+                    raise
+                s.records[-1].meta["tripped"] = str(err)
+                s.say(f"{where}: {err.message}; record dropped")
+            # Valves closed (the safe state, after the record's end or a trip): the piston,
+            # up to the speed limit, coasts to rest against the trapped air, at first
+            # faster for a few ms while the pressures even out. Closing the valves is all
+            # a supervisor could do, so the coast is checked for positions only.
+            coast = _hold_inputs(s.plant, np.zeros(N_VALVE_INPUTS), st.dt_s, 100, s.sensors)
+            s.sensors = coast[-1]
+            xc = s.x(coast)
+            if np.any((xc < s.full_window[0]) | (xc > s.full_window[1])):
+                raise s.stop(f"cylinder {i + 1} left its stroke after the oscillation; "
+                             "valves closed", where=where)
+            s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)
+        s.move_to(np.where(np.arange(N_CYLINDERS) == i, 0.5 * s.stroke[i], s.x()),
+                  where=f"commission: oscillation, cylinder {i + 1}")
+
+
 _EXPERIMENT_FUNCS = {"supply": exp_supply, "zero": exp_zero, "blocked": exp_blocked,
-                     "sweep": exp_sweep, "breakaway": exp_breakaway, "step": exp_step}
+                     "sweep": exp_sweep, "breakaway": exp_breakaway, "step": exp_step,
+                     "oscillation": exp_oscillation}
 
 
 def run_commissioning(plant: Plant, nominal: RigParams,
@@ -816,5 +989,7 @@ __all__ = [
     "pneumatic_force",
     "positions_from_sensors",
     "run_commissioning",
+    "slide_speeds",
+    "vent_for_speed",
     "zero_offsets",
 ]
