@@ -116,10 +116,11 @@ def calibrate_dir(directory: str | Path, out_path: str | Path) -> dict[str, Any]
             "lugre_sigma0_n_m": "pre-sliding deflection F_S/sigma0 (~50 um) is below the "
                                 "encoder resolution of cylinders 1, 2 (~19 um travel)",
             "lugre_sigma1_n_s_m": "kept nominal (no experiment excites the bristle damping)",
-            "stribeck_velocity_m_s": "kept nominal: the steps that fit the mass slide at "
-                                     "several v_s and the breakaway ramp is slow, so mass "
-                                     "and F_S do not depend on it; the slower steps "
-                                     "(10-20 mm/s) do not identify it reliably",
+            "stribeck_velocity_m_s": "kept nominal: the modulated slides and steps that "
+                                     "fit the mass slide at several v_s and the breakaway "
+                                     "ramp is slow, so mass and F_S do not depend on it; "
+                                     "the slower steps (10-20 mm/s) do not identify it "
+                                     "reliably",
         },
     }
     truth = rec_io.read_truth(directory)
