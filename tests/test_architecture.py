@@ -1,5 +1,9 @@
-"""The one rule that carries the architecture: control/ and learning/ never import twin/;
-twin/ never imports control/ or learning/. Only experiment/ wires them together."""
+"""The rules that carry the architecture, on the import statements of the sources.
+
+control/ and learning/ never import twin/; twin/ never imports control/ or learning/. Only
+experiment/ wires them together. Over the network the same split holds: the I/O box
+(realtime/box.py) is plant side only, the remote loop controller side only.
+"""
 
 from __future__ import annotations
 
@@ -38,6 +42,20 @@ def test_sources_do_not_import_the_forbidden_packages(package):
     bad = {str(p.name): sorted(m for m in _imports(p) if m.startswith(FORBIDDEN[package]))
            for p in sources}
     assert not {k: v for k, v in bad.items() if v}
+
+
+def test_the_box_never_imports_the_controller():
+    bad = {m for m in _imports(PACKAGE / "realtime" / "box.py")
+           if m.startswith(("tumourmimic.control", "tumourmimic.learning",
+                            "tumourmimic.experiment", "tumourmimic.realtime.loop"))}
+    assert not bad
+
+
+def test_the_remote_loop_never_imports_the_twin():
+    for name in ("loop.py", "identify.py", "worker.py", "handshake.py"):
+        bad = {m for m in _imports(PACKAGE / "realtime" / name)
+               if m.startswith(("tumourmimic.twin", "tumourmimic.realtime.box"))}
+        assert not bad, name
 
 
 @pytest.mark.parametrize("package", ["control", "learning"])

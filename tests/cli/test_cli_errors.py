@@ -99,8 +99,8 @@ def test_where_names_the_option_the_user_typed(args, where, what):
 
 
 def test_a_progress_line_is_never_printed_before_the_error():
-    # found inside the run (the schedule refuses --start for a periodic motion); the bar
-    # used to be drawn first. Without --json, so that the bar would be drawn.
+    # found inside the run (the schedule refuses --start for a periodic motion), after the
+    # point where a progress bar could start. Without --json, so that a bar would be drawn.
     out = cli(["run", "--trials", "2", "--start", "5"])
     one_error_line(out, "--start")
     assert "running" not in out.stderr

@@ -14,8 +14,9 @@ import pytest
 from tumourmimic.cli import main
 from tumourmimic.experiment.bench import TARGETS, BenchSettings, format_table, target_met
 
-ISSUE_KEYS = ("realtime_factor", "scipy_speedup", "controller_step_us", "cold_start_s",
-              "warm_start_s", "position_difference_um")
+#: The figures every bench report carries.
+REPORT_KEYS = ("realtime_factor", "scipy_speedup", "controller_step_us", "cold_start_s",
+               "warm_start_s", "position_difference_um")
 
 
 @pytest.mark.slow
@@ -24,7 +25,7 @@ def test_bench_quick_json(cli_runner):
     result = cli_runner.invoke(main, ["bench", "--quick", "--json", "--repeats", "1"])
     assert result.exit_code == 0, (result.output, result.stderr)
     report = json.loads(result.stdout)
-    for key in ISSUE_KEYS:
+    for key in REPORT_KEYS:
         assert key in report, key
     # the quick benchmark skips the cold start (a full compilation)
     assert report["cold_start_s"] is None and report["quick"] is True
@@ -49,7 +50,7 @@ def test_bench_quick_json(cli_runner):
 
 
 def test_bench_table_and_targets():
-    report = {key: 1.0 for key in ISSUE_KEYS}
+    report = {key: 1.0 for key in REPORT_KEYS}
     report.update(cold_start_s=None, repeats=3, trials=10, scipy_horizon_s=3.0,
                   scipy_method="RK45", start_trials=10, pinned_cpu=0,
                   machine={"cpu": "x", "cpu_count": 2, "python": "3", "numba": "0",

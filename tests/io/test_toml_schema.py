@@ -45,7 +45,8 @@ def test_range_text():
 
 
 def test_huge_supply_pressure_is_refused_with_its_range(tmp_path):
-    """Issue probe: a supply of 1e9 bar gauge ran and printed NaN; now exit 2, one line."""
+    """A supply of 1e9 bar gauge is refused with exit 2 and one line naming its range (a
+    value the physics cannot hold must not run into NaN)."""
     text = _rig_text().replace("supply_pressure_gauge_bar = 2.0",
                                "supply_pressure_gauge_bar = 1e9")
     rig = tmp_path / "rig.toml"

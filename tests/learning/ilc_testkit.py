@@ -8,6 +8,7 @@ code: it is the "plant" the learner is run against.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -15,7 +16,17 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from tumourmimic.learning import GainSchedule, ILCSettings, LiftedModel, NormOptimalWeights
+from tumourmimic.learning import (
+    GainSchedule,
+    GuardSettings,
+    ILCLearner,
+    ILCSettings,
+    LiftedModel,
+    NormOptimalWeights,
+)
+
+#: A guard without correction bounds (the convergence limits are those of the bare law).
+NO_BOUNDS = GuardSettings(max_abs_m=None, max_rate_m_s=None)
 
 
 @dataclass
@@ -104,6 +115,55 @@ def trace(n: int, dt: float, lead_in_s: float = 0.3) -> NDArray[np.float64]:
     s = np.clip(t - lead_in_s, 0.0, None)
     return 5e-3 * (1.0 - np.cos(np.pi * s / 1.2) ** 4) * (1.0 + 0.2 * np.sin(2 * np.pi * 0.3 * s))
 
+
+
+def learning_trials(learner: ILCLearner, x_ref: NDArray[np.float64], n_trials: int,
+                    respond: Callable[[NDArray[np.float64]], NDArray[np.float64]]
+                    ) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
+    """Trials ``0 .. n_trials - 1`` of one axis: the errors and the corrections applied.
+
+    Trial ``j`` commands ``x_ref`` plus the learner's correction, ``respond(command)`` is
+    what the axis measures (the plant, its disturbance, any noise), and the learner
+    updates on it.
+    """
+    errors, corrections = [], []
+    for j in range(n_trials):
+        delta = learner.flag_for_trial(j)[0, :, 0]
+        y = respond(x_ref + delta)
+        errors.append(x_ref - y)
+        corrections.append(delta)
+        learner.update(j, x_ref, y)
+    return errors, corrections
+
+
+def from_rest(plant: Servo) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    """The response of a replay that starts from rest (the plant reset before each)."""
+    def respond(u: NDArray[np.float64]) -> NDArray[np.float64]:
+        plant.reset()
+        return plant.run(u)
+    return respond
+
+
+def continuous(plant: Servo, x_ref: NDArray[np.float64], d: NDArray[np.float64],
+               noise: float = 0.0, rng: np.random.Generator | None = None
+               ) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    """The response of periods run back to back, as the runner runs them.
+
+    The plant is first settled on ``x_ref`` over three periods; each trial then goes on
+    from the state the last one left. The response is the plant's output plus ``d`` and,
+    with ``noise`` > 0, white noise of that standard deviation drawn from ``rng``.
+    """
+    plant.reset()
+    for _ in range(3):
+        plant.run(x_ref)
+
+    def respond(u: NDArray[np.float64]) -> NDArray[np.float64]:
+        y = plant.run(u) + d
+        if noise:
+            assert rng is not None
+            y = y + noise * rng.standard_normal(u.size)
+        return y
+    return respond
 
 
 def textbook(**kwargs: Any) -> ILCSettings:

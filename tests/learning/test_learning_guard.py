@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from ilc_testkit import Servo, breathing, friction_disturbance, textbook
+from ilc_testkit import (
+    Servo,
+    breathing,
+    continuous,
+    friction_disturbance,
+    learning_trials,
+    textbook,
+)
 
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.learning import (
@@ -59,8 +66,8 @@ def _runs_with_action(sigma: float, n_runs: int, n_trials: int, seed: int) -> fl
 @pytest.mark.parametrize(("sigma", "bound"), [(0.05, 0.005), (0.10, 0.03), (0.15, 0.10)])
 def test_guard_false_alarm_rate_on_stationary_scatter(sigma: float, bound: float) -> None:
     # the measured trial-to-trial scatter of ln(rms) per axis is 0.03-0.13 (ILC off);
-    # (the old single-value rule, "two rises by 2 % and 1.5 x the best trial", acted in
-    # 15 % of such runs at 0.10 and 71 % at 0.15)
+    # a rule on single values, "two rises by 2 % and 1.5 x the best trial", acts in 15 % of
+    # such runs at 0.10 and 71 % at 0.15
     assert _runs_with_action(sigma, 600, 30, seed=7) <= bound
 
 
@@ -147,15 +154,8 @@ def test_guard_catches_a_too_high_gain_in_continuous_operation() -> None:
     assert heuristic_rate_spectrum(plant.model, n, q, gamma / 2, kappa).max() < 0.3
     learner = ILCLearner(n, dt, st, n_axes=1)
     rng = np.random.default_rng(11)
-    plant.reset()
-    for _ in range(3):
-        plant.run(x_ref)
-    rms = []
-    for j in range(20):
-        flag = learner.flag_for_trial(j)
-        y = plant.run(x_ref + flag[0, :, 0]) + d + 2e-6 * rng.standard_normal(n)
-        rms.append(np.sqrt(np.mean((x_ref - y) ** 2)))
-        learner.update(j, x_ref, y)
+    errors, _ = learning_trials(learner, x_ref, 20, continuous(plant, x_ref, d, 2e-6, rng))
+    rms = [np.sqrt(np.mean(e ** 2)) for e in errors]
     rollbacks = [ev for ev in learner.events if ev.action == "rollback"]
     assert rollbacks, "the guard did not act"
     first = rollbacks[0]
@@ -177,15 +177,8 @@ def test_guard_with_latency_two_restarts_both_interleaved_sequences() -> None:
     d = friction_disturbance(x_ref, dt, periodic=True)
     st = textbook(gamma=2.5, kappa=36, periodic=True, latency=2)
     learner = ILCLearner(n, dt, st, n_axes=1)
-    plant.reset()
-    for _ in range(3):
-        plant.run(x_ref)
-    rms = []
-    for j in range(40):
-        flag = learner.flag_for_trial(j)
-        y = plant.run(x_ref + flag[0, :, 0]) + d
-        rms.append(np.sqrt(np.mean((x_ref - y) ** 2)))
-        learner.update(j, x_ref, y)
+    errors, _ = learning_trials(learner, x_ref, 40, continuous(plant, x_ref, d))
+    rms = [np.sqrt(np.mean(e ** 2)) for e in errors]
     rollbacks = [ev for ev in learner.events if ev.action == "rollback"]
     assert rollbacks
     assert learner.axes[0].gain_scale == 0.5

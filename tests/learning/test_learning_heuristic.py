@@ -6,19 +6,25 @@ import itertools
 
 import numpy as np
 import pytest
-from ilc_testkit import Servo, breathing, friction_disturbance, textbook, trace
+from ilc_testkit import (
+    NO_BOUNDS,
+    Servo,
+    breathing,
+    friction_disturbance,
+    from_rest,
+    learning_trials,
+    textbook,
+    trace,
+)
 
 from tumourmimic.learning import (
     AxisLearner,
-    GuardSettings,
     ILCLearner,
     estimate_delay,
     heuristic_rate_spectrum,
     lead_matrix,
     phase_lead,
 )
-
-NO_BOUNDS = GuardSettings(max_abs_m=None, max_rate_m_s=None)
 
 
 def test_phase_lead_wraps_or_holds() -> None:
@@ -55,19 +61,6 @@ def test_estimated_delay_of_the_servo_is_its_group_delay() -> None:
     assert est.seconds == pytest.approx(plant.group_delay_s, rel=0.05)
 
 
-def _periodic_trials(plant: Servo, learner: ILCLearner, x_ref: np.ndarray, d: np.ndarray,
-                     n_trials: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Each trial in periodic steady state (the exact circulant lifted model)."""
-    errors, deltas = [], []
-    for j in range(n_trials):
-        flag = learner.flag_for_trial(j)
-        y = plant.periodic_response(x_ref + flag[0, :, 0]) + d
-        errors.append(x_ref - y)
-        deltas.append(flag[0, :, 0])
-        learner.update(j, x_ref, y)
-    return errors, deltas
-
-
 def test_periodic_heuristic_converges_monotonically_to_the_predicted_limit() -> None:
     plant = Servo()
     dt, n = plant.dt, 2000
@@ -76,7 +69,8 @@ def test_periodic_heuristic_converges_monotonically_to_the_predicted_limit() -> 
     gamma = 0.5
     st = textbook(periodic=True, gamma=gamma, blend_s=0.0, guard=NO_BOUNDS)
     learner = ILCLearner(n, dt, st, n_axes=1)
-    errors, _ = _periodic_trials(plant, learner, x_ref, d, 30)
+    # each trial in periodic steady state (the exact circulant lifted model)
+    errors, _ = learning_trials(learner, x_ref, 30, lambda u: plant.periodic_response(u) + d)
     kappa = learner.kappa[0]
     assert kappa is not None
     assert abs(kappa * dt - plant.group_delay_s) < 0.006  # lead within 6 ms of the delay
@@ -124,13 +118,8 @@ def test_nonperiodic_heuristic_converges_as_the_lifted_model_predicts() -> None:
     gamma = 0.5
     st = textbook(periodic=False, gamma=gamma, fade_in_s=0.2, guard=NO_BOUNDS)
     learner = ILCLearner(n, dt, st, n_axes=1)
-    errors = []
-    for j in range(25):
-        flag = learner.flag_for_trial(j)
-        plant.reset()
-        y = plant.run(x_ref + flag[0, :, 0]) + d  # every replay from rest
-        errors.append(x_ref - y)
-        learner.update(j, x_ref, y)
+    replay = from_rest(plant)
+    errors, _ = learning_trials(learner, x_ref, 25, lambda u: replay(u) + d)
     kappa = learner.kappa[0]
     assert kappa is not None
 

@@ -7,11 +7,20 @@ import time
 
 import numpy as np
 import pytest
-from ilc_testkit import Servo, breathing, friction_disturbance, textbook, trace
+from ilc_testkit import (
+    NO_BOUNDS,
+    Servo,
+    breathing,
+    continuous,
+    friction_disturbance,
+    from_rest,
+    learning_trials,
+    textbook,
+    trace,
+)
 
 from tumourmimic.learning import (
     AxisLearner,
-    GuardSettings,
     ILCLearner,
     LiftedModel,
     NormOptimalILC,
@@ -19,8 +28,6 @@ from tumourmimic.learning import (
     identify_fir,
     norm_optimal_rate_spectrum,
 )
-
-NO_BOUNDS = GuardSettings(max_abs_m=None, max_rate_m_s=None)
 
 
 def test_lifted_model_from_state_space_step_and_impulse_agree() -> None:
@@ -89,12 +96,7 @@ def test_periodic_norm_optimal_converges_monotonically_to_the_predicted_limit() 
                      guard=NO_BOUNDS)
     model = plant.model
     learner = ILCLearner(n, dt, st, n_axes=1, models=model)
-    errors = []
-    for j in range(15):
-        flag = learner.flag_for_trial(j)
-        y = plant.periodic_response(x_ref + flag[0, :, 0]) + d
-        errors.append(x_ref - y)
-        learner.update(j, x_ref, y)
+    errors, _ = learning_trials(learner, x_ref, 15, lambda u: plant.periodic_response(u) + d)
 
     q = AxisLearner(n, dt, st).q
     rate = norm_optimal_rate_spectrum(model, n, q, w)
@@ -129,13 +131,8 @@ def test_nonperiodic_norm_optimal_converges_as_the_lifted_model_predicts() -> No
                      guard=NO_BOUNDS)
     model = plant.model
     learner = ILCLearner(n, dt, st, n_axes=1, models=model)
-    errors = []
-    for j in range(15):
-        flag = learner.flag_for_trial(j)
-        plant.reset()
-        y = plant.run(x_ref + flag[0, :, 0]) + d
-        errors.append(x_ref - y)
-        learner.update(j, x_ref, y)
+    replay = from_rest(plant)
+    errors, _ = learning_trials(learner, x_ref, 15, lambda u: replay(u) + d)
 
     g = model.matrix(n)
     k = np.linalg.solve(w.error * g.T @ g + w.change * np.eye(n), w.error * g.T)
@@ -185,15 +182,8 @@ def test_norm_optimal_with_an_identified_model_converges() -> None:
     rng = np.random.default_rng(7)
     st = textbook(algorithm="norm-optimal", periodic=True)
     learner = ILCLearner(n, dt, st, n_axes=1)
-    plant.reset()
-    for _ in range(3):
-        plant.run(x_ref)
-    rms = []
-    for j in range(15):
-        flag = learner.flag_for_trial(j)
-        y = plant.run(x_ref + flag[0, :, 0]) + d + 2e-6 * rng.standard_normal(n)
-        rms.append(np.sqrt(np.mean((x_ref - y) ** 2)))
-        learner.update(j, x_ref, y)
+    errors, _ = learning_trials(learner, x_ref, 15, continuous(plant, x_ref, d, 2e-6, rng))
+    rms = [np.sqrt(np.mean(e ** 2)) for e in errors]
     actions = [ev.action for ev in learner.events]
     assert actions.count("model") == 2
     model = learner.axes[0].model

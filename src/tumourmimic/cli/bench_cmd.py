@@ -6,12 +6,13 @@ import sys
 
 import click
 
+from tumourmimic.cli.options import json_option
 from tumourmimic.cli.types import Count
 from tumourmimic.io import strict_json
 
 
 @click.command("bench")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@json_option()
 @click.option("--repeats", metavar="N", type=Count(1, 100), default=3, show_default=True,
               help="Median of N measurements.")
 @click.option("--quick", is_flag=True,

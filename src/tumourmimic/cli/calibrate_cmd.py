@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import click
 
+from tumourmimic.cli.options import json_option
 from tumourmimic.io import strict_json
 
 
@@ -17,7 +18,7 @@ from tumourmimic.io import strict_json
               "FILE_report.json, FILE_fit.png and FILE_controller.toml (the same with the "
               "nominal masses the controller was tuned with: for 'run --nominal-rig') are "
               "written next to it.")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@json_option()
 def calibrate(commission_dir: str, out_path: str, as_json: bool) -> None:
     """Fit masses, friction, valves, dead volumes and sensor offsets to the records.
 

@@ -12,7 +12,15 @@ import sys
 
 import click
 
-from tumourmimic.cli.types import SEED, Number
+from tumourmimic.cli.options import (
+    force_option,
+    io_option,
+    json_option,
+    mismatch_scale_option,
+    no_noise_option,
+    rig_option,
+    seed_option,
+)
 from tumourmimic.io import strict_json
 
 #: Exit status of a commissioning that stopped (broken rig, tripped limit).
@@ -23,25 +31,21 @@ EXIT_STOPPED = 3
 @click.option("--out", "out_dir", metavar="DIR", required=True,
               help="Commissioning folder: commission.h5, report.json (and truth.toml on "
               "the twin).")
-@click.option("--io", "io_url", metavar="udp://HOST:PORT",
-              help="Commission a remote rig through its UDP I/O box (a box that can hold "
-              "the pistons, e.g. 'tumourmimic twin serve'); no truth.toml.")
-@click.option("--rig", "rig_path", metavar="FILE",
-              help="Nominal rig TOML (default: the shipped rig); on the twin, the true rig "
-              "is drawn from it as in 'run'.")
-@click.option("--seed", metavar="N", type=SEED, default=0, show_default=True,
-              help="Twin: seed of the hidden true rig and the noise (as 'run --seed').")
-@click.option("--mismatch-scale", "mismatch_scale", metavar="K", type=Number(0, None),
-              help="Twin: the default mismatch ranges times K (default 1).")
-@click.option("--no-noise", is_flag=True, help="Twin: switch the sensor noise off.")
+@io_option("Commission a remote rig through its UDP I/O box (a box that can hold the "
+           "pistons, e.g. 'tumourmimic twin serve'); no truth.toml.")
+@rig_option("Nominal rig TOML (default: the shipped rig); on the twin, the true rig is drawn "
+            "from it as in 'run'.")
+@seed_option("Twin: seed of the hidden true rig and the noise (as 'run --seed').")
+@mismatch_scale_option("Twin: the default mismatch ranges times K (default 1).")
+@no_noise_option("Twin: switch the sensor noise off.")
 @click.option("--experiments", metavar="LIST",
               help="Comma-separated subset of supply,zero,blocked,sweep,breakaway,step "
               "(default: all, in that order).")
 @click.option("--broken", type=click.Choice(["stuck-piston:1", "stuck-piston:2",
                                              "stuck-piston:3", "supply-off"]),
               help="Twin: break the rig (to check that commissioning stops cleanly).")
-@click.option("--force", is_flag=True, help="Replace an existing --out folder as a whole.")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@force_option("Replace an existing --out folder as a whole.")
+@json_option()
 def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: int,
                mismatch_scale: float | None, no_noise: bool, experiments: str | None,
                broken: str | None, force: bool, as_json: bool) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from tumourmimic.cli.options import io_option, valves_option
 from tumourmimic.errors import ControllerParameterError
 
 
@@ -16,13 +17,11 @@ from tumourmimic.errors import ControllerParameterError
               metavar="DIR", help="Results folder: every run gets a sub-folder here.")
 @click.option("--token", metavar="T", help="Shared secret the page asks for (required with "
               "a --host other than loopback).")
-@click.option("--io", "io_url", metavar="udp://HOST:PORT",
-              help="Run on the plant behind this I/O box (tumourmimic twin serve, or the "
-              "rig's box; docs/io-protocol.md) instead of the digital twin.")
-@click.option("--valves", "valves_path", metavar="FILE",
-              help="Valve map for the cascaded controller (tumourmimic identify --out FILE); "
-              "without it the valves are identified on the plant (with --io: over the "
-              "link).")
+@io_option("Run on the plant behind this I/O box (tumourmimic twin serve, or the rig's "
+           "box; docs/io-protocol.md) instead of the digital twin.")
+@valves_option("Valve map for the cascaded controller (tumourmimic identify --out FILE); "
+               "without it the valves are identified on the plant (with --io: over the "
+               "link).")
 def console(host: str, port: int, results_dir: str, token: str | None, io_url: str | None,
             valves_path: str | None) -> None:
     """Serve the operator console (motion, run, results) on http://HOST:PORT.

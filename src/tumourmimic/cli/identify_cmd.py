@@ -9,21 +9,25 @@ import time
 
 import click
 
-from tumourmimic.cli.types import SEED
+from tumourmimic.cli.options import (
+    json_option,
+    no_mismatch_option,
+    no_noise_option,
+    rig_option,
+    seed_option,
+)
 from tumourmimic.io import strict_json
 
 
 @click.command()
 @click.option("--out", "out_path", metavar="FILE.toml", required=True,
               help="Where to write the identified valve map.")
-@click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
-@click.option("--seed", metavar="N", type=SEED, default=0, show_default=True,
-              help="Seed of the parameter mismatch and the sensor noise (the same seed as "
-              "'tumourmimic run --seed').")
-@click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
-@click.option("--no-mismatch", is_flag=True,
-              help="Let the twin be exactly the nominal rig (no parameter mismatch).")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@rig_option()
+@seed_option("Seed of the parameter mismatch and the sensor noise (the same seed as "
+             "'tumourmimic run --seed').")
+@no_noise_option()
+@no_mismatch_option()
+@json_option()
 def identify(out_path: str, rig_path: str | None, seed: int, no_noise: bool,
              no_mismatch: bool, as_json: bool) -> None:
     """Identify the six valve maps m' = f(u, p) on the twin (blocked pistons).

@@ -7,6 +7,8 @@ from typing import Any
 
 import click
 
+from tumourmimic.cli.options import json_option
+
 
 @click.command("learn")
 @click.argument("plan_dir", metavar="PLAN_DIR")
@@ -19,7 +21,7 @@ import click
 @click.option("--reject", is_flag=True,
               help="Undo the last learn step: back to the previous desired trajectory.")
 @click.option("--no-plot", is_flag=True, help="Do not write learn_NNN.png.")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@json_option()
 def learn(plan_dir: str, recording: str | None, ilc: str | None, map_text: str | None,
           reject: bool, no_plot: bool, as_json: bool) -> None:
     """Learn from the RECORDING of the current trial; write the next desired trajectory.

@@ -13,7 +13,8 @@ from tumourmimic.cli.motion_options import (
     motion_options,
     output_path,
 )
-from tumourmimic.cli.types import SEED, Number
+from tumourmimic.cli.options import force_option, json_option, seed_option
+from tumourmimic.cli.types import Number
 from tumourmimic.io import strict_json
 
 DEFAULT_MODEL_DURATION_S = 60.0
@@ -37,8 +38,7 @@ def _per_axis(values: Any) -> dict[str, float]:
 @click.command("motion")
 @click.argument("source", required=False, default="seppenwoolde")
 @motion_options
-@click.option("--seed", metavar="N", type=SEED, default=0, show_default=True,
-              help="Seed of --irregular.")
+@seed_option("Seed of --irregular.")
 @click.option("--duration", metavar="S", type=Number(0, MAX_START_S, min_open=True, unit="s"),
               help="Run length, s (models 60, files the rest).")
 @click.option("--rate", metavar="HZ", type=Number(0, MAX_RATE_HZ, min_open=True, unit="Hz"),
@@ -48,8 +48,8 @@ def _per_axis(values: Any) -> dict[str, float]:
 @click.option("--plot", "plot_path", metavar="FILE.png", help="Write an overview plot.")
 @click.option("--export", "export_path", metavar="FILE.csv",
               help="Write the samples as CSV (never onto SOURCE itself).")
-@click.option("--force", is_flag=True, help="Replace an existing --export file.")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@force_option("Replace an existing --export file.")
+@json_option()
 def motion(
     source: str,
     seed: int,

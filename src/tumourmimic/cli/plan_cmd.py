@@ -9,28 +9,33 @@ from typing import Any
 import click
 
 from tumourmimic.cli.motion_options import build_motion, parse_number, run_motion_options
+from tumourmimic.cli.options import (
+    controller_config_option,
+    force_option,
+    json_option,
+    profile_option,
+    rig_option,
+    valves_option,
+)
 from tumourmimic.io.table_formats import FORMATS
 
 
 @click.command("plan")
 @run_motion_options
-@click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
-@click.option("--controller-config", "controller_path", metavar="FILE",
-              help="Controller TOML (default: the shipped profile, see --profile).")
-@click.option("--profile", type=click.Choice(["accuracy", "valve-friendly"]),
-              default="accuracy", show_default=True, help="Shipped controller tuning.")
-@click.option("--valves", "valves_path", metavar="FILE",
-              help="Identified valve map of the rig (tumourmimic identify); default: "
-              "identified on a twin of the nominal rig.")
+@rig_option()
+@controller_config_option()
+@profile_option("Shipped controller tuning.")
+@valves_option("Identified valve map of the rig (tumourmimic identify); default: identified "
+               "on a twin of the nominal rig.")
 @click.option("--rate", metavar="HZ", help="The target's sample rate, Hz (default: the "
               "controller's, 1000).")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="mat", show_default=True,
               help="File format: MAT v5, MAT v7.3, ControlDesk-style MAT v7.3, CSV, HDF5.")
 @click.option("--out", "out_dir", metavar="PLAN_DIR", required=True,
               help="Directory to create (must be new or empty).")
-@click.option("--force", is_flag=True, help="Replace a non-empty PLAN_DIR.")
+@force_option("Replace a non-empty PLAN_DIR.")
 @click.option("--seed", metavar="N", help="Seed of an irregular model (default 0).")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@json_option()
 def plan(source: str, duration: str | None, rig_path: str | None, controller_path: str | None,
          profile: str, valves_path: str | None, rate: str | None, fmt: str, out_dir: str,
          force: bool, seed: str | None, as_json: bool, **motion_opts: Any) -> None:

@@ -15,35 +15,42 @@ from typing import Any
 import click
 
 from tumourmimic.cli.motion_options import build_motion, output_path, run_motion_options
-from tumourmimic.cli.types import SEED, Count, Number
-from tumourmimic.control.parameters import PROFILES, CascadedParams
+from tumourmimic.cli.options import (
+    controller_config_option,
+    controller_option,
+    force_option,
+    ilc_option,
+    io_option,
+    json_option,
+    mismatch_scale_option,
+    no_mismatch_option,
+    no_noise_option,
+    profile_option,
+    results_folder_option,
+    rig_option,
+    seed_option,
+    trials_option,
+    valves_option,
+)
+from tumourmimic.cli.types import Number
+from tumourmimic.control.parameters import CascadedParams
 from tumourmimic.errors import ControllerParameterError
-from tumourmimic.experiment.choices import CONTROLLER_CHOICES, ILC_CHOICES
 from tumourmimic.io import strict_json
 from tumourmimic.io.toml_schema import key_of
 
-DEFAULT_TRIALS = 10
-#: Most trials of one run.
-MAX_TRIALS = 1000
 #: Exit status of a run ended by a detected fault.
 EXIT_FAULT = 3
 
 
 @click.command("run")
 @run_motion_options
-@click.option("--controller", type=click.Choice(CONTROLLER_CHOICES), default="cascaded",
-              show_default=True, help="Cascaded flatness-based controller or PID baseline.")
-@click.option("--ilc", type=click.Choice(ILC_CHOICES),
-              default="heuristic", show_default=True, help="Iterative learning control.")
-@click.option("--trials", metavar="N", type=Count(1, MAX_TRIALS), default=DEFAULT_TRIALS,
-              show_default=True, help="Trials: periods or replays.")
-@click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
-@click.option("--controller-config", "controller_path", metavar="FILE",
-              help="Controller TOML (default: the shipped profile, see --profile).")
-@click.option("--profile", type=click.Choice(tuple(PROFILES)),
-              default="accuracy", show_default=True,
-              help="Shipped controller tuning: lowest error, or both controllers under a "
-              "common valve-activity limit.")
+@controller_option("Cascaded flatness-based controller or PID baseline.")
+@ilc_option()
+@trials_option("Trials: periods or replays.")
+@rig_option()
+@controller_config_option()
+@profile_option("Shipped controller tuning: lowest error, or both controllers under a common "
+                "valve-activity limit.")
 @click.option("--bandwidth", metavar="HZ",
               type=Number.of(key_of(CascadedParams, "outer_bandwidth_hz")),
               help="Outer (position) loop bandwidth, Hz.")
@@ -53,41 +60,33 @@ EXIT_FAULT = 3
 @click.option("--pressure-time-constant", metavar="MS",
               type=Number.of(key_of(CascadedParams, "pressure_time_constant_s")),
               help="Pressure-loop time constant, ms.")
-@click.option("--valves", "valves_path", metavar="FILE",
-              help="Identified valve map (tumourmimic identify); default: identify on the "
-              "twin before the run.")
+@valves_option("Identified valve map (tumourmimic identify); default: identify on the twin "
+               "before the run.")
 @click.option("--save-learned", "save_learned", metavar="FILE.npz",
               help="Store the best learned correction.")
 @click.option("--learned", "learned_path", metavar="FILE.npz",
               help="Start from a stored correction (same motion, rig and rate).")
-@click.option("--seed", metavar="N", type=SEED, default=0, show_default=True,
-              help="Seed of mismatch, sensor noise, irregular motion.")
-@click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
-@click.option("--no-mismatch", is_flag=True,
-              help="Let the twin be exactly the nominal rig (no parameter mismatch).")
-@click.option("--mismatch-scale", "mismatch_scale", metavar="K", type=Number(0, None),
-              help="The default mismatch ranges times K (default 1).")
+@seed_option("Seed of mismatch, sensor noise, irregular motion.")
+@no_noise_option()
+@no_mismatch_option()
+@mismatch_scale_option()
 @click.option("--nominal-rig", "nominal_rig_path", metavar="FILE",
               help="Rig TOML the controller and its valve inverse take as nominal (e.g. "
               "from 'tumourmimic calibrate'); the twin stays as --rig/--seed choose it.")
-@click.option("--out", "out_dir", metavar="DIR",
-              help="Write results.h5, metrics.csv, summary.json and figures as this new "
-              "folder (it appears only when complete).")
-@click.option("--force", is_flag=True,
-              help="Replace an existing --out folder (as a whole) or --save-learned file.")
+@results_folder_option("results.h5, metrics.csv, summary.json and figures")
+@force_option("Replace an existing --out folder (as a whole) or --save-learned file.")
 @click.option("--fault", "fault_texts", metavar="NAME[:TARGET][@TIME_S]", multiple=True,
               help="Inject a fault into the twin (repeatable): pressure-dropout, "
               "pressure-freeze (target chamber 1A..3B, default 3A), encoder-skip (alpha or "
               "beta, default alpha), supply-loss, valve-stuck (valve 1A..3B, default 3A); "
               "TIME_S from the start of the run, default 2 s after the lead-in. A detected "
               "fault ends the run with exit status 3.")
-@click.option("--io", "io_url", metavar="udp://HOST:PORT",
-              help="Drive the plant behind this I/O box on the wall clock (tumourmimic twin "
-              "serve, or the rig's box) instead of the offline twin.")
+@io_option("Drive the plant behind this I/O box on the wall clock (tumourmimic twin serve, "
+           "or the rig's box) instead of the offline twin.")
 @click.option("--allow-late-faults", is_flag=True,
               help="Accept a --fault time in the unscored lead-out or after the end of the "
               "run (refused otherwise; one after the end is reported 'not injected').")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@json_option()
 def run(source: str, duration: float | None, controller: str, ilc: str, trials: int,
         rig_path: str | None, controller_path: str | None, profile: str,
         bandwidth: float | None,

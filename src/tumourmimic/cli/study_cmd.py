@@ -10,17 +10,25 @@ from typing import Any
 import click
 
 from tumourmimic.cli.motion_options import build_motion, run_motion_options
-from tumourmimic.cli.types import SEED, Count, Number
+from tumourmimic.cli.options import (
+    controller_option,
+    force_option,
+    ilc_option,
+    json_option,
+    mismatch_scale_option,
+    results_folder_option,
+    rig_option,
+    seed_option,
+    trials_option,
+)
+from tumourmimic.cli.types import Count
 from tumourmimic.errors import ControllerParameterError, TumourMimicError
-from tumourmimic.experiment.choices import CONTROLLER_CHOICES, ILC_CHOICES
 from tumourmimic.io import strict_json
 
 DEFAULT_SAMPLES = 100
-DEFAULT_TRIALS = 10
 DEFAULT_WORST = 5
-#: Most samples of one study, trials per sample, local workers.
+#: Most samples of one study, local workers.
 MAX_SAMPLES = 100_000
-MAX_TRIALS = 1000
 MAX_WORKERS = 256
 
 
@@ -46,34 +54,26 @@ def _dask_executor(address: str) -> tuple[Any, Any]:
 
 @click.command("study")
 @run_motion_options
-@click.option("--controller", type=click.Choice(CONTROLLER_CHOICES), default="cascaded",
-              show_default=True, help="cascaded (flatness-based) or pid (baseline).")
-@click.option("--ilc", type=click.Choice(ILC_CHOICES), default="heuristic", show_default=True,
-              help="Iterative learning control.")
+@controller_option("cascaded (flatness-based) or pid (baseline).")
+@ilc_option()
 @click.option("--samples", metavar="N", type=Count(1, MAX_SAMPLES), default=DEFAULT_SAMPLES,
               show_default=True, help="Mismatched rigs to draw.")
-@click.option("--trials", metavar="N", type=Count(1, MAX_TRIALS), default=DEFAULT_TRIALS,
-              show_default=True, help="Trials per sample; the last is scored.")
+@trials_option("Trials per sample; the last is scored.")
 @click.option("--workers", metavar="N", type=Count(1, MAX_WORKERS),
               help="Local worker processes (default: the number of CPUs; 1 runs in this "
               "process).")
-@click.option("--seed", metavar="N", type=SEED, default=0, show_default=True,
-              help="Study seed: every sample's seed derives from it, and an --irregular "
-              "motion is drawn from it.")
+@seed_option("Study seed: every sample's seed derives from it, and an --irregular motion "
+             "is drawn from it.")
 @click.option("--worst", metavar="K", type=Count(0, MAX_SAMPLES), default=DEFAULT_WORST,
               show_default=True, help="Worst samples to report.")
-@click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
-@click.option("--mismatch-scale", "mismatch_scale", metavar="K", type=Number(0, None),
-              help="The study's mismatch ranges times K (default 1).")
+@rig_option()
+@mismatch_scale_option("The study's mismatch ranges times K (default 1).")
 @click.option("--scheduler", metavar="ADDRESS",
               help="Run on a dask.distributed scheduler (e.g. tcp://host:8786) instead of a "
               "local pool; needs the 'study' extra, and tumourmimic on the workers.")
-@click.option("--out", "out_dir", metavar="DIR",
-              help="Write study.json, samples.csv and histogram.png as this new folder (it "
-              "appears only when complete).")
-@click.option("--force", is_flag=True, help="Replace an existing --out folder as a whole.")
-@click.option("--json", "as_json", is_flag=True,
-              help="Print one JSON object: percentiles and worst cases.")
+@results_folder_option("study.json, samples.csv and histogram.png")
+@force_option("Replace an existing --out folder as a whole.")
+@json_option("Print one JSON object: percentiles and worst cases.")
 def study(source: str, duration: float | None, controller: str, ilc: str, samples: int,
           trials: int, workers: int | None, seed: int, worst: int,
           rig_path: str | None, scheduler: str | None, out_dir: str | None, force: bool,

@@ -28,6 +28,7 @@ from tumourmimic.io.toml_schema import (
     key_of,
     keys_of,
     number,
+    parse_settings,
     setting,
 )
 
@@ -288,7 +289,7 @@ TABLES = ("rates", "cascaded", "pid", EXPERIMENTAL)
 
 def _parse(f: SettingsFile) -> ControllerParams:
     f.refuse_unknown("", f.doc, set(TABLES))
-    # a key that moved to [experimental] is named as such in [cascaded]
+    # a key of [experimental] written in [cascaded] is refused with the table it belongs in
     f.hints = {key.name: f"it belongs in the [{EXPERIMENTAL}] table"
                for key in keys_of(CascadedParams, EXPERIMENTAL).values()}
     rates = f.build(RateParams, "rates")
@@ -397,13 +398,10 @@ def _validate_cylinder(c: CascadedParams, r: RateParams, fail: _Fail, which: str
 def parse_controller_toml(text: str, source: str = "<string>") -> ControllerParams:
     """Parse controller settings from TOML text.
 
-    Raises
-    ------
-    ControllerParameterError
-        Malformed TOML, a missing or unknown key, or a value outside what is allowed;
-        ``source`` names the file and the key.
+    A :class:`ControllerParameterError` names the file and the key (see
+    :func:`~tumourmimic.io.toml_schema.parse_settings`).
     """
-    return _parse(SettingsFile(text, source, ControllerParameterError))
+    return parse_settings(text, source, ControllerParameterError, _parse)
 
 
 #: Shipped controller settings: ``accuracy`` (the default, tuned for the lowest tracking

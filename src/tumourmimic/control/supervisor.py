@@ -409,10 +409,38 @@ def supervisor_step(state: np.ndarray, params: np.ndarray, t: float, sensors: np
     return False
 
 
+#: Per fault code: what the channel index names (``chamber``, ``cylinder`` or a fixed
+#: name) and the sentence of :func:`describe_trip`, a :meth:`str.format` template over the
+#: channel ``c``, the reading ``v`` and the limit ``lim`` in the user's units (``_kpa``,
+#: ``_mm``; the frozen-sensor limit is a count of samples) and the supervisor's constants.
+_TRIP_TEXTS: dict[int, tuple[str, str]] = {
+    CODE_RANGE: ("chamber", "pressure sensor {c} reads {v_kpa:.1f} kPa abs, {side} the "
+                 "plausible limit {lim_kpa:.1f} kPa"),
+    CODE_JUMP: ("cylinder", "{c} position jumped by {jump_mm:.3f} mm in one sample "
+                "(second difference), more than the physical limit {lim_mm:.3f} mm: lost "
+                "encoder counts or a position-sensor fault"),
+    CODE_SUPPLY: ("supply", "several chambers lost pressure while fed (up to {drop_kpa:.1f} "
+                  "kPa in {window} samples): supply pressure lost"),
+    CODE_FED_FALLING: ("chamber", "chamber {c} fed at u >= {u_hard:g} for {window} samples "
+                       "but its pressure fell by {drop_kpa:.1f} kPa"),
+    CODE_VENT_RISING: ("chamber", "chamber {c} vented at u <= -{u_hard:g} for {window} "
+                       "samples but its pressure rose by {v_kpa:.1f} kPa: valve stuck open "
+                       "to supply"),
+    CODE_FROZEN: ("chamber", "pressure sensor {c} stuck at {v_kpa:.2f} kPa for {lim:.0f} "
+                  "samples while its valve was driven"),
+    CODE_STROKE: ("cylinder", "{c} measured at {v_mm:.2f} mm, outside its stroke "
+                  "[0, {lim_mm:g}] mm"),
+    CODE_TRACKING: ("cylinder", "{c} tracking error {v_mm:+.2f} mm beyond {lim_mm:g} mm "
+                    "for {track} samples"),
+    CODE_OPERATOR: ("operator", "stop requested by the operator (not a detected fault)"),
+}
+
+
 def describe_trip(state: np.ndarray) -> dict[str, object] | None:
     """The latched trip as ``{"name", "code", "t_s", "channel", "detail"}`` (None if none).
 
-    ``detail`` is one sentence with the reading and the limit in the user's units.
+    ``detail`` is one sentence with the reading and the limit in the user's units, from
+    the code's template in :data:`_TRIP_TEXTS`.
     """
     if state[S_TRIPPED] == 0.0:
         return None
@@ -420,46 +448,19 @@ def describe_trip(state: np.ndarray) -> dict[str, object] | None:
     ch = int(state[S_CHANNEL])
     t = float(state[S_T_TRIP])
     v, lim = float(state[S_VALUE]), float(state[S_LIMIT])
-    name = FAULT_CODES[code]
-    if code == CODE_RANGE:
-        where = "below" if v < lim else "above"
-        detail = (f"pressure sensor {VALVE_NAMES[ch]} reads {v / 1e3:.1f} kPa abs, {where} "
-                  f"the plausible limit {lim / 1e3:.1f} kPa")
+    kind, template = _TRIP_TEXTS.get(code, _TRIP_TEXTS[CODE_TRACKING])
+    if kind == "chamber":
         channel = VALVE_NAMES[ch]
-    elif code == CODE_JUMP:
-        detail = (f"cylinder {ch + 1} position jumped by {abs(v) * 1e3:.3f} mm in one "
-                  f"sample (second difference), more than the physical limit "
-                  f"{lim * 1e3:.3f} mm: lost encoder counts or a position-sensor fault")
+    elif kind == "cylinder":
         channel = f"cylinder {ch + 1}"
-    elif code == CODE_SUPPLY:
-        detail = (f"several chambers lost pressure while fed (up to {-v / 1e3:.1f} kPa in "
-                  f"{WINDOW_SAMPLES} samples): supply pressure lost")
-        channel = "supply"
-    elif code == CODE_FED_FALLING:
-        detail = (f"chamber {VALVE_NAMES[ch]} fed at u >= {U_HARD:g} for {WINDOW_SAMPLES} "
-                  f"samples but its pressure fell by {-v / 1e3:.1f} kPa")
-        channel = VALVE_NAMES[ch]
-    elif code == CODE_VENT_RISING:
-        detail = (f"chamber {VALVE_NAMES[ch]} vented at u <= -{U_HARD:g} for "
-                  f"{WINDOW_SAMPLES} samples but its pressure rose by {v / 1e3:.1f} kPa: "
-                  "valve stuck open to supply")
-        channel = VALVE_NAMES[ch]
-    elif code == CODE_FROZEN:
-        detail = (f"pressure sensor {VALVE_NAMES[ch]} stuck at {v / 1e3:.2f} kPa for "
-                  f"{int(lim)} samples while its valve was driven")
-        channel = VALVE_NAMES[ch]
-    elif code == CODE_STROKE:
-        detail = (f"cylinder {ch + 1} measured at {v * 1e3:.2f} mm, outside its stroke "
-                  f"[0, {lim * 1e3:g}] mm")
-        channel = f"cylinder {ch + 1}"
-    elif code == CODE_OPERATOR:
-        detail = "stop requested by the operator (not a detected fault)"
-        channel = "operator"
     else:
-        detail = (f"cylinder {ch + 1} tracking error {v * 1e3:+.2f} mm beyond "
-                  f"{lim * 1e3:g} mm for {TRACK_SAMPLES} samples")
-        channel = f"cylinder {ch + 1}"
-    return {"name": name, "code": code, "t_s": round(t, 6), "channel": channel,
+        channel = kind
+    detail = template.format(
+        c=channel, v_kpa=v / 1e3, lim_kpa=lim / 1e3, drop_kpa=-v / 1e3, v_mm=v * 1e3,
+        jump_mm=abs(v) * 1e3, lim=lim, lim_mm=lim * 1e3,
+        side="below" if v < lim else "above", window=WINDOW_SAMPLES, u_hard=U_HARD,
+        track=TRACK_SAMPLES)
+    return {"name": FAULT_CODES[code], "code": code, "t_s": round(t, 6), "channel": channel,
             "detail": detail}
 
 

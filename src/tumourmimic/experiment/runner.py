@@ -39,8 +39,8 @@ import numpy as np
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
 from tumourmimic.control.supervisor import SAFE_STATE
 from tumourmimic.control.valve_map import ValveMap
-from tumourmimic.errors import ControllerParameterError, InfeasibleMotionError
-from tumourmimic.experiment.choices import CONTROLLER_CHOICES, ILC_CHOICES
+from tumourmimic.errors import InfeasibleMotionError
+from tumourmimic.experiment.choices import check_choices
 from tumourmimic.experiment.closed_loop import (
     DEFAULT_HOLD_S,
     ClosedLoop,
@@ -146,13 +146,7 @@ class RunSettings:
     allow_late_faults: bool = False
 
     def __post_init__(self) -> None:
-        if self.controller not in CONTROLLER_CHOICES:
-            raise ControllerParameterError(
-                f"unknown controller {self.controller!r}; use {' or '.join(CONTROLLER_CHOICES)}",
-                source="controller")
-        if self.ilc not in ILC_CHOICES:
-            raise ControllerParameterError(
-                f"unknown ILC {self.ilc!r}; use one of {', '.join(ILC_CHOICES)}", source="ilc")
+        check_choices(self.controller, self.ilc)
 
 
 @dataclass

@@ -61,9 +61,8 @@ import numpy as np
 from tumourmimic import held_signals
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
 from tumourmimic.errors import ControllerParameterError
+from tumourmimic.experiment.choices import check_choices
 from tumourmimic.experiment.runner import (
-    CONTROLLER_CHOICES,
-    ILC_CHOICES,
     RunSettings,
     check_schedule_feasible,
     run_experiment,
@@ -89,12 +88,6 @@ _CYLINDERS = ("1", "2", "3")
 _VALVES = ("1A", "1B", "2A", "2B", "3A", "3B")
 
 
-def _check_choice(value: str, choices: Sequence[str], option: str) -> None:
-    if value not in choices:
-        raise ControllerParameterError(
-            f"unknown value {value!r}; use one of {', '.join(choices)}", source=option)
-
-
 def _check_count(value: int, option: str, minimum: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
         raise ControllerParameterError(f"must be a whole number >= {minimum}, got {value!r}",
@@ -107,16 +100,13 @@ class StudySettings:
 
     Attributes
     ----------
-    controller : "cascaded" or "pid"
-    ilc : "off", "heuristic" or "norm-optimal"
+    controller, ilc, sensor_noise, controller_params, start_s, duration_s
+        As for :class:`~tumourmimic.experiment.runner.RunSettings`, for every sample.
     samples : number of true rigs drawn
     trials : trials per sample (the final one is scored)
     seed : study seed; sample ``k`` uses :func:`sample_seed` ``(seed, k)``
     worst : number of worst samples reported
     mismatch : ranges of the parameter mismatch (:data:`STUDY_MISMATCH`)
-    sensor_noise : sensor noise on
-    controller_params : controller settings (the shipped ``controller.toml`` when None)
-    start_s, duration_s : segment of a non-periodic motion, s
 
     Raises
     ------
@@ -137,8 +127,7 @@ class StudySettings:
     duration_s: float | None = None
 
     def __post_init__(self) -> None:
-        _check_choice(self.controller, CONTROLLER_CHOICES, "controller")
-        _check_choice(self.ilc, ILC_CHOICES, "ilc")
+        check_choices(self.controller, self.ilc)
         _check_count(self.samples, "samples", 1)
         _check_count(self.trials, "trials", 1)
         _check_count(self.seed, "seed", 0)

@@ -23,7 +23,7 @@ import re
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, TypeVar
 
 from tumourmimic.errors import TumourMimicError
 
@@ -224,7 +224,7 @@ class SettingsFile:
         except tomllib.TOMLDecodeError as err:
             raise error(f"not valid TOML: {err}", source=source) from None
         self._lines: dict[tuple[str, str], int] | None = None
-        #: ``{key: advice}`` given for an unknown key (a key that moved to another table).
+        #: ``{key: advice}`` given for an unknown key (a key of another table).
         self.hints: dict[str, str] = {}
 
     # ---------------------------------------------------------------- where and errors
@@ -381,6 +381,25 @@ class SettingsFile:
                            for v in value)):
             raise self.fail(f"must be {key.describe()}, got {value!r}", table, key.name)
         return tuple(sorted(v - 1 for v in value))
+
+
+_T = TypeVar("_T")
+
+
+def parse_settings(text: str, source: str, error: type[TumourMimicError],
+                   build: Callable[[SettingsFile], _T]) -> _T:
+    """Parse the text of a settings file into the object ``build`` makes of its tables.
+
+    ``text``, ``source`` and ``error`` are those of :class:`SettingsFile`; ``build`` makes
+    the object from the :class:`SettingsFile` (the file's own schema).
+
+    Raises
+    ------
+    error
+        Malformed TOML, a missing or unknown key, or a value outside what is allowed;
+        ``source`` names the file and the key.
+    """
+    return build(SettingsFile(text, source, error))
 
 
 def check_si(obj: Any, table: str, source: str, error: type[TumourMimicError],

@@ -83,13 +83,23 @@ smooth, which clipping would not.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from tumourmimic.errors import ControllerParameterError
+from tumourmimic.io.toml_schema import Range
+
+#: Metadata key of a :class:`GuardSettings` field: its allowed values (and whether None is).
+_ALLOWED = "allowed"
+_POSITIVE = Range(0.0, math.inf, low_open=True, high_open=True)
+
+
+def _allowed(default: float | None, allowed: Range, *, or_none: bool = False) -> Any:
+    """A settings field with its default and the values it allows (None too: ``or_none``)."""
+    return field(default=default, metadata={_ALLOWED: (allowed, or_none)})
 
 
 @dataclass(frozen=True)
@@ -130,44 +140,34 @@ class GuardSettings:
         Bound on ``max |Delta'|``.
     """
 
-    growth_trials: int = 2
+    growth_trials: int = _allowed(2, Range(1, math.inf, high_open=True))
+    #: Its lower bound depends on ``growth_trials``: checked in ``__post_init__``.
     window_trials: int = 6
-    alarm_z: float = 4.0
-    noise_prior: float = 0.05
-    noise_prior_trials: float = 2.0
-    noise_floor: float = 0.01
-    best_margin: float = 1.5
-    gain_factor: float = 0.5
-    min_gain_scale: float = 1.0 / 64.0
-    max_abs_m: float | None = 3e-3
-    max_rate_m_s: float | None = 0.05
+    alarm_z: float = _allowed(4.0, _POSITIVE)
+    noise_prior: float = _allowed(0.05, _POSITIVE)
+    noise_prior_trials: float = _allowed(2.0, _POSITIVE)
+    noise_floor: float = _allowed(0.01, _POSITIVE)
+    best_margin: float = _allowed(1.5, Range(1.0, math.inf, high_open=True))
+    gain_factor: float = _allowed(0.5, Range(0.0, 1.0, low_open=True, high_open=True))
+    min_gain_scale: float = _allowed(1.0 / 64.0, Range(0.0, 1.0, low_open=True))
+    max_abs_m: float | None = _allowed(3e-3, _POSITIVE, or_none=True)
+    max_rate_m_s: float | None = _allowed(0.05, _POSITIVE, or_none=True)
 
     def __post_init__(self) -> None:
-        if self.growth_trials < 1:
-            raise ControllerParameterError("guard growth_trials must be >= 1",
-                                           source="ilc.guard.growth_trials")
+        for f in fields(self):
+            if _ALLOWED not in f.metadata:
+                continue
+            allowed, or_none = f.metadata[_ALLOWED]
+            value = getattr(self, f.name)
+            if value is None and or_none:
+                continue
+            if not isinstance(value, int | float) or value not in allowed:
+                raise ControllerParameterError(
+                    f"guard {f.name} must lie in {allowed}{' or be None' if or_none else ''}, "
+                    f"got {value!r}", source=f"ilc.guard.{f.name}")
         if self.window_trials < self.growth_trials + 1:
             raise ControllerParameterError("guard window_trials must be >= growth_trials + 1",
                                            source="ilc.guard.window_trials")
-        for name in ("alarm_z", "noise_prior", "noise_prior_trials", "noise_floor"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ControllerParameterError(f"guard {name} must be positive",
-                                               source=f"ilc.guard.{name}")
-        if not (math.isfinite(self.best_margin) and self.best_margin >= 1.0):
-            raise ControllerParameterError("guard best_margin must be >= 1",
-                                           source="ilc.guard.best_margin")
-        if not (0.0 < self.gain_factor < 1.0):
-            raise ControllerParameterError("guard gain_factor must lie in (0, 1)",
-                                           source="ilc.guard.gain_factor")
-        if not (0.0 < self.min_gain_scale <= 1.0):
-            raise ControllerParameterError("guard min_gain_scale must lie in (0, 1]",
-                                           source="ilc.guard.min_gain_scale")
-        for name in ("max_abs_m", "max_rate_m_s"):
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value > 0.0):
-                raise ControllerParameterError(f"guard {name} must be positive or None",
-                                               source=f"ilc.guard.{name}")
 
 
 def scatter_estimate(log_rms: ArrayLike, prior: float, prior_trials: float,

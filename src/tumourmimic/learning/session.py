@@ -583,10 +583,8 @@ class ILCLearner:
 
     Parameters
     ----------
-    n_samples : int
-        Samples per trial ``N``.
-    dt : float, s
-        Sample time of the trial data.
+    n_samples, dt
+        As for :class:`AxisLearner`, shared by every axis.
     settings : ILCSettings or sequence of ILCSettings, optional
         One set for all axes or one per axis (default: :class:`ILCSettings()`).
     n_axes : int

@@ -1,6 +1,7 @@
 r"""Analytic breathing models: the Lujan/Seppenwoolde model and the phantom waveform library.
 
-Every model here is a :class:`~tumourmimic.motion.trajectory.Motion` whose flag
+Every model here is an :class:`AnalyticModel` (an endless
+:class:`~tumourmimic.motion.trajectory.Motion`) whose flag
 (position, velocity, acceleration, jerk per axis LR, AP, CC, in mm) is computed in closed
 form, with no numerical differentiation.
 
@@ -200,11 +201,22 @@ def _knot_integral(t: np.ndarray, h: float, values: np.ndarray) -> np.ndarray:
     return np.where(t < 0, values[0] * t, cum[i] + partial)
 
 
+class AnalyticModel(Motion):
+    """A breathing model in closed form: defined at every instant, so it has no end.
+
+    The base of the models here; each gives its :attr:`period_s` (``None`` when irregular).
+    """
+
+    @property
+    def duration_s(self) -> None:
+        return None
+
+
 # ------------------------------------------------------------------- Seppenwoolde model
 
 
 @dataclass(frozen=True)
-class SeppenwooldeModel(Motion):
+class SeppenwooldeModel(AnalyticModel):
     r"""Lujan/Seppenwoolde breathing model, per axis, with optional irregularity.
 
     Ideal form (no variation, drift or cardiac part), for axis k:
@@ -326,10 +338,6 @@ class SeppenwooldeModel(Motion):
             and not any(self.cardiac_mm)
         )
         return self.tau_s if regular else None
-
-    @property
-    def duration_s(self) -> float | None:
-        return None
 
     @property
     def description(self) -> str:
@@ -545,7 +553,7 @@ def unit_waveform(shape: str, u: ArrayLike, shape_n: float = 1.0) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class Waveform(Motion):
+class Waveform(AnalyticModel):
     r"""A periodic phantom waveform per axis, from the library commercial phantoms ship.
 
     .. math::
@@ -605,12 +613,8 @@ class Waveform(Motion):
             )
 
     @property
-    def period_s(self) -> float | None:
+    def period_s(self) -> float:
         return self.tau_s
-
-    @property
-    def duration_s(self) -> float | None:
-        return None
 
     @property
     def description(self) -> str:

@@ -110,11 +110,7 @@ class Ramped(Motion):
         return out
 
     @property
-    def period_s(self) -> float | None:
-        return None
-
-    @property
-    def duration_s(self) -> float | None:
+    def duration_s(self) -> float:
         return self._duration_s
 
     @property

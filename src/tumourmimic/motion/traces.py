@@ -505,11 +505,7 @@ class Trace(Motion):
         return out
 
     @property
-    def period_s(self) -> float | None:
-        return None
-
-    @property
-    def duration_s(self) -> float | None:
+    def duration_s(self) -> float:
         return float(self.t_s[-1])
 
     @property

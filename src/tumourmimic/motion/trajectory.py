@@ -20,6 +20,7 @@ from __future__ import annotations
 import abc
 import math
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -42,6 +43,27 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=float, copy=True)
     a.setflags(write=False)
     return a
+
+
+class _FlagRow:
+    """Read-only attribute of :class:`MotionSamples`: the flag's derivative ``order``.
+
+    Named and documented from :data:`DERIVATIVES` and :data:`DERIVATIVE_UNITS`.
+    """
+
+    def __init__(self, order: int):
+        self.order = order
+        self.__doc__ = (f"{DERIVATIVES[order].capitalize()}, shape (N, 3), "
+                        f"{DERIVATIVE_UNITS[order]}.")
+
+    @overload
+    def __get__(self, samples: None, owner: type) -> _FlagRow: ...
+    @overload
+    def __get__(self, samples: MotionSamples, owner: type | None = None) -> np.ndarray: ...
+
+    def __get__(self, samples: MotionSamples | None, owner: type | None = None
+                ) -> np.ndarray | _FlagRow:
+        return self if samples is None else samples.flag_mm[self.order]
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,25 +121,10 @@ class MotionSamples:
         """Time from the first to the last sample, s."""
         return float(self.t_s[-1] - self.t_s[0])
 
-    @property
-    def position_mm(self) -> np.ndarray:
-        """Position, shape (N, 3), mm."""
-        return self.flag_mm[0]
-
-    @property
-    def velocity_mm_s(self) -> np.ndarray:
-        """Velocity, shape (N, 3), mm/s."""
-        return self.flag_mm[1]
-
-    @property
-    def acceleration_mm_s2(self) -> np.ndarray:
-        """Acceleration, shape (N, 3), mm/s^2."""
-        return self.flag_mm[2]
-
-    @property
-    def jerk_mm_s3(self) -> np.ndarray:
-        """Jerk, shape (N, 3), mm/s^3."""
-        return self.flag_mm[3]
+    position_mm = _FlagRow(0)
+    velocity_mm_s = _FlagRow(1)
+    acceleration_mm_s2 = _FlagRow(2)
+    jerk_mm_s3 = _FlagRow(3)
 
     @property
     def flag_m(self) -> np.ndarray:
@@ -136,8 +143,8 @@ class MotionSamples:
 class Motion(abc.ABC):
     """Anything that yields an end-effector flag at arbitrary instants.
 
-    Subclasses implement :meth:`flag_at`, :attr:`period_s`, :attr:`duration_s` and
-    :attr:`description`; :meth:`sample` is shared.
+    Subclasses implement :meth:`flag_at`, :attr:`duration_s` and :attr:`description`, and
+    :attr:`period_s` when they repeat; :meth:`sample` is shared.
     """
 
     @abc.abstractmethod
@@ -157,9 +164,13 @@ class Motion(abc.ABC):
         """
 
     @property
-    @abc.abstractmethod
     def period_s(self) -> float | None:
-        """Period, s, if the motion repeats exactly; ``None`` otherwise."""
+        """Period, s, if the motion repeats exactly; ``None`` otherwise.
+
+        ``None`` here: a motion repeats only where it says so (the periodic models, a
+        window of one).
+        """
+        return None
 
     @property
     @abc.abstractmethod

@@ -34,8 +34,9 @@ angle ``gamma0``:
 
 ``T_1`` takes the crank branch ``0 < theta + gamma0 < pi`` (the side of the base line the
 crank is on at home). Every function takes shape ``(3,)`` or ``(N, 3)`` (any leading
-shape), Jacobians add a trailing ``(3, 3)``; trajectory flags have a leading axis of time
-derivatives. Points outside a map's domain (a cylinder length the crank cannot reach)
+shape); trajectory flags have a leading axis of time derivatives. A Jacobian takes what
+its map takes and adds a trailing ``(3, 3)``: row ``i`` is the map's output ``i``, column
+``j`` its input ``j``. Points outside a map's domain (a cylinder length the crank cannot reach)
 give NaN, never a silently clipped value; :func:`check_workspace_inside_strokes` is the
 gate that makes sure the workspace never gets there.
 
@@ -78,6 +79,25 @@ def _points(x: ArrayLike, name: str) -> FloatArray:
     if arr.ndim < 1 or arr.shape[-1] != 3:
         raise ValueError(f"{name} must have shape (3,) or (N, 3), got {arr.shape}")
     return arr
+
+
+def _matrix(rows: tuple[tuple[FloatArray | float, ...], ...], lead: tuple[int, ...]
+            ) -> FloatArray:
+    """A ``(*lead, 3, 3)`` array from its nine entries, row by row (arrays or scalars)."""
+    out = np.empty((*lead, 3, 3))
+    for i, row in enumerate(rows):
+        for j, entry in enumerate(row):
+            out[..., i, j] = entry
+    return out
+
+
+def _t1_slopes(phi: FloatArray, geometry: Geometry) -> tuple[FloatArray, FloatArray]:
+    r""":math:`\partial x_{C,i} / \partial\theta_i` of the two cranks at ``phi``."""
+    slopes = []
+    for i in (0, 1):
+        a, r, g0, _, _ = crank_constants(geometry, i)
+        slopes.append(_crank_derivatives(phi[..., i] + g0, a, r)[1])
+    return slopes[0], slopes[1]
 
 
 def _crank_gamma(s: FloatArray, a: float, r: float) -> FloatArray:
@@ -151,19 +171,8 @@ def t1_inverse(phi: ArrayLike, geometry: Geometry) -> FloatArray:
         \theta_1 = \alpha,\ \theta_2 = \beta), \qquad
         x_{C,3} = l - l_{home} + x_{C,3,home}
 
-    Parameters
-    ----------
-    phi : array-like, shape (3,) or (N, 3)
-        (alpha rad, beta rad, l m).
-    geometry : Geometry
-
-    Returns
-    -------
-    x_c : ndarray, same shape, m
-
-    See also
-    --------
-    t1, t1_inverse_jacobian
+    Takes ``phi`` as :func:`t1` returns it and returns ``x_c`` as :func:`t1` takes it.
+    See also :func:`t1_inverse_jacobian`.
     """
     p = _points(phi, "phi")
     x = np.empty_like(p)
@@ -182,29 +191,12 @@ def t1_jacobian(x_c: ArrayLike, geometry: Geometry) -> FloatArray:
         \frac{\partial\theta_i}{\partial x_{C,i}} = \frac{s_i}{a_i r_i \sin(\theta_i +
         \gamma_{0,i})}, \qquad \frac{\partial l}{\partial x_{C,3}} = 1
 
-    Parameters
-    ----------
-    x_c : array-like, shape (3,) or (N, 3), m
-    geometry : Geometry
-
-    Returns
-    -------
-    ndarray, shape (3, 3) or (N, 3, 3)
-        Rows (alpha rad, beta rad, l m), columns cylinders 1, 2, 3 (rad/m and m/m).
-
-    See also
-    --------
-    t1_inverse_jacobian
+    The reciprocal of :func:`t1_inverse_jacobian` at ``t1(x_c)``; takes what :func:`t1`
+    takes. Rows (alpha, beta, l), columns cylinders 1, 2, 3; rad/m and m/m.
     """
     x = _points(x_c, "x_c")
-    phi = t1(x, geometry)
-    jac = np.zeros((*x.shape, 3))
-    for i in (0, 1):
-        a, r, g0, _, _ = crank_constants(geometry, i)
-        _, s1, _, _ = _crank_derivatives(phi[..., i] + g0, a, r)
-        jac[..., i, i] = 1.0 / s1
-    jac[..., 2, 2] = 1.0
-    return jac
+    d1, d2 = _t1_slopes(t1(x, geometry), geometry)
+    return _matrix(((1.0 / d1, 0.0, 0.0), (0.0, 1.0 / d2, 0.0), (0.0, 0.0, 1.0)), x.shape[:-1])
 
 
 def t1_inverse_jacobian(phi: ArrayLike, geometry: Geometry) -> FloatArray:
@@ -213,31 +205,14 @@ def t1_inverse_jacobian(phi: ArrayLike, geometry: Geometry) -> FloatArray:
     .. math::
 
         \frac{\partial x_{C,i}}{\partial\theta_i} = \frac{a_i r_i \sin(\theta_i +
-        \gamma_{0,i})}{s_i(\theta_i)}
+        \gamma_{0,i})}{s_i(\theta_i)}, \qquad \frac{\partial x_{C,3}}{\partial l} = 1
 
-    Parameters
-    ----------
-    phi : array-like, shape (3,) or (N, 3)
-        (alpha rad, beta rad, l m).
-    geometry : Geometry
-
-    Returns
-    -------
-    ndarray, shape (3, 3) or (N, 3, 3)
-        Rows cylinders 1, 2, 3, columns (alpha, beta, l), m/rad and m/m.
-
-    See also
-    --------
-    t1_jacobian
+    Takes what :func:`t1_inverse` takes. Rows cylinders 1, 2, 3, columns (alpha, beta, l);
+    m/rad and m/m. See also :func:`t1_jacobian`.
     """
     p = _points(phi, "phi")
-    jac = np.zeros((*p.shape, 3))
-    for i in (0, 1):
-        a, r, g0, _, _ = crank_constants(geometry, i)
-        _, s1, _, _ = _crank_derivatives(p[..., i] + g0, a, r)
-        jac[..., i, i] = s1
-    jac[..., 2, 2] = 1.0
-    return jac
+    d1, d2 = _t1_slopes(p, geometry)
+    return _matrix(((d1, 0.0, 0.0), (0.0, d2, 0.0), (0.0, 0.0, 1.0)), p.shape[:-1])
 
 
 # ----------------------------------------------------------------------------- eq. (2)
@@ -313,34 +288,15 @@ def t2_jacobian(phi: ArrayLike) -> FloatArray:
         -l\sin\alpha\cos\beta & -l\cos\alpha\sin\beta & \cos\alpha\cos\beta
         \end{pmatrix}
 
-    Parameters
-    ----------
-    phi : array-like, shape (3,) or (N, 3)
-        (alpha rad, beta rad, l m).
-
-    Returns
-    -------
-    ndarray, shape (3, 3) or (N, 3, 3)
-        Rows (LR, AP, CC), columns (alpha, beta, l); m/rad and m/m.
-
-    See also
-    --------
-    t2_inverse_jacobian
+    Takes what :func:`t2` takes. Rows (LR, AP, CC), columns (alpha, beta, l); m/rad and
+    m/m. See also :func:`t2_inverse_jacobian`.
     """
     p = _points(phi, "phi")
     alpha, beta, length = p[..., 0], p[..., 1], p[..., 2]
     sa, ca, sb, cb = np.sin(alpha), np.cos(alpha), np.sin(beta), np.cos(beta)
-    jac = np.empty((*p.shape, 3))
-    jac[..., 0, 0] = 0.0
-    jac[..., 0, 1] = length * cb
-    jac[..., 0, 2] = sb
-    jac[..., 1, 0] = -length * ca * cb
-    jac[..., 1, 1] = length * sa * sb
-    jac[..., 1, 2] = -sa * cb
-    jac[..., 2, 0] = -length * sa * cb
-    jac[..., 2, 1] = -length * ca * sb
-    jac[..., 2, 2] = ca * cb
-    return jac
+    return _matrix(((0.0, length * cb, sb),
+                    (-length * ca * cb, length * sa * sb, -sa * cb),
+                    (-length * sa * cb, -length * ca * sb, ca * cb)), p.shape[:-1])
 
 
 def t2_inverse_jacobian(r_03: ArrayLike) -> FloatArray:
@@ -356,18 +312,8 @@ def t2_inverse_jacobian(r_03: ArrayLike) -> FloatArray:
         x/l & y/l & z/l
         \end{pmatrix}
 
-    Parameters
-    ----------
-    r_03 : array-like, shape (3,) or (N, 3), m, (LR, AP, CC) from the pivot
-
-    Returns
-    -------
-    ndarray, shape (3, 3) or (N, 3, 3)
-        Rows (alpha, beta, l), columns (LR, AP, CC); rad/m and m/m.
-
-    See also
-    --------
-    t2_jacobian
+    Takes what :func:`t2_inverse` takes. Rows (alpha, beta, l), columns (LR, AP, CC);
+    rad/m and m/m. See also :func:`t2_jacobian`.
     """
     r = _points(r_03, "r_03")
     x, y, z = r[..., 0], r[..., 1], r[..., 2]
@@ -375,17 +321,9 @@ def t2_inverse_jacobian(r_03: ArrayLike) -> FloatArray:
     rho = np.sqrt(rho2)
     l2 = rho2 + x * x
     length = np.sqrt(l2)
-    jac = np.empty((*r.shape, 3))
-    jac[..., 0, 0] = 0.0
-    jac[..., 0, 1] = -z / rho2
-    jac[..., 0, 2] = y / rho2
-    jac[..., 1, 0] = rho / l2
-    jac[..., 1, 1] = -x * y / (rho * l2)
-    jac[..., 1, 2] = -x * z / (rho * l2)
-    jac[..., 2, 0] = x / length
-    jac[..., 2, 1] = y / length
-    jac[..., 2, 2] = z / length
-    return jac
+    return _matrix(((0.0, -z / rho2, y / rho2),
+                    (rho / l2, -x * y / (rho * l2), -x * z / (rho * l2)),
+                    (x / length, y / length, z / length)), r.shape[:-1])
 
 
 # ----------------------------------------------------------------------------- eq. (3)
@@ -453,19 +391,8 @@ def jacobian(x_c: ArrayLike, geometry: Geometry) -> FloatArray:
     By virtual work, a force ``F_ee`` on the end effector is balanced by the cylinder
     forces ``F_cyl = J^T F_ee`` (see :func:`cylinder_forces_from_end_effector_force`).
 
-    Parameters
-    ----------
-    x_c : array-like, shape (3,) or (N, 3), m
-    geometry : Geometry
-
-    Returns
-    -------
-    ndarray, shape (3, 3) or (N, 3, 3), m/m
-        Rows (LR, AP, CC), columns cylinders 1, 2, 3.
-
-    See also
-    --------
-    jacobian_inverse, t1_jacobian, t2_jacobian
+    Takes what :func:`end_effector_from_cylinders` takes. Rows (LR, AP, CC), columns
+    cylinders 1, 2, 3; m/m. See also :func:`jacobian_inverse`.
     """
     x = _points(x_c, "x_c")
     return t2_jacobian(t1(x, geometry)) @ t1_jacobian(x, geometry)
@@ -482,19 +409,8 @@ def jacobian_inverse(r_ee: ArrayLike, geometry: Geometry) -> FloatArray:
                          \frac{\partial T_2^{-1}}{\partial r_{03}}(r_{03}), \qquad
         r_{03} = r_{ee} + (0, 0, l_{home}),\; \varphi = T_2^{-1}(r_{03})
 
-    Parameters
-    ----------
-    r_ee : array-like, shape (3,) or (N, 3), m, from the home pose
-    geometry : Geometry
-
-    Returns
-    -------
-    ndarray, shape (3, 3) or (N, 3, 3), m/m
-        Rows cylinders 1, 2, 3, columns (LR, AP, CC).
-
-    See also
-    --------
-    jacobian, t1_inverse_jacobian, t2_inverse_jacobian
+    Takes what :func:`cylinders_from_end_effector` takes. Rows cylinders 1, 2, 3, columns
+    (LR, AP, CC); m/m. See also :func:`jacobian`.
     """
     r03 = _points(r_ee, "r_ee") + _home_offset(geometry)
     return t1_inverse_jacobian(t2_inverse(r03), geometry) @ t2_inverse_jacobian(r03)

@@ -23,7 +23,14 @@ from typing import Any
 
 from tumourmimic.errors import RigParameterError
 from tumourmimic.io.text_files import read_user_text, shipped_text
-from tumourmimic.io.toml_schema import SettingsFile, choice, integer, number, setting
+from tumourmimic.io.toml_schema import (
+    SettingsFile,
+    choice,
+    integer,
+    number,
+    parse_settings,
+    setting,
+)
 
 N_CYLINDERS = 3
 N_VALVES = 6
@@ -348,13 +355,10 @@ def rig_identity(params: RigParams) -> str:
 def parse_rig_toml(text: str, source: str = "<string>") -> RigParams:
     """Parse rig parameters from TOML text (no kinematic checks; see :func:`load_rig`).
 
-    Raises
-    ------
-    RigParameterError
-        Malformed TOML, a missing or unknown key, or a value outside what is allowed;
-        ``source`` names the file and the key.
+    A :class:`RigParameterError` names the file and the key (see
+    :func:`~tumourmimic.io.toml_schema.parse_settings`).
     """
-    return _parse(SettingsFile(text, source, RigParameterError))
+    return parse_settings(text, source, RigParameterError, _parse)
 
 
 def read_rig_file(path: str | Path | None = None) -> RigParams:
