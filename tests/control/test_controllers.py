@@ -36,12 +36,18 @@ def cascaded(nominal):
     return CascadedController(nominal, nominal_valve_map(nominal))
 
 
-def test_cascaded_holds_still_at_rest(cascaded, nominal):
+def _reset_at_home(controller, nominal, offset=0.0):
+    """Reset ``controller`` at rest at home: its sensors, a reference ``offset`` (m) away."""
     x = np.asarray(nominal.geometry.home_cylinder_position_m)
     s = _sensors_at_rest(nominal, x)
-    cascaded.reset(s)
+    controller.reset(s)
     ref = np.zeros((4, 3))
-    ref[0] = x
+    ref[0] = x + offset
+    return s, ref
+
+
+def test_cascaded_holds_still_at_rest(cascaded, nominal):
+    s, ref = _reset_at_home(cascaded, nominal)
     for _ in range(20):
         u = cascaded.step(s, ref)
     assert u.shape == (6,) and np.all(np.abs(u) <= 1.0)
@@ -52,11 +58,7 @@ def test_cascaded_holds_still_at_rest(cascaded, nominal):
 
 
 def test_cascaded_pushes_towards_the_reference(cascaded, nominal):
-    x = np.asarray(nominal.geometry.home_cylinder_position_m)
-    s = _sensors_at_rest(nominal, x)
-    cascaded.reset(s)
-    ref = np.zeros((4, 3))
-    ref[0] = x + 1e-3           # every cylinder asked 1 mm further out
+    s, ref = _reset_at_home(cascaded, nominal, 1e-3)  # every cylinder 1 mm further out
     cascaded.step(s, ref)
     p_d = cascaded.diag[D_P_D:D_P_D + 6]
     assert np.all(p_d[0::2] > s[3::2]) and np.all(p_d[1::2] < s[4::2])
@@ -64,11 +66,7 @@ def test_cascaded_pushes_towards_the_reference(cascaded, nominal):
 
 def test_pid_drives_valves_antagonistically(nominal):
     pid = PIDController(nominal)
-    x = np.asarray(nominal.geometry.home_cylinder_position_m)
-    s = _sensors_at_rest(nominal, x)
-    pid.reset(s)
-    ref = np.zeros((4, 3))
-    ref[0] = x + np.array([1e-3, -1e-3, 0.5e-3])
+    s, ref = _reset_at_home(pid, nominal, np.array([1e-3, -1e-3, 0.5e-3]))
     u = pid.step(s, ref)
     np.testing.assert_allclose(u[1::2], -u[0::2])
     assert u[0] > 0 and u[2] < 0 and u[4] > 0
@@ -91,11 +89,7 @@ def _loop(kernel, n, state, params, table, sensors, ref, u, diag):
 
 def test_step_cost_well_below_budget(cascaded, nominal):
     """All three axes per 1 kHz step from a compiled loop: budget 20 us (measured ~1 us)."""
-    x = np.asarray(nominal.geometry.home_cylinder_position_m)
-    s = _sensors_at_rest(nominal, x)
-    cascaded.reset(s)
-    ref = np.zeros((4, 3))
-    ref[0] = x
+    s, ref = _reset_at_home(cascaded, nominal)
     u, diag = np.zeros(6), np.zeros(N_DIAG)
     args = (cascaded.state, cascaded.param_vector, cascaded.table, s, ref, u, diag)
     _loop(cascaded.kernel, 10, *args)
