@@ -19,9 +19,7 @@ from tumourmimic.twin.faults import FAULT_NAMES, FaultSpecError, parse_fault
 
 ONSET_S = 5.0  # one second into trial 1 (lead-in 4 s)
 #: Stated detection times, s, per fault (measured with the older accuracy profile: 1, 22, 0,
-#: 54, 31 ms). The freeze test counts only samples with the valve driven (|u| >= 0.15);
-#: the profile under the valve-duty budget drives its valves less often, so a freeze is
-#: seen later (75 ms on the cascaded controller).
+#: 54, 31 ms; README, "Faults and safe state", has the shipped profile's).
 DETECT_WITHIN_S = {"pressure-dropout": 0.005, "pressure-freeze": 0.1, "encoder-skip": 0.005,
                    "supply-loss": 0.1, "valve-stuck": 0.06}
 EXPECTED_CODE = {"pressure-dropout": "pressure-out-of-range",
@@ -86,6 +84,18 @@ def test_no_false_alarm_default_motion(setup):
         res = _run(setup, trials=2, controller=controller, ilc="heuristic")
         assert res.trip is None and len(res.trials) == 2
         assert res.summary()["fault"] is None
+
+
+@pytest.mark.parametrize("controller", ["cascaded", "pid"])
+def test_no_false_alarm_without_sensor_noise(setup, controller):
+    # A noiseless reading on its 50 Pa grid repeats while a pressure loop holds its
+    # chamber; the frozen-pressure check must tell that from a frozen sensor (it did not,
+    # on these two motions, when it counted repeats of a driven valve).
+    for motion in (SeppenwooldeModel(tau_s=2.0),
+                   SeppenwooldeModel(tau_s=2.5, amplitude_mm=(2.0, 5.0, 16.0))):
+        res = run_experiment(motion, setup[0], RunSettings(
+            controller=controller, trials=3, valve_map=setup[1], sensor_noise=False))
+        assert res.trip is None, (motion.tau_s, res.summary()["fault"])
 
 
 def test_no_false_alarm_lung_trace(setup, shared_data):

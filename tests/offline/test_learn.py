@@ -6,6 +6,7 @@ leave the plan directory as it was; --reject rolls back; foreign layouts read wi
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 from pathlib import Path
 
@@ -266,8 +267,6 @@ def test_twin_play_then_learn_through_the_cli(world, cli_runner, tmp_path):
         assert "Y" in f["rec_001"]
     result = cli_runner.invoke(main, ["learn", str(d), str(rec), "--json"])
     assert result.exit_code == 0, (result.output, result.stderr)
-    import json
-
     s = json.loads(result.stdout)
     assert set(s["rms_mm"]) == {"cylinder_1", "cylinder_2", "cylinder_3", "end_effector"}
     assert 0.0 < s["true"]["rms_mm"] < 0.2 and s["true"]["max_mm"] >= s["true"]["rms_mm"]
@@ -288,6 +287,36 @@ def test_twin_play_then_learn_through_the_cli(world, cli_runner, tmp_path):
                              str(rec_old), "--valves", str(d / "state" / "valve_map.toml")])
     err = _refused(cli_runner, d, rec_old)
     assert "trial 2" in err and "desired_003.h5" in err
+
+
+def test_twin_play_stopped_by_the_supervisor_exits_3_and_writes_nothing(
+        world, cli_runner, tmp_path, monkeypatch):
+    # The trip itself is the supervisor's (tests/experiment/test_faults.py); here the
+    # command's answer to it: exit 3 as `run`, one line, the report under --json.
+    from tumourmimic.experiment import play
+
+    report = {"name": "tracking-error", "code": 8, "t_s": 1.25, "channel": "cylinder 3",
+              "detail": "cylinder 3 tracking error +2.60 mm beyond 2.5 mm for 50 samples"}
+
+    def tripped(*args, **kwargs):
+        fault = play.PlayFault("the safety supervisor tripped: ...; nothing recorded",
+                               source="twin play")
+        fault.report = report
+        raise fault
+
+    monkeypatch.setattr(play, "play_trial", tripped)
+    d = world["dir"] / "tripped_plan"
+    write_plan(d, world["plan"], "h5")
+    rec = tmp_path / "rec.h5"
+    args = ["twin", "play", str(d), str(d / "desired_001.h5"), "--out", str(rec)]
+    result = cli_runner.invoke(main, args)
+    assert result.exit_code == 3, (result.output, result.stderr)
+    assert result.stderr.startswith("tumourmimic: twin play: the safety supervisor tripped")
+    assert len(result.stderr.strip().splitlines()) == 1 and not rec.exists()
+    result = cli_runner.invoke(main, [*args, "--json"])
+    assert result.exit_code == 3
+    out = json.loads(result.stdout)
+    assert out["fault"] == report and out["recording"] is None and out["trial"] == 1
 
 
 def test_plan_refuses_a_non_empty_directory_before_any_work(world, cli_runner, tmp_path):
@@ -324,8 +353,6 @@ def test_the_lung_trace_plans_plays_and_learns(shared_data, cli_runner, tmp_path
 
 def test_a_periodic_motion_plans_plays_and_learns(world, cli_runner, tmp_path):
     """One period per trial: lead-in and lead-out as in run, the learner in periodic mode."""
-    import json
-
     vm = tmp_path / "valves.toml"
     world["valve_map"].save(vm)
     d = tmp_path / "periodic"

@@ -15,6 +15,8 @@ from tumourmimic.errors import TumourMimicError
 
 #: Exit status of a user error.
 EXIT_USAGE = 2
+#: Exit status of a command the safety supervisor ended on a detected fault.
+EXIT_FAULT = 3
 PREFIX = "tumourmimic: error: "
 
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import click
 
+from tumourmimic.cli.error_line import EXIT_FAULT
 from tumourmimic.cli.motion_options import build_motion, output_path, run_motion_options
 from tumourmimic.cli.types import SEED, Count, Number
 from tumourmimic.control.parameters import PROFILES, CascadedParams
@@ -25,8 +26,6 @@ from tumourmimic.io.toml_schema import key_of
 DEFAULT_TRIALS = 10
 #: Most trials of one run.
 MAX_TRIALS = 1000
-#: Exit status of a run ended by a detected fault.
-EXIT_FAULT = 3
 
 
 @click.command("run")

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import json
 import re
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import click
 
+from tumourmimic.cli.error_line import EXIT_FAULT
 from tumourmimic.io.table_formats import FORMATS, SUFFIX
 
 if TYPE_CHECKING:
@@ -76,10 +78,13 @@ def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str 
     trajectory and the return move; the recording holds what a target logs (t, x_d,
     x_meas, pressures, valve inputs) and, because the twin is the plant, its TRUE
     cylinder positions and end effector.
+
+    Exit status 3 when the safety supervisor stops the trial (no recording is written;
+    with --json the trip report is printed under "fault").
     """
     from tumourmimic.cli.motion_options import output_path, parse_count
     from tumourmimic.control.valve_map import load_valve_map
-    from tumourmimic.experiment.play import play_trial
+    from tumourmimic.experiment.play import PlayFault, play_trial
     from tumourmimic.io.recordings import SignalTable, write_table
     from tumourmimic.offline.plan import load_plan, plan_setup
     from tumourmimic.rig.mismatch import ParameterMismatch
@@ -96,9 +101,17 @@ def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str 
     x_d, trial = read_desired(desired, plan)
     nominal, params, _ = plan_setup(plan)
     valve_map = load_valve_map(valves_path) if valves_path else None
-    res = play_trial(plan, x_d, trial, nominal, params, seed=seed_n, valve_map=valve_map,
-                     sensor_noise=not no_noise,
-                     mismatch=ParameterMismatch.none() if no_mismatch else None)
+    try:
+        res = play_trial(plan, x_d, trial, nominal, params, seed=seed_n,
+                         valve_map=valve_map, sensor_noise=not no_noise,
+                         mismatch=ParameterMismatch.none() if no_mismatch else None)
+    except PlayFault as fault:
+        # a detected fault, not a user mistake: exit 3 as `run`; no recording is written
+        if as_json:
+            click.echo(json.dumps({"trial": trial, "recording": None,
+                                   "fault": fault.report}))
+        click.echo(f"tumourmimic: {fault}", err=True)
+        sys.exit(EXIT_FAULT)
     meta = {"kind": "recording", "plan_hash": plan.hash, "trial": trial,
             "plant": f"digital twin of {nominal.name}, seed {seed_n}"
                      + (", no mismatch" if no_mismatch else ""),

@@ -93,7 +93,7 @@ def control_sample(kind: int, ctrl_state: np.ndarray, ctrl_params: np.ndarray,
     else:
         controller_step(kind, ctrl_state, ctrl_params, table, sensors, ref, u, diag)
         if supervise:
-            tripped = sv.supervisor_step(sv_state, sv_params, t, sensors, ref[0], u)
+            tripped = sv.supervisor_step(sv_state, sv_params, table, t, sensors, ref[0], u)
     for j in range(N_VALVE_INPUTS):
         u_out[row, j] = u[j]
     for j in range(ck.N_DIAG):

@@ -24,7 +24,7 @@ see :func:`pack_supervisor_params`)
    caught at once.
 3. ``supply-loss``: a chamber fed hard (``u >= U_HARD``) over the whole window of
    :data:`WINDOW_SAMPLES` samples lost more than :data:`DROP_PA`, and at least one more
-   chamber fed now (``u >= U_FREEZE``) lost more than half of that over the window: air
+   chamber fed now (``u >= U_FED``) lost more than half of that over the window: air
    leaves the fed chambers, so the supply side is below them (one failing chamber alone
    is check 4).
 4. ``pressure-falling-while-fed``: one chamber fed hard over the whole window while its
@@ -33,10 +33,30 @@ see :func:`pack_supervisor_params`)
    window while its reading rose by more than :data:`DROP_PA` above ``p_0 + 20 kPa``
    (valve stuck open to supply).
 6. ``pressure-frozen``: a reading bit-identical to the previous one for
-   :data:`FREEZE_SAMPLES` samples in a row counted only while its valve is driven
-   (``|u| >= U_FREEZE``); with sensor noise (0.2 kPa against a 50 Pa quantum) a live
-   sensor changes almost every sample, and a driven valve changes the pressure by far
-   more than one quantum per sample.
+   :data:`FREEZE_SAMPLES` samples in a row, where that cannot be a live sensor. Two
+   tests, either trips:
+
+   - *noisy sensor*: the reading's own jitter, the running mean of ``|p_k - 2 p_{k-1} +
+     p_{k-2}|`` (time constant :data:`FREEZE_JITTER_SAMPLES`), is above the floor below
+     (0.2 kPa of noise gives about 0.4 kPa, a noiseless reading on a 50 Pa grid a few
+     tens of Pa), and the valve is driven (``|u| >= U_FED``) on each of those samples: a
+     live noisy sensor changes almost every sample.
+   - *the chamber model*: over the run of identical readings the model's change is
+     summed, ``dp = sum T (n / V) (R T_S f(s_k, p) - p V')``, with the identified valve
+     map ``f`` (the one the controller uses), the spool position ``s`` as the command
+     through a first-order lag of the nominal spool's (``s_k = a s_{k-1} + (1 - a)
+     u_{k-1}``, ``a = exp(-T / tau_spool)``: a command that chatters across the dead zone
+     leaves the spool inside it), the nominal chamber volume ``V`` at the measured
+     position and its change ``V'`` from the measured positions. It trips when ``|dp|``
+     exceeds the band ``max(FREEZE_FLOOR_QUANTA q_p, FREEZE_FLOOR_PA) +
+     FREEZE_MODEL_TOLERANCE (|flow part| + |volume part|) + |leak part| + (n p / V) A
+     q_x``: ``q_p`` the pressure resolution; the leak part is the flow term with the
+     valve closed, ``f(0, p)``, which the blocked-piston identification does not pin
+     down; ``q_x`` the position's quantum plus four noise sigmas, the error of the
+     measured travel. A reading that repeats because the chamber really holds its
+     pressure (a pressure loop feeding a chamber exactly as fast as the piston enlarges
+     it, the usual case without sensor noise) does not trip: there the flow and the
+     volume parts cancel within the band.
 7. ``position-out-of-stroke``: a measured position more than 1 mm outside ``[0, L]``.
 8. ``tracking-error``: ``|x_d - x_meas| > TRACK_LIMIT_M`` for :data:`TRACK_SAMPLES`
    samples in a row on one cylinder (the loop has lost the piston).
@@ -73,6 +93,8 @@ import numpy as np
 
 from tumourmimic._kernel_cache import guard_kernel_cache
 from tumourmimic._layout import Slots
+from tumourmimic.control import _kernels
+from tumourmimic.control._kernels import valve_flow
 from tumourmimic.rig import _kinematics_kernels, ports
 from tumourmimic.rig._kinematics_kernels import (
     KN_CRANK,
@@ -86,16 +108,27 @@ from tumourmimic.rig.ports import SENSOR_PRESSURE0, SENSOR_X3
 
 #: Hard drive of a valve, input units: beyond the 5 % dead zone by a wide margin.
 U_HARD = 0.6
-#: Drive above which a frozen reading counts.
-U_FREEZE = 0.15
+#: Drive above which a chamber counts as fed (the second chamber of check 3).
+U_FED = 0.15
 #: Window of the rate checks, samples (20 ms at 1 kHz).
 WINDOW_SAMPLES = 20
 #: Pressure change across the window that is implausible against the command, Pa.
 DROP_PA = 10e3
 #: Samples a range violation must persist.
 RANGE_SAMPLES = 2
-#: Samples of identical readings (valve driven) that mean a frozen sensor.
+#: Samples of identical readings in a row that may name a frozen sensor.
 FREEZE_SAMPLES = 20
+#: The model's change must exceed this many pressure quanta (its resolution), 1.
+FREEZE_FLOOR_QUANTA = 4.0
+#: Pa, the floor when the stated resolution is finer than this; also the jitter above
+#: which a reading counts as noisy.
+FREEZE_FLOOR_PA = 200.0
+#: Relative tolerance of the chamber model's flow and volume parts, 1: the identified
+#: valve map is steady-state, the spool a first-order stand-in, the dead volumes and
+#: areas nominal.
+FREEZE_MODEL_TOLERANCE = 0.25
+#: Samples, time constant of the running mean of a reading's jitter.
+FREEZE_JITTER_SAMPLES = 100
 #: Range margin below ambient and above supply, Pa.
 RANGE_MARGIN_PA = 20e3
 #: Tracking-error limit, m, and how long it must last, samples.
@@ -122,6 +155,11 @@ _N_CY = 3
 _spy = Slots("SPY_")
 SPY_STROKE = _spy()      # m, stroke L
 SPY_JUMP = _spy()        # m, limit of the second difference of the measured position
+SPY_AREA_A = _spy()      # m^2, nominal piston area A side
+SPY_AREA_B = _spy()      # m^2, nominal annulus area B side
+SPY_VOL_A0 = _spy()      # m^3, nominal dead volume A
+SPY_VOL_B0 = _spy()      # m^3, nominal dead volume B
+SPY_X_ERROR = _spy()     # m, error of a measured travel (one quantum + 4 noise sigmas)
 NSP_CYL = _spy.size
 
 # the parameter vector
@@ -131,11 +169,17 @@ SP_P_LO = _sp()          # Pa, lowest plausible reading
 SP_P_HI = _sp()          # Pa, highest plausible reading
 SP_P_VENT_MIN = _sp()    # Pa, the vented-rising check needs a reading above this
 SP_U_HARD = _sp()        # 1
-SP_U_FREEZE = _sp()      # 1
+SP_U_FED = _sp()         # 1
 SP_WINDOW = _sp()        # samples
 SP_DROP = _sp()          # Pa
 SP_RANGE_N = _sp()       # samples
 SP_FREEZE_N = _sp()      # samples
+SP_FREEZE_FLOOR = _sp()  # Pa, the least model change that names a frozen reading
+SP_FREEZE_TOL = _sp()    # 1, FREEZE_MODEL_TOLERANCE
+SP_JITTER_A = _sp()      # 1, pole of the jitter's running mean
+SP_SPOOL_A = _sp(_N_CH)  # 1, pole of each valve's spool lag, valve order
+SP_N_POLY = _sp()        # 1, polytropic exponent n
+SP_RT = _sp()            # J/kg, R T_S
 SP_TRACK_LIMIT = _sp()   # m
 SP_TRACK_N = _sp()       # samples
 SP_STROKE_MARGIN = _sp()  # m
@@ -147,7 +191,15 @@ NSPARAM = _sp.size
 # per chamber
 _spc = Slots("SPC_")
 SPC_LAST = _spc()        # Pa, previous reading
-SPC_FREEZE = _spc()      # samples the reading has not changed while driven
+SPC_LAST2 = _spc()       # Pa, the reading before that
+SPC_JITTER = _spc()      # Pa, running mean of |second difference| of the reading
+SPC_FREEZE = _spc()      # samples the reading has not changed while driven (noisy test)
+SPC_RUN = _spc()         # samples the reading has not changed (model test)
+SPC_FLOW_SUM = _spc()    # Pa, the flow part of the model's change over that run
+SPC_VOL_SUM = _spc()     # Pa, the volume part of the model's change over that run
+SPC_LEAK_SUM = _spc()    # Pa, |the flow part with the valve closed| over that run
+SPC_U_PREV = _spc()      # 1, the command applied since the last sample
+SPC_SPOOL = _spc()       # 1, the spool position of the first-order stand-in
 SPC_FEED = _spc()        # samples the valve has been fed hard (u >= U_HARD)
 SPC_VENT = _spc()        # samples the valve has been vented hard (u <= -U_HARD)
 SPC_RANGE = _spc()       # samples the reading has been out of range
@@ -158,6 +210,7 @@ _scy = Slots("SCY_")
 SCY_X1 = _scy()          # m, measured position one sample ago
 SCY_X2 = _scy()          # m, two samples ago
 SCY_TRACK = _scy()       # samples the tracking error has been beyond the limit
+SCY_DX = _scy()          # m, x_k - x_{k-1} of the measured position
 NCY = _scy.size
 
 # ring buffer row: the six chamber readings of one sample
@@ -192,11 +245,19 @@ def pack_supervisor_params(nominal: RigParams, dt_s: float) -> np.ndarray:
     p[SP_P_HI] = 1.1 * p_s + RANGE_MARGIN_PA
     p[SP_P_VENT_MIN] = p_0 + RANGE_MARGIN_PA
     p[SP_U_HARD] = U_HARD
-    p[SP_U_FREEZE] = U_FREEZE
+    p[SP_U_FED] = U_FED
     p[SP_WINDOW] = WINDOW_SAMPLES
     p[SP_DROP] = DROP_PA
     p[SP_RANGE_N] = RANGE_SAMPLES
     p[SP_FREEZE_N] = FREEZE_SAMPLES
+    p[SP_FREEZE_FLOOR] = max(FREEZE_FLOOR_QUANTA * nominal.sensors.pressure_resolution_pa,
+                             FREEZE_FLOOR_PA)
+    p[SP_FREEZE_TOL] = FREEZE_MODEL_TOLERANCE
+    p[SP_JITTER_A] = math.exp(-1.0 / FREEZE_JITTER_SAMPLES)
+    for j, valve in enumerate(nominal.valves):
+        p[SP_SPOOL_A + j] = math.exp(-dt_s / valve.spool_lag_s)
+    p[SP_N_POLY] = pn.polytropic_exponent
+    p[SP_RT] = pn.gas_constant_j_kg_k * pn.supply_temperature_k
     p[SP_TRACK_LIMIT] = TRACK_LIMIT_M
     p[SP_TRACK_N] = TRACK_SAMPLES
     p[SP_STROKE_MARGIN] = STROKE_MARGIN_M
@@ -216,6 +277,11 @@ def pack_supervisor_params(nominal: RigParams, dt_s: float) -> np.ndarray:
         o = SP_CYL + NSP_CYL * i
         p[o + SPY_STROKE] = cyl.stroke_m
         p[o + SPY_JUMP] = a_max * dt_s * dt_s + 4.0 * q_x + 12.0 * noise
+        p[o + SPY_AREA_A] = cyl.area_a_m2
+        p[o + SPY_AREA_B] = cyl.area_b_m2
+        p[o + SPY_VOL_A0] = cyl.dead_volume_a_m3
+        p[o + SPY_VOL_B0] = cyl.dead_volume_b_m3
+        p[o + SPY_X_ERROR] = q_x + 4.0 * noise
     return p
 
 
@@ -240,6 +306,7 @@ def supervisor_reset(state: np.ndarray, params: np.ndarray, sensors: np.ndarray)
     for j in range(_N_CH):
         p = sensors[SENSOR_PRESSURE0 + j]
         state[S_CH0 + NCH * j + SPC_LAST] = p
+        state[S_CH0 + NCH * j + SPC_LAST2] = p
         for m in range(_RING):
             state[S_RING + NSR * m + SR_PRESSURE + j] = p
     for i in range(_N_CY):
@@ -312,6 +379,7 @@ def _check_positions(state: np.ndarray, params: np.ndarray, t: float, sensors: n
             _trip(state, CODE_JUMP, i, t, d2, params[o + SPY_JUMP])
         if state[S_TRIPPED] == 0.0 and (x < -margin or x > params[o + SPY_STROKE] + margin):
             _trip(state, CODE_STROKE, i, t, x, params[o + SPY_STROKE])
+        state[y + SCY_DX] = x - state[y + SCY_X1]
         state[y + SCY_X2] = state[y + SCY_X1]
         state[y + SCY_X1] = x
         if abs(x_d[i] - x) > params[SP_TRACK_LIMIT]:
@@ -332,7 +400,7 @@ def _check_supply(state: np.ndarray, params: np.ndarray, t: float, sensors: np.n
     worst = 0.0
     for j in range(_N_CH):
         change = sensors[SENSOR_PRESSURE0 + j] - state[row_old + SR_PRESSURE + j]
-        if u[j] >= params[SP_U_FREEZE] and change < -0.5 * params[SP_DROP]:
+        if u[j] >= params[SP_U_FED] and change < -0.5 * params[SP_DROP]:
             n_fall += 1
             worst = min(worst, change)
             if state[S_CH0 + NCH * j + SPC_FEED] > window and change < -params[SP_DROP]:
@@ -342,8 +410,73 @@ def _check_supply(state: np.ndarray, params: np.ndarray, t: float, sensors: np.n
 
 
 @nb.njit(cache=True)
-def _check_chambers(state: np.ndarray, params: np.ndarray, t: float, sensors: np.ndarray,
-                    u: np.ndarray, row_old: int, warm: bool) -> None:
+def _model_change(state: np.ndarray, params: np.ndarray, table: np.ndarray, j: int,
+                  p: float) -> tuple[float, float, float, float]:
+    # The chamber model over the last sample (module docstring, check 6), Pa: its flow
+    # part T (n/V) R T_S f(s, p), its volume part (n/V) p dV, the flow part with the valve
+    # closed, and the volume part of one travel error (n/V) p A q_x.
+    i = j // 2
+    o = SP_CYL + NSP_CYL * i
+    y = S_CY0 + NCY * i
+    x = state[y + SCY_X1]
+    if j % 2 == 0:
+        area = params[o + SPY_AREA_A]
+        dead = params[o + SPY_VOL_A0]
+        volume = dead + area * x
+        d_volume = area * state[y + SCY_DX]
+    else:
+        area = params[o + SPY_AREA_B]
+        dead = params[o + SPY_VOL_B0]
+        volume = dead + area * (params[o + SPY_STROKE] - x)
+        d_volume = -area * state[y + SCY_DX]
+    # a reading outside the stroke is check 7's; the model needs a positive volume
+    scale = params[SP_N_POLY] / max(volume, 0.1 * dead)
+    to_pa = params[SP_DT] * scale * params[SP_RT]
+    mdot = valve_flow(table, j, state[S_CH0 + NCH * j + SPC_SPOOL], p)
+    return (to_pa * mdot, scale * p * d_volume, to_pa * valve_flow(table, j, 0.0, p),
+            scale * p * area * params[o + SPY_X_ERROR])
+
+
+@nb.njit(cache=True)
+def _check_frozen(state: np.ndarray, params: np.ndarray, table: np.ndarray, t: float,
+                  j: int, p: float, u_j: float) -> None:
+    # 6. the two tests of a frozen reading (module docstring)
+    c = S_CH0 + NCH * j
+    a = params[SP_SPOOL_A + j]
+    state[c + SPC_SPOOL] = a * state[c + SPC_SPOOL] + (1.0 - a) * state[c + SPC_U_PREV]
+    a = params[SP_JITTER_A]
+    jitter = abs(p - 2.0 * state[c + SPC_LAST] + state[c + SPC_LAST2])
+    state[c + SPC_JITTER] = a * state[c + SPC_JITTER] + (1.0 - a) * jitter
+    if p != state[c + SPC_LAST]:
+        state[c + SPC_FREEZE] = 0.0
+        state[c + SPC_RUN] = 0.0
+        state[c + SPC_FLOW_SUM] = 0.0
+        state[c + SPC_VOL_SUM] = 0.0
+        state[c + SPC_LEAK_SUM] = 0.0
+        return
+    n_min = params[SP_FREEZE_N]
+    floor = params[SP_FREEZE_FLOOR]
+    if abs(u_j) >= params[SP_U_FED]:
+        state[c + SPC_FREEZE] += 1.0
+        if state[c + SPC_FREEZE] >= n_min and state[c + SPC_JITTER] > floor:
+            _trip(state, CODE_FROZEN, j, t, p, math.nan)
+            return
+    flow, vol, leak, travel = _model_change(state, params, table, j, p)
+    state[c + SPC_RUN] += 1.0
+    state[c + SPC_FLOW_SUM] += flow
+    state[c + SPC_VOL_SUM] += vol
+    state[c + SPC_LEAK_SUM] += abs(leak)
+    expected = state[c + SPC_FLOW_SUM] - state[c + SPC_VOL_SUM]
+    band = (floor + params[SP_FREEZE_TOL] * (abs(state[c + SPC_FLOW_SUM])
+                                             + abs(state[c + SPC_VOL_SUM]))
+            + state[c + SPC_LEAK_SUM] + travel)
+    if state[c + SPC_RUN] >= n_min and abs(expected) > band:
+        _trip(state, CODE_FROZEN, j, t, p, expected)
+
+
+@nb.njit(cache=True)
+def _check_chambers(state: np.ndarray, params: np.ndarray, table: np.ndarray, t: float,
+                    sensors: np.ndarray, u: np.ndarray, row_old: int, warm: bool) -> None:
     # 4.-6. each chamber against its command: fed but falling, vented but rising, frozen
     window = int(params[SP_WINDOW])
     for j in range(_N_CH):
@@ -358,25 +491,22 @@ def _check_chambers(state: np.ndarray, params: np.ndarray, t: float, sensors: np
               and p > params[SP_P_VENT_MIN]):
             _trip(state, CODE_VENT_RISING, j, t, change, params[SP_DROP])
         else:
-            if p == state[c + SPC_LAST]:
-                if abs(u[j]) >= params[SP_U_FREEZE]:
-                    state[c + SPC_FREEZE] += 1.0
-                    if state[c + SPC_FREEZE] >= params[SP_FREEZE_N]:
-                        _trip(state, CODE_FROZEN, j, t, p, params[SP_FREEZE_N])
-            else:
-                state[c + SPC_FREEZE] = 0.0
+            _check_frozen(state, params, table, t, j, p, u[j])
+        state[c + SPC_LAST2] = state[c + SPC_LAST]
         state[c + SPC_LAST] = p
+        state[c + SPC_U_PREV] = u[j]
 
 
 @nb.njit(cache=True)
-def supervisor_step(state: np.ndarray, params: np.ndarray, t: float, sensors: np.ndarray,
-                    x_d: np.ndarray, u: np.ndarray) -> bool:
+def supervisor_step(state: np.ndarray, params: np.ndarray, table: np.ndarray, t: float,
+                    sensors: np.ndarray, x_d: np.ndarray, u: np.ndarray) -> bool:
     """One supervision sample; the safe state written into ``u`` once tripped.
 
     Parameters
     ----------
     state : supervisor state (``S_*``), advanced in place
     params : :func:`pack_supervisor_params`
+    table : the packed valve map the controller uses (its model of the valves' flow)
     t : float, s, time of the sample
     sensors : (9,) readings of this sample (port layout)
     x_d : (3,) m, desired cylinder positions sent to the controller at this sample
@@ -402,7 +532,7 @@ def supervisor_step(state: np.ndarray, params: np.ndarray, t: float, sensors: np
     _check_positions(state, params, t, sensors, x_d, k)
     if state[S_TRIPPED] == 0.0 and warm:
         _check_supply(state, params, t, sensors, u, row_old)
-    _check_chambers(state, params, t, sensors, u, row_old, warm)
+    _check_chambers(state, params, table, t, sensors, u, row_old, warm)
     if state[S_TRIPPED] != 0.0:
         u[:] = 0.0
         return True
@@ -445,8 +575,14 @@ def describe_trip(state: np.ndarray) -> dict[str, object] | None:
                   "valve stuck open to supply")
         channel = VALVE_NAMES[ch]
     elif code == CODE_FROZEN:
-        detail = (f"pressure sensor {VALVE_NAMES[ch]} stuck at {v / 1e3:.2f} kPa for "
-                  f"{int(lim)} samples while its valve was driven")
+        if math.isnan(lim):
+            detail = (f"pressure sensor {VALVE_NAMES[ch]} stuck at {v / 1e3:.2f} kPa for "
+                      f"{FREEZE_SAMPLES} samples while its valve was driven; the reading "
+                      "was noisy before, a live one changes almost every sample")
+        else:
+            detail = (f"pressure sensor {VALVE_NAMES[ch]} stuck at {v / 1e3:.2f} kPa for "
+                      f"{FREEZE_SAMPLES} samples or more while its valve and the piston "
+                      f"motion should have changed it by {lim / 1e3:+.2f} kPa")
         channel = VALVE_NAMES[ch]
     elif code == CODE_STROKE:
         detail = (f"cylinder {ch + 1} measured at {v * 1e3:.2f} mm, outside its stroke "
@@ -463,4 +599,4 @@ def describe_trip(state: np.ndarray) -> dict[str, object] | None:
             "detail": detail}
 
 
-guard_kernel_cache(__name__, _kinematics_kernels, ports)
+guard_kernel_cache(__name__, _kernels, _kinematics_kernels, ports)

@@ -36,7 +36,10 @@ from tumourmimic.rig.params import RigParams
 
 
 class PlayFault(TumourMimicError):
-    """The safety supervisor ended the trial (the report names what it detected)."""
+    """The safety supervisor ended the trial; ``report`` is its trip report
+    (:func:`tumourmimic.control.supervisor.describe_trip`)."""
+
+    report: dict[str, Any]
 
 
 @dataclass
@@ -97,9 +100,12 @@ def play_trial(plan: Any, x_d: np.ndarray, trial: int, nominal: RigParams,
         res = loop.run(guarded)
         if loop.tripped:
             report = loop.trip_report() or {}
-            raise PlayFault(f"the safety supervisor tripped at t = {report.get('t_s')} s: "
-                            f"{report.get('name')} ({report.get('channel')}): "
-                            f"{report.get('detail')}; nothing recorded", source="twin play")
+            fault = PlayFault(f"the safety supervisor tripped at t = {report.get('t_s')} s: "
+                              f"{report.get('name')} ({report.get('channel')}): "
+                              f"{report.get('detail')}; nothing recorded",
+                              source="twin play")
+            fault.report = report
+            raise fault
         pieces.append((guarded, res))
     n_a = approach.shape[1]
     t = (np.arange(sum(r.t_s.size for _, r in pieces)) - n_a) * dt
