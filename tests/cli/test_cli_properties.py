@@ -257,10 +257,6 @@ def made_inputs(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("inputs")
     runner = CliRunner()
     steps = {
-        # With sensor noise (here and in twin play): without noise the supervisor's frozen-
-        # pressure check can trip on a chamber whose barely open valve moves its pressure
-        # by less than one 50 Pa quantum a sample (seen at 2 and 2.5 s periods and in
-        # twin play of a 1 s period).
         "results": ["run", "--trials", "1", "--ilc", "off", "--out", str(root / "results")],
         "plan": ["plan", "--period", "1", "--format", "h5",
                  "--out", str(root / "plan")],
