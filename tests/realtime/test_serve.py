@@ -168,6 +168,22 @@ def test_cli_lockstep_run_equals_the_offline_run(tmp_path):
     assert a["realtime"]["cycles"] == 20000 and "evaluation channel" in a["error_basis"]
 
 
+def test_serve_mismatch_scale_picks_the_same_true_rig_as_run(tmp_path):
+    # the box's twin and the offline twin from the same --seed and --mismatch-scale
+    valves = _valves(tmp_path)
+    args = ["--trials", "1", "--period", "1", "--ilc", "off", "--seed", "5", "--valves",
+            valves, "--json"]
+    with serve("--lockstep", "--seed", "5", "--mismatch-scale", "2") as (url, _proc):
+        remote = _run("--io", url, *args)
+    offline = _run(*args, "--mismatch-scale", "2")
+    unscaled = _run(*args)
+    assert {remote.returncode, offline.returncode, unscaled.returncode} == {0}, (
+        remote.stderr + offline.stderr + unscaled.stderr)
+    a, b, c = (json.loads(r.stdout)["trials"] for r in (remote, offline, unscaled))
+    assert a == b
+    assert a != c
+
+
 def test_run_io_refuses_what_the_link_cannot_do(tmp_path):
     # without --valves the valves are identified over the link: nothing answers there
     res = _run("--io", "udp://127.0.0.1:9", "--trials", "1", timeout=300)

@@ -11,6 +11,12 @@ from typing import TYPE_CHECKING
 import click
 
 from tumourmimic.cli.error_line import EXIT_FAULT
+from tumourmimic.cli.options import (
+    json_option,
+    mismatch_scale_option,
+    no_mismatch_option,
+    no_noise_option,
+)
 from tumourmimic.io.table_formats import FORMATS, SUFFIX
 
 if TYPE_CHECKING:
@@ -67,11 +73,14 @@ def read_desired(path: str, plan) -> tuple[np.ndarray, int]:
               "noise (default 0).")
 @click.option("--valves", "valves_path", metavar="FILE",
               help="Valve map of the twin (default: identified on it, as run does).")
-@click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
-@click.option("--no-mismatch", is_flag=True, help="The twin is exactly the nominal rig.")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@no_noise_option()
+@no_mismatch_option()
+@mismatch_scale_option("The default mismatch ranges times K (default 1), as 'run "
+                       "--mismatch-scale'.")
+@json_option()
 def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str | None,
-         valves_path: str | None, no_noise: bool, no_mismatch: bool, as_json: bool) -> None:
+         valves_path: str | None, no_noise: bool, no_mismatch: bool,
+         mismatch_scale: float | None, as_json: bool) -> None:
     """Run one trial of PLAN_DIR with the DESIRED trajectory on the twin; write RECORDING.
 
     The twin starts at rest at home; the controller follows the approach, the desired
@@ -101,10 +110,15 @@ def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str 
     x_d, trial = read_desired(desired, plan)
     nominal, params, _ = plan_setup(plan)
     valve_map = load_valve_map(valves_path) if valves_path else None
+    mismatch = None  # the default ranges, as run
+    if no_mismatch:
+        mismatch = ParameterMismatch.none()
+    elif mismatch_scale is not None:
+        mismatch = ParameterMismatch().scaled(mismatch_scale)
     try:
         res = play_trial(plan, x_d, trial, nominal, params, seed=seed_n,
                          valve_map=valve_map, sensor_noise=not no_noise,
-                         mismatch=ParameterMismatch.none() if no_mismatch else None)
+                         mismatch=mismatch)
     except PlayFault as fault:
         # a detected fault, not a user mistake: exit 3 as `run`; no recording is written
         if as_json:
@@ -114,7 +128,9 @@ def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str 
         sys.exit(EXIT_FAULT)
     meta = {"kind": "recording", "plan_hash": plan.hash, "trial": trial,
             "plant": f"digital twin of {nominal.name}, seed {seed_n}"
-                     + (", no mismatch" if no_mismatch else ""),
+                     + (", no mismatch" if no_mismatch else
+                        f", mismatch ranges x {mismatch_scale:g}"
+                        if mismatch_scale is not None else ""),
             "desired": str(Path(desired).name), "rate_hz": float(plan.info["rate_hz"])}
     write_table(out, SignalTable(res.signals, res.units, res.descriptions, meta,
                                  group=f"trial_{trial:03d}"), fmt)

@@ -13,6 +13,7 @@ import sys
 
 import click
 
+from tumourmimic.cli.options import mismatch_scale_option
 from tumourmimic.cli.types import Number
 
 
@@ -26,6 +27,8 @@ from tumourmimic.cli.types import Number
 @click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
 @click.option("--no-mismatch", is_flag=True,
               help="Let the twin be exactly the nominal rig (no parameter mismatch).")
+@mismatch_scale_option("The default mismatch ranges times K (default 1), as 'run "
+                       "--mismatch-scale': the same seed and K give the same true rig.")
 @click.option("--fault", "fault_texts", metavar="NAME[:TARGET][@TIME_S]", multiple=True,
               help="Inject a fault as in 'run --fault'; TIME_S from the session's reset "
               "(default 6 s: 2 s after the default motion's lead-in).")
@@ -47,7 +50,7 @@ from tumourmimic.cli.types import Number
 def serve(host: str, port: int, rig_path: str | None, seed: int, no_noise: bool,
           no_mismatch: bool, fault_texts: tuple[str, ...], lockstep: bool,
           watchdog_ms: float, latency_ms: float, loss: float, no_evaluation: bool,
-          rate_hz: float) -> None:
+          rate_hz: float, mismatch_scale: float | None) -> None:
     """Serve the twin as the rig's I/O box over UDP (until stopped with Ctrl-C or SIGTERM).
 
     The twin runs on the true rig ('run' draws the same one from --seed), sends a sensor
@@ -62,7 +65,8 @@ def serve(host: str, port: int, rig_path: str | None, seed: int, no_noise: bool,
 
     faults = tuple(parse_fault(text) for text in fault_texts)
     nominal = load_rig(rig_path)
-    mismatch = ParameterMismatch.none() if no_mismatch else ParameterMismatch()
+    mismatch = (ParameterMismatch.none() if no_mismatch else ParameterMismatch().scaled(
+        mismatch_scale if mismatch_scale is not None else 1.0))
     true_rig = apply_mismatch(nominal, mismatch, seed)
     plant = SimulatedPlant(true_rig, seed=seed, sensor_noise=not no_noise, faults=faults,
                            dt_s=1.0 / rate_hz)
