@@ -70,10 +70,14 @@ def test_a_signal_delivered_to_another_thread_is_held_as_well():
 
 def test_without_the_guard_nothing_is_deferred():
     """Library use: the handler in place acts as always (here Python's KeyboardInterrupt)."""
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    with pytest.raises(KeyboardInterrupt), held_signals.held():
-        _send_and_wait(signal.SIGINT)
-        raise AssertionError("not reached: KeyboardInterrupt is raised at once")
+    # Python's own handler, also when pytest was started in the background (SIGINT ignored)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt), held_signals.held():
+            _send_and_wait(signal.SIGINT)
+            raise AssertionError("not reached: KeyboardInterrupt is raised at once")
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class _SignalsWhileFinalised:
