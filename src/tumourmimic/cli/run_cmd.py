@@ -14,6 +14,7 @@ from typing import Any
 
 import click
 
+from tumourmimic.cli.error_line import EXIT_FAULT
 from tumourmimic.cli.motion_options import build_motion, output_path, run_motion_options
 from tumourmimic.cli.options import (
     controller_config_option,
@@ -37,9 +38,6 @@ from tumourmimic.control.parameters import CascadedParams
 from tumourmimic.errors import ControllerParameterError
 from tumourmimic.io import strict_json
 from tumourmimic.io.toml_schema import key_of
-
-#: Exit status of a run ended by a detected fault.
-EXIT_FAULT = 3
 
 
 @click.command("run")
