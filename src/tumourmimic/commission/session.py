@@ -72,9 +72,10 @@ CONTROLLER_RIG_NOTE = (
     "rig the controller settings were tuned on. The cascaded position law is\n"
     "F = m (a_ref - k1 e' - k0 e - ki int e) + F_U: the mass multiplies the tuned loop\n"
     "gains, so a lighter calibrated mass softens the tuned loop (measured on the twin of\n"
-    "seed 101 at twice the mismatch, true masses 0.49-0.68 x nominal: 0.159 mm RMS with\n"
-    "the nominal rig, 0.283 mm with only the true masses, 0.154 mm with every other\n"
-    "true parameter). Use the masses of rig.toml after re-tuning the controller.")
+    "seed 101 at twice the mismatch, true masses 0.49-0.68 x nominal, shipped accuracy\n"
+    "profile: 0.162 mm RMS with the nominal rig, 0.290 mm with only the true masses,\n"
+    "0.162 mm with every other true parameter). Use the masses of rig.toml after\n"
+    "re-tuning the controller.")
 
 
 def controller_rig(calibrated: RigParams, nominal: RigParams) -> RigParams:
