@@ -51,7 +51,8 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -300,11 +301,7 @@ class Session:
                 rows_s.append(rows)
             done += rows.shape[0]
             self.sensors = rows[-1]
-            try:
-                self.watchdog.check(self.x(rows), rows[:, SENSOR_PRESSURE0:], win, where)
-            except CommissioningError:
-                self.safe_state()
-                raise
+            self._supervise(rows, win, where)
             if until is not None and until(np.vstack(out)):
                 break
         return np.vstack(out)
@@ -328,12 +325,26 @@ class Session:
                           rows_s=rows_s, until=until if j == len(segments) - 1 else None,
                           chunk_s=chunk_s)
         finally:
-            if rows_u:
-                rec = Record(name, kind, np.vstack(rows_u),
-                             np.vstack((start[None, :], np.vstack(rows_s))), dict(meta or {}))
-                rec.meta.setdefault("held", self.held)
-                self.records.append(rec)
+            self._store(name, kind, start, rows_u, rows_s, meta)
         return self.records[-1]
+
+    def _supervise(self, rows: np.ndarray, window: tuple[np.ndarray, np.ndarray],
+                   where: str) -> None:
+        # the watchdog on new readings (M, 9); a failed check closes every valve first
+        try:
+            self.watchdog.check(self.x(rows), rows[:, SENSOR_PRESSURE0:], window, where)
+        except CommissioningError:
+            self.safe_state()
+            raise
+
+    def _store(self, name: str, kind: str, start: np.ndarray, rows_u: list[np.ndarray],
+               rows_s: list[np.ndarray], meta: dict[str, Any] | None) -> None:
+        # what was played, also when a check stopped it: inputs, and readings from start
+        if rows_u:
+            rec = Record(name, kind, np.vstack(rows_u),
+                         np.vstack((start[None, :], np.vstack(rows_s))), dict(meta or {}))
+            rec.meta.setdefault("held", self.held)
+            self.records.append(rec)
 
     def play(self, name: str, kind: str, inputs: Callable[[int], np.ndarray], n: int, *,
              where: str, meta: dict[str, Any] | None = None,
@@ -357,22 +368,39 @@ class Session:
                     rows_s.append(rows)
                     self.sensors = rows[-1]
                     k += rows.shape[0]
-                new = np.vstack(rows_s[first:])
-                try:
-                    self.watchdog.check(self.x(new), new[:, SENSOR_PRESSURE0:], self.window,
-                                        where)
-                except CommissioningError:
-                    self.safe_state()
-                    raise
+                self._supervise(np.vstack(rows_s[first:]), self.window, where)
                 if until is not None and until(np.vstack(rows_s)):
                     break
         finally:
-            if rows_u:
-                rec = Record(name, kind, np.vstack(rows_u),
-                             np.vstack((start[None, :], np.vstack(rows_s))), dict(meta or {}))
-                rec.meta.setdefault("held", self.held)
-                self.records.append(rec)
+            self._store(name, kind, start, rows_u, rows_s, meta)
         return self.records[-1]
+
+    @contextmanager
+    def dropped_if_too_fast(self, where: str, what: str) -> Iterator[None]:
+        """A speed trip inside the block drops the record it made: kept, marked
+        ``tripped``, and commissioning goes on (every other stop ends it)."""
+        try:
+            yield
+        except CommissioningError as err:
+            if err.check != "speed":
+                raise
+            self.records[-1].meta["tripped"] = str(err)
+            self.say(f"{where}: {err.message}; {what} dropped")
+
+    def start_slide(self, i: int, direction: int, end_margin_m: float, *,
+                    where: str) -> Callable[[np.ndarray], bool]:
+        """Move cylinder ``i`` 3 mm inside the stroke window's end it slides away from
+        and balance its chambers; the ``until`` test that ends the slide
+        ``end_margin_m`` (m) before the window's other end."""
+        lo, hi = self.settings.stroke_window_m
+        start = lo + 3e-3 if direction > 0 else hi - 3e-3
+        end = hi - end_margin_m if direction > 0 else lo + end_margin_m
+        self.move_to(np.where(np.arange(N_CYLINDERS) == i, start, self.x()), where=where)
+        self.balance_chambers(i, where=where)
+
+        def past(rows: np.ndarray) -> bool:
+            return bool(direction * (self.x(rows[-1])[i] - end) >= 0.0)
+        return past
 
     def set_hold(self, hold: bool) -> None:
         self.plant.hold_pistons(hold)
@@ -603,36 +631,22 @@ def exp_blocked(s: Session) -> None:
 def exp_sweep(s: Session) -> None:
     """Meter-out sweeps at several speeds, both directions, one cylinder at a time."""
     st = s.settings
-    lo, hi = st.stroke_window_m
     for i in st.cylinders:
         for k, vent in enumerate(st.sweep_vent_inputs):
             for direction in (1, -1):
                 where = (f"commission: friction sweep, cylinder {i + 1}, "
                          f"{'+' if direction > 0 else '-'} direction, vent input {vent:g}")
                 s.say(where)
-                start = lo + 3e-3 if direction > 0 else hi - 3e-3
-                end = hi - 1.0e-3 if direction > 0 else lo + 1.0e-3
-                s.move_to(np.where(np.arange(N_CYLINDERS) == i, start, s.x()), where=where)
-
-                s.balance_chambers(i, where=where)
-
-                def past(rows: np.ndarray, i: int = i, end: float = end,
-                         direction: int = direction) -> bool:
-                    return bool(direction * (s.x(rows[-1])[i] - end) >= 0.0)
-                try:
+                past = s.start_slide(i, direction, 1.0e-3, where=where)
+                # A slow sweep that stick-slips can slip faster than the limit: the
+                # supervisor closed the valves; that speed is dropped, the record (kept,
+                # marked) is not used for the fit beyond its steady windows.
+                with s.dropped_if_too_fast(where, "sweep"):
                     s.record(f"sweep_c{i + 1}_{'p' if direction > 0 else 'n'}{k}", "sweep",
                              [(s.valves_for(i, 1.0, vent, direction), st.sweep_max_s)],
                              where=where, until=past,
                              meta={"cylinder": i, "direction": direction,
                                    "vent_input": vent})
-                except CommissioningError as err:
-                    if err.check != "speed":
-                        raise
-                    # A slow sweep that stick-slips can slip faster than the limit: the
-                    # supervisor closed the valves; that speed is dropped, the record
-                    # (kept, marked) is not used for the fit beyond its steady windows.
-                    s.records[-1].meta["tripped"] = str(err)
-                    s.say(f"{where}: {err.message}; sweep dropped")
                 s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)
         # back to mid-stroke, so that an idle cylinder never creeps out of the window
         s.move_to(np.where(np.arange(N_CYLINDERS) == i, 0.5 * s.stroke[i], s.x()),
@@ -863,7 +877,6 @@ def exp_oscillation(s: Session) -> None:
     (kept, marked) like a sweep's.
     """
     st = s.settings
-    lo, hi = st.stroke_window_m
     freqs = np.asarray(st.oscillation_freqs_hz, dtype=float)
     amps = np.asarray(st.oscillation_amplitudes, dtype=float)
     lead = round(st.oscillation_lead_s / st.dt_s)
@@ -875,10 +888,7 @@ def exp_oscillation(s: Session) -> None:
             where = (f"commission: oscillation, cylinder {i + 1}, "
                      f"{'+' if direction > 0 else '-'} direction, vent input {vent:.3f}")
             s.say(where)
-            start = lo + 3e-3 if direction > 0 else hi - 3e-3
-            end = hi - 2.0e-3 if direction > 0 else lo + 2.0e-3
-            s.move_to(np.where(np.arange(N_CYLINDERS) == i, start, s.x()), where=where)
-            s.balance_chambers(i, where=where)
+            past = s.start_slide(i, direction, 2.0e-3, where=where)
 
             def inputs(k: int, i: int = i, direction: int = direction, vent: float = vent
                        ) -> np.ndarray:
@@ -890,21 +900,13 @@ def exp_oscillation(s: Session) -> None:
                 feed = min(1.0, feed0 + (1.0 - feed0) * k / max(1, lead // 2))
                 return s.valves_for(i, feed, vent + mod, direction)
 
-            def past(rows: np.ndarray, i: int = i, end: float = end,
-                     direction: int = direction) -> bool:
-                return bool(direction * (s.x(rows[-1])[i] - end) >= 0.0)
-            try:
+            with s.dropped_if_too_fast(where, "record"):
                 s.play(f"oscillation_c{i + 1}_{'p' if direction > 0 else 'n'}", "oscillation",
                        inputs, round(st.oscillation_max_s / st.dt_s), where=where, until=past,
                        meta={"cylinder": i, "direction": direction, "vent_input": vent,
                              "amplitudes": [float(a) for a in amps],
                              "freqs_hz": [float(f) for f in freqs],
                              "modulation_sample": lead})
-            except CommissioningError as err:
-                if err.check != "speed":
-                    raise
-                s.records[-1].meta["tripped"] = str(err)
-                s.say(f"{where}: {err.message}; record dropped")
             # Valves closed (the safe state, after the record's end or a trip): the piston,
             # up to the speed limit, coasts to rest against the trapped air, at first
             # faster for a few ms while the pressures even out. Closing the valves is all
