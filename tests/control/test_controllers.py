@@ -1,8 +1,6 @@
-"""Controller classes and kernels: shapes, reset at rest, antagonistic PID, kernel cost."""
+"""Controller classes and kernels: shapes, reset at rest, antagonistic PID, many steps."""
 
 from __future__ import annotations
-
-import time
 
 import numba as nb
 import numpy as np
@@ -87,14 +85,11 @@ def _loop(kernel, n, state, params, table, sensors, ref, u, diag):
         kernel(state, params, table, sensors, ref, u, diag)
 
 
-def test_step_cost_well_below_budget(cascaded, nominal):
-    """All three axes per 1 kHz step from a compiled loop: budget 20 us (measured ~1 us)."""
+def test_many_compiled_steps_stay_finite_and_bounded(cascaded, nominal):
+    """20 000 steps from a compiled loop (as the bench times them: ``tumourmimic bench``,
+    ``controller_step_us``) on a noisy held reading: inputs within [-1, 1], state finite."""
     s, ref = _reset_at_home(cascaded, nominal)
     u, diag = np.zeros(6), np.zeros(N_DIAG)
     args = (cascaded.state, cascaded.param_vector, cascaded.table, s, ref, u, diag)
-    _loop(cascaded.kernel, 10, *args)
-    n = 20000
-    t0 = time.perf_counter()
-    _loop(cascaded.kernel, n, *args)
-    per_step_us = (time.perf_counter() - t0) / n * 1e6
-    assert per_step_us < 20.0
+    _loop(cascaded.kernel, 20000, *args)
+    assert np.all(np.abs(u) <= 1.0) and np.isfinite(cascaded.state).all()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import time
 
 import numpy as np
 import pytest
@@ -75,12 +74,11 @@ def test_norm_optimal_is_tractable_for_a_60_s_trace_at_1_khz() -> None:
     y = plant.run(x_ref) + friction_disturbance(x_ref, plant.dt, periodic=False)
     st = textbook(algorithm="norm-optimal", periodic=False)
     learner = ILCLearner(n, plant.dt, st, n_axes=1, models=plant.model)
-    start = time.perf_counter()
     flag = learner.update(0, x_ref, y)
-    elapsed = time.perf_counter() - start
     assert flag.shape == (4, n, 1)
     assert np.all(np.isfinite(flag))
-    assert elapsed < 10.0
+    # tractable: a few conjugate-gradient iterations of the sparse lifted system (a
+    # count, which does not depend on the machine as a wall time would)
     law = learner.axes[0]._law
     assert isinstance(law, NormOptimalILC)
     assert law.last_cg_iterations < 30
