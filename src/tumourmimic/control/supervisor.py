@@ -108,7 +108,8 @@ from tumourmimic.rig.ports import SENSOR_PRESSURE0, SENSOR_X3
 
 #: Hard drive of a valve, input units: beyond the 5 % dead zone by a wide margin.
 U_HARD = 0.6
-#: Drive above which a chamber counts as fed (the second chamber of check 3).
+#: Drive above which a chamber counts as fed or driven (check 3's second chamber, check
+#: 6's noisy-sensor test).
 U_FED = 0.15
 #: Window of the rate checks, samples (20 ms at 1 kHz).
 WINDOW_SAMPLES = 20
