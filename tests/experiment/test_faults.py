@@ -19,7 +19,7 @@ from tumourmimic.twin.faults import FAULT_NAMES, FaultSpecError, parse_fault
 
 ONSET_S = 5.0  # one second into trial 1 (lead-in 4 s)
 #: Stated detection times, s, per fault (measured with the older accuracy profile: 1, 22, 0,
-#: 54, 31 ms; README, "Faults and safe state", has the shipped profile's).
+#: 54, 31 ms; README, "Faults and safe state", has the freeze delays of the shipped one).
 DETECT_WITHIN_S = {"pressure-dropout": 0.005, "pressure-freeze": 0.1, "encoder-skip": 0.005,
                    "supply-loss": 0.1, "valve-stuck": 0.06}
 EXPECTED_CODE = {"pressure-dropout": "pressure-out-of-range",
