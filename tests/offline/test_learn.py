@@ -299,10 +299,8 @@ def test_twin_play_stopped_by_the_supervisor_exits_3_and_writes_nothing(
               "detail": "cylinder 3 tracking error +2.60 mm beyond 2.5 mm for 50 samples"}
 
     def tripped(*args, **kwargs):
-        fault = play.PlayFault("the safety supervisor tripped: ...; nothing recorded",
-                               source="twin play")
-        fault.report = report
-        raise fault
+        raise play.PlayFault("the safety supervisor tripped: ...; nothing recorded",
+                             report=report, source="twin play")
 
     monkeypatch.setattr(play, "play_trial", tripped)
     d = world["dir"] / "tripped_plan"

@@ -10,13 +10,16 @@ whose use differs passes its own (``--seed`` seeds the twin in ``run`` but the s
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
 from tumourmimic.cli.types import SEED, Count, Number
 from tumourmimic.control.parameters import PROFILES
 from tumourmimic.experiment.choices import CONTROLLER_CHOICES, ILC_CHOICES
+
+if TYPE_CHECKING:
+    from tumourmimic.rig.mismatch import ParameterMismatch
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 Decorator = Callable[[_F], _F]
@@ -49,6 +52,16 @@ def mismatch_scale_option(help: str = "The default mismatch ranges times K (defa
     """``--mismatch-scale K`` (``mismatch_scale``): the mismatch ranges scaled, K >= 0."""
     return click.option("--mismatch-scale", "mismatch_scale", metavar="K",
                         type=Number(0, None), help=help)
+
+
+def twin_mismatch(no_mismatch: bool, mismatch_scale: float | None) -> ParameterMismatch:
+    """The twin's mismatch ranges from ``--no-mismatch`` and ``--mismatch-scale K``: none,
+    or the default ranges times K (1 when not given), as every twin command draws them."""
+    from tumourmimic.rig.mismatch import ParameterMismatch
+
+    if no_mismatch:
+        return ParameterMismatch.none()
+    return ParameterMismatch().scaled(mismatch_scale if mismatch_scale is not None else 1.0)
 
 
 def rig_option(help: str = "Rig TOML (default: the shipped rig).") -> Decorator:

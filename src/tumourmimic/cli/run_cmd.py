@@ -31,6 +31,7 @@ from tumourmimic.cli.options import (
     rig_option,
     seed_option,
     trials_option,
+    twin_mismatch,
     valves_option,
 )
 from tumourmimic.cli.types import Number
@@ -106,7 +107,6 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
     from tumourmimic.experiment.runner import RunSettings, run_experiment
     from tumourmimic.learning import storage
     from tumourmimic.rig import load_rig
-    from tumourmimic.rig.mismatch import ParameterMismatch
     from tumourmimic.twin.faults import parse_fault
 
     faults = tuple(parse_fault(text) for text in fault_texts)
@@ -126,9 +126,7 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
     settings = RunSettings(
         controller=controller, ilc=ilc, trials=n_trials, seed=seed_n,
         sensor_noise=not no_noise,
-        mismatch=ParameterMismatch.none() if no_mismatch else ParameterMismatch().scaled(
-            mismatch_scale
-            if mismatch_scale is not None else 1.0),
+        mismatch=twin_mismatch(no_mismatch, mismatch_scale),
         controller_rig=load_rig(nominal_rig_path) if nominal_rig_path else None,
         controller_params=params, valve_map=valve_map, start_s=choice.start_s,
         duration_s=duration_s, record=out_dir is not None, faults=faults,

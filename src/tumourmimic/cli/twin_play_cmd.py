@@ -16,6 +16,7 @@ from tumourmimic.cli.options import (
     mismatch_scale_option,
     no_mismatch_option,
     no_noise_option,
+    twin_mismatch,
 )
 from tumourmimic.io.table_formats import FORMATS, SUFFIX
 
@@ -96,7 +97,6 @@ def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str 
     from tumourmimic.experiment.play import PlayFault, play_trial
     from tumourmimic.io.recordings import SignalTable, write_table
     from tumourmimic.offline.plan import load_plan, plan_setup
-    from tumourmimic.rig.mismatch import ParameterMismatch
 
     plan = load_plan(plan_dir)
     if fmt is None:
@@ -110,15 +110,10 @@ def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str 
     x_d, trial = read_desired(desired, plan)
     nominal, params, _ = plan_setup(plan)
     valve_map = load_valve_map(valves_path) if valves_path else None
-    mismatch = None  # the default ranges, as run
-    if no_mismatch:
-        mismatch = ParameterMismatch.none()
-    elif mismatch_scale is not None:
-        mismatch = ParameterMismatch().scaled(mismatch_scale)
     try:
         res = play_trial(plan, x_d, trial, nominal, params, seed=seed_n,
                          valve_map=valve_map, sensor_noise=not no_noise,
-                         mismatch=mismatch)
+                         mismatch=twin_mismatch(no_mismatch, mismatch_scale))
     except PlayFault as fault:
         # a detected fault, not a user mistake: exit 3 as `run`; no recording is written
         if as_json:

@@ -13,7 +13,13 @@ import sys
 
 import click
 
-from tumourmimic.cli.options import mismatch_scale_option
+from tumourmimic.cli.options import (
+    mismatch_scale_option,
+    no_mismatch_option,
+    no_noise_option,
+    rig_option,
+    twin_mismatch,
+)
 from tumourmimic.cli.types import Number
 
 
@@ -21,12 +27,11 @@ from tumourmimic.cli.types import Number
 @click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind.")
 @click.option("--port", type=click.IntRange(0, 65535), default=0, show_default=True,
               help="UDP port (0: any free port; the first line of output names it).")
-@click.option("--rig", "rig_path", metavar="FILE", help="Rig TOML (default: the shipped rig).")
+@rig_option()
 @click.option("--seed", type=click.IntRange(0, None), default=0, show_default=True,
               help="Seed of the parameter mismatch and the sensor noise (as 'run --seed').")
-@click.option("--no-noise", is_flag=True, help="Switch the sensor noise off.")
-@click.option("--no-mismatch", is_flag=True,
-              help="Let the twin be exactly the nominal rig (no parameter mismatch).")
+@no_noise_option()
+@no_mismatch_option()
 @mismatch_scale_option("The default mismatch ranges times K (default 1), as 'run "
                        "--mismatch-scale': the same seed and K give the same true rig.")
 @click.option("--fault", "fault_texts", metavar="NAME[:TARGET][@TIME_S]", multiple=True,
@@ -60,14 +65,12 @@ def serve(host: str, port: int, rig_path: str | None, seed: int, no_noise: bool,
     """
     from tumourmimic.realtime.box import IOBox, SimulatedPlant, open_socket, rig_identity
     from tumourmimic.rig import load_rig
-    from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
+    from tumourmimic.rig.mismatch import apply_mismatch
     from tumourmimic.twin.faults import parse_fault
 
     faults = tuple(parse_fault(text) for text in fault_texts)
     nominal = load_rig(rig_path)
-    mismatch = (ParameterMismatch.none() if no_mismatch else ParameterMismatch().scaled(
-        mismatch_scale if mismatch_scale is not None else 1.0))
-    true_rig = apply_mismatch(nominal, mismatch, seed)
+    true_rig = apply_mismatch(nominal, twin_mismatch(no_mismatch, mismatch_scale), seed)
     plant = SimulatedPlant(true_rig, seed=seed, sensor_noise=not no_noise, faults=faults,
                            dt_s=1.0 / rate_hz)
     plant.warm_up()  # compiles (or loads) the kernels before the first client arrives

@@ -39,7 +39,10 @@ class PlayFault(TumourMimicError):
     """The safety supervisor ended the trial; ``report`` is its trip report
     (:func:`tumourmimic.control.supervisor.describe_trip`)."""
 
-    report: dict[str, Any]
+    def __init__(self, message: str, *, report: dict[str, Any] | None = None,
+                 source: str | None = None):
+        super().__init__(message, source=source)
+        self.report = dict(report or {})
 
 
 @dataclass
@@ -100,12 +103,10 @@ def play_trial(plan: Any, x_d: np.ndarray, trial: int, nominal: RigParams,
         res = loop.run(guarded)
         if loop.tripped:
             report = loop.trip_report() or {}
-            fault = PlayFault(f"the safety supervisor tripped at t = {report.get('t_s')} s: "
-                              f"{report.get('name')} ({report.get('channel')}): "
-                              f"{report.get('detail')}; nothing recorded",
-                              source="twin play")
-            fault.report = report
-            raise fault
+            raise PlayFault(f"the safety supervisor tripped at t = {report.get('t_s')} s: "
+                            f"{report.get('name')} ({report.get('channel')}): "
+                            f"{report.get('detail')}; nothing recorded",
+                            report=report, source="twin play")
         pieces.append((guarded, res))
     n_a = approach.shape[1]
     t = (np.arange(sum(r.t_s.size for _, r in pieces)) - n_a) * dt
