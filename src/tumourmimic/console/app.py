@@ -169,17 +169,20 @@ def build(console: Console, token: str | None = None) -> None:
         with ui.row().classes("w-full no-wrap items-start"):
             with ui.card().classes("w-80"):
                 ui.label("Motion").classes("text-h6")
+                # A field (ui.select, ui.number) is named on the page by Quasar's ``for``
+                # prop, the id of its input: NiceGUI sets ``for`` to its own ``ng-N``, and
+                # an ``id`` prop does not reach the page (NiceGUI 4).
                 choices = list(MODELS) + list(console.uploads)
                 source = ui.select(choices, value=m["label"] if m["label"] in choices
                                    else "seppenwoolde", label="source").props(
-                    'id="motion-source"').classes("w-full")
+                    'for="motion-source"').classes("w-full")
                 period = ui.number("period [s]", value=float(opts.get("period", 4.0)),
                                    min=0.5, max=20, step=0.1, format="%.2f").props(
-                    'id="motion-period"').classes("w-full")
+                    'for="motion-period"').classes("w-full")
                 shape = ui.number("shape n (seppenwoolde)", value=float(opts.get("shape", 2)),
                                   min=1, max=6, step=1).classes("w-full")
                 amp = [ui.number(f"{a} peak-to-peak [mm]", value=float(v), min=0, max=40,
-                                 step=0.5).props(f'id="motion-amp-{a}"').classes("w-full")
+                                 step=0.5).props(f'for="motion-amp-{a}"').classes("w-full")
                        for a, v in zip(AXES, (opts.get("amplitude") or "2,4,12").split(","),
                                        strict=True)]
                 start = ui.number("trace start [s]", value=float(opts.get("start", 0.0)),
@@ -306,7 +309,7 @@ def build(console: Console, token: str | None = None) -> None:
                 ilc = ui.select(["heuristic", "norm-optimal", "off"], value="heuristic",
                                 label="ILC").classes("w-full")
                 trials = ui.number("trials", value=3, min=1, max=1000, step=1,
-                                   format="%d").props('id="run-trials"').classes("w-full")
+                                   format="%d").props('for="run-trials"').classes("w-full")
                 seed = ui.number("seed", value=0, min=0, step=1, format="%d").classes(
                     "w-full")
                 noise = ui.checkbox("sensor noise", value=True)
@@ -324,7 +327,7 @@ def build(console: Console, token: str | None = None) -> None:
                              "box runs in real time whatever the display speed").classes(
                         "text-xs text-slate-600")
                 speed = ui.select(list(SPEEDS), value="real time (1x)",
-                                  label="display speed").props('id="run-speed"').classes(
+                                  label="display speed").props('for="run-speed"').classes(
                     "w-full")
                 with ui.row():
                     start_b = ui.button("Start", color="green").props('id="run-start"')
