@@ -8,6 +8,7 @@ experiment/ wires them together. Over the network the same split holds: the I/O 
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -70,3 +71,31 @@ def test_importing_the_package_loads_no_twin(package):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == ""
+
+
+#: A command line quoted in a message ('tumourmimic run --out DIR'): guidance about another
+#: command, not a flag of the one that failed.
+_QUOTED_COMMAND = re.compile(r"'tumourmimic [^']*'|`tumourmimic [^`]*`")
+_FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+
+
+def _raised_texts(path: Path):
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Raise) and node.exc is not None:
+            parts = [n.value for n in ast.walk(node.exc)
+                     if isinstance(n, ast.Constant) and isinstance(n.value, str)]
+            yield node.lineno, "".join(parts)
+
+
+def test_library_errors_name_parameters_not_flags():
+    # The library names its parameter (source="io_url", or `allow_late_faults` in the text);
+    # the CLI turns it into the option the user typed (cli.error_line.renamed_for_user).
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path.relative_to(PACKAGE).parts[0] in ("cli", "console"):
+            continue
+        for line, text in _raised_texts(path):
+            flags = _FLAG.findall(_QUOTED_COMMAND.sub("", text))
+            if flags:
+                found.append(f"{path.relative_to(PACKAGE)}:{line}: {flags}")
+    assert not found, "\n".join(found)

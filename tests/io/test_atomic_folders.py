@@ -39,7 +39,7 @@ def test_force_replaces_the_folder_as_a_whole(tmp_path, monkeypatch, exchange):
     target.mkdir()
     (target / "stale.png").write_text("old")
     (target / "summary.json").write_text("old")
-    with pytest.raises(ResultsFileError, match="--force"):
+    with pytest.raises(ResultsFileError, match="pass `force`"):
         with atomic_directory(target):
             pass
     with atomic_directory(target, force=True) as tmp:
@@ -69,7 +69,7 @@ def test_an_interrupted_write_leaves_the_old_folder(tmp_path):
 def test_check_output_path_refusals(tmp_path):
     (tmp_path / "f.csv").write_text("1")
     (tmp_path / "d").mkdir()
-    cases = [("", "empty path"), (str(tmp_path / "f.csv"), "--force"),
+    cases = [("", "empty path"), (str(tmp_path / "f.csv"), "pass `force`"),
              (str(tmp_path / "d"), "is a folder")]
     for text, message in cases:
         with pytest.raises(ResultsFileError, match=message) as err:

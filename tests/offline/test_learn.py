@@ -188,7 +188,7 @@ def test_reject_rolls_back_to_the_previous_desired_trajectory(world, cli_runner)
     again = learn_step(plan, recs[1], algorithm=None, plot=False)
     assert np.array_equal(_desired_positions(d / "desired_003.mat"), first)
     assert again.summary["rms_mm"] == res2.summary["rms_mm"]
-    with pytest.raises(LearnError, match="--ilc heuristic"):
+    with pytest.raises(LearnError, match="learns with heuristic ILC"):
         learn_step(plan, recs[1], algorithm="norm-optimal")
 
 

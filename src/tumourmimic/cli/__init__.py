@@ -61,7 +61,8 @@ class _Group(click.Group):
         except TumourMimicError as err:
             # name the option the user typed, not the library's parameter
             err.for_user = renamed_for_user(  # type: ignore[attr-defined]
-                err, typed_options(self, ctx, args))
+                err, typed_options(self, ctx, args),
+                typed_options(self, ctx, args, typed_only=False))
             raise
         except Interrupted as stop:
             # SIGINT / SIGTERM: one line, 130 / 143 (see cli.interrupts)

@@ -9,6 +9,8 @@ written the same way, not as click's three-line ``Usage:`` block.
 
 from __future__ import annotations
 
+import re
+
 import click
 
 from tumourmimic.errors import TumourMimicError
@@ -88,10 +90,15 @@ PARAMETER_ALIASES: dict[str, str] = {
     "learned": "learned_path",
     "save_learned": "save_learned",
     "fault": "fault_texts",
+    "faults": "fault_texts",
+    "mapping": "map_text",
+    "algorithm": "ilc",
     "out": "out_dir",
 }
 
-_IDENTIFIER = __import__("re").compile(r"^[a-z_][a-z0-9_]*$")
+_IDENTIFIER = re.compile(r"^[a-z_][a-z0-9_]*$")
+#: A library parameter named in a message: `name` in backquotes.
+_QUOTED_PARAMETER = re.compile(r"`([a-z_][a-z0-9_]*)`")
 
 
 def remaining_args(ctx: click.Context) -> list[str]:
@@ -100,12 +107,14 @@ def remaining_args(ctx: click.Context) -> list[str]:
     return [*protected, *ctx.args]
 
 
-def typed_options(group: click.Group, ctx: click.Context, args: list[str]) -> dict[str, str]:
+def typed_options(group: click.Group, ctx: click.Context, args: list[str], *,
+                  typed_only: bool = True) -> dict[str, str]:
     """``{click parameter name: option}`` of the options the user typed in ``args``.
 
     ``args`` are the group's arguments (subcommand and its options); nested groups are
     followed. Only options given on the command line count: an error about a value the
-    user did not type must not name an option.
+    user did not type must not name an option as its source. ``typed_only=False``: every
+    option of the command (what a message may point the user to).
     """
     out: dict[str, str] = {}
     command: click.Command | None = group
@@ -126,8 +135,8 @@ def typed_options(group: click.Group, ctx: click.Context, args: list[str]) -> di
             if not isinstance(param, click.Option) or param.name is None:
                 continue
             source = sub_ctx.get_parameter_source(param.name)
-            if source in (click.core.ParameterSource.COMMANDLINE,
-                          click.core.ParameterSource.ENVIRONMENT):
+            if not typed_only or source in (click.core.ParameterSource.COMMANDLINE,
+                                            click.core.ParameterSource.ENVIRONMENT):
                 longs = [o for o in param.opts if o.startswith("--")]
                 out[param.name] = longs[0] if longs else param.opts[0]
         command, parent = sub, sub_ctx
@@ -135,16 +144,30 @@ def typed_options(group: click.Group, ctx: click.Context, args: list[str]) -> di
     return out
 
 
-def renamed_for_user(err: TumourMimicError, typed: dict[str, str]) -> TumourMimicError:
-    """``err`` naming the option the user typed instead of the library parameter."""
+def _option_of(parameter: str, options: dict[str, str]) -> str | None:
+    return options.get(PARAMETER_ALIASES.get(parameter, parameter)) or options.get(parameter)
+
+
+def renamed_for_user(err: TumourMimicError, typed: dict[str, str],
+                     options: dict[str, str] | None = None) -> TumourMimicError:
+    """``err`` naming the option the user typed instead of the library parameter.
+
+    The source becomes the typed option of the parameter it names; a parameter a message
+    points to in backquotes (`` `allow_late_faults` ``) becomes that option of the command
+    (``options``, every option: see :func:`typed_options`) when it has one.
+    """
     parameter = err.parameter
     if parameter is None and err.source is not None and _IDENTIFIER.match(err.source):
         parameter = err.source
-    if parameter is None:
-        return err
-    option = typed.get(PARAMETER_ALIASES.get(parameter, parameter)) or typed.get(parameter)
-    if option is None:
+    option = _option_of(parameter, typed) if parameter is not None else None
+
+    def flag(m: re.Match[str]) -> str:
+        return _option_of(m.group(1), options or {}) or m.group(0)
+
+    message = _QUOTED_PARAMETER.sub(flag, err.message)
+    if option is None and message == err.message:
         return err
     out = type(err).__new__(type(err))
-    TumourMimicError.__init__(out, err.message, source=option, parameter=parameter)
+    TumourMimicError.__init__(out, message, source=option or err.source,
+                              line=None if option else err.line, parameter=parameter)
     return out

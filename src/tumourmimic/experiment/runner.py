@@ -330,7 +330,7 @@ def check_faults_can_act(faults: Sequence[FaultSpec], schedule: Schedule) -> Non
         raise FaultSpecError(
             f"{f.label()}: t = {f.time_s:g} s is {where} (the run lasts "
             f"{schedule.simulated_s:g} s, scored up to {end_scored:g} s); give an earlier "
-            "time, more --trials, or --allow-late-faults if you mean it", source="--fault")
+            "time, more `trials`, or `allow_late_faults` if you mean it", source="faults")
 
 
 def schedule_feasibility(schedule: Schedule, rig: RigParams,

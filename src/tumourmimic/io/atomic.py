@@ -125,7 +125,7 @@ def check_output_path(target: str | Path, option: str, *, force: bool = False,
         if not directory and path.is_dir():
             raise ResultsFileError(f"{text!r} is a folder, not a file", source=option)
         if not force:
-            raise ResultsFileError(f"{text!r} exists; pass --force to replace the {what} "
+            raise ResultsFileError(f"{text!r} exists; pass `force` to replace the {what} "
                                    "as a whole", source=option)
     ancestor = path.parent if str(path.parent) else Path(".")
     while not ancestor.exists() and ancestor != ancestor.parent:
@@ -192,7 +192,7 @@ def atomic_directory(target: str | Path, *, force: bool = False) -> Iterator[Pat
     if target.exists() and not target.is_dir():
         raise ResultsFileError("exists and is not a folder", source=str(target))
     if target.exists() and not force:
-        raise ResultsFileError("exists; pass --force to replace the folder as a whole",
+        raise ResultsFileError("exists; pass `force` to replace the folder as a whole",
                                source=str(target))
     parent = target.parent if str(target.parent) else Path(".")
     made = _make_parents(parent)

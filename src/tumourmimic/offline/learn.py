@@ -146,12 +146,12 @@ def parse_map(text: str | None) -> dict[str, tuple[str, str | None]]:
         name, sep, var = item.partition("=")
         if not sep or not name.strip() or not var.strip():
             raise LearnError(f"{item!r}: give NAME=VAR or NAME=VAR:UNIT (e.g. "
-                             "x_meas1=Pos1:mm)", source="--map")
+                             "x_meas1=Pos1:mm)", source="mapping")
         name = name.strip()
         known = (*REQUIRED, *TRUE_COLUMNS)
         if name not in known:
             raise LearnError(f"unknown name {name!r}; map onto {', '.join(known)}",
-                             source="--map")
+                             source="mapping")
         var, colon, unit = var.strip().rpartition(":") if ":" in var else (var.strip(), "", "")
         out[name] = (var.strip(), unit.strip() if colon else None)
     return out
@@ -172,7 +172,7 @@ def _unit_factor(unit: str, table: dict[str, float], where: str, var: str) -> fl
     if u not in table:
         got = f"unit {u!r}" if u else "no unit"
         raise LearnError(f"variable {var!r}: {got}; use one of {', '.join(table)} (or give "
-                         f"it with --map NAME={var}:UNIT)", source=where)
+                         f"it with `mapping` NAME={var}:UNIT)", source=where)
     return table[u]
 
 
@@ -196,7 +196,7 @@ def read_trial(path: str | Path, plan: LoadedPlan,
         if var not in cols.data:
             if not required:
                 return None
-            hint = "" if name in mapping else " (name it with --map " + name + "=VAR)"
+            hint = "" if name in mapping else " (name it with `mapping` " + name + "=VAR)"
             raise LearnError(f"variable {var!r} is missing{hint}", source=where)
         arr = cols.data[var]
         unit = cols.units.get(var, "") if unit is None else unit
@@ -350,10 +350,10 @@ def learn_step(plan: LoadedPlan, recording: str | Path, *, algorithm: str | None
     where = str(recording)
     if algorithm is not None and algorithm not in ALGORITHMS:
         raise LearnError(f"unknown ILC {algorithm!r}; use {' or '.join(ALGORITHMS)}",
-                         source="--ilc")
+                         source="algorithm")
     if state.algorithm is not None and algorithm is not None and algorithm != state.algorithm:
-        raise LearnError(f"this plan learns with --ilc {state.algorithm} since its first "
-                         f"learn call; give that or nothing", source="--ilc")
+        raise LearnError(f"this plan learns with {state.algorithm} ILC since its first "
+                         f"learn call; give that or nothing", source="algorithm")
     algo = state.algorithm or algorithm or "heuristic"
     current = state.done + 1
     history = stored_trials(plan, state)

@@ -124,7 +124,7 @@ def with_rate(params: ControllerParams, rate_hz: float | None) -> ControllerPara
     if abs(divider - round(divider)) > 1e-9 or round(divider) < 1:
         raise ControllerParameterError(
             f"{rate_hz:g} Hz is not a whole multiple of the position-loop rate "
-            f"{params.rates.outer_rate_hz:g} Hz", source="--rate")
+            f"{params.rates.outer_rate_hz:g} Hz", source="rate_hz")
     return replace(params, rates=replace(params.rates, control_rate_hz=float(rate_hz)))
 
 
@@ -258,7 +258,7 @@ def check_plan_dir(out: Path, force: bool) -> None:
     if out.exists() and not out.is_dir():
         raise ResultsFileError("exists and is not a directory", source=str(out))
     if out.is_dir() and any(out.iterdir()) and not force:
-        raise ResultsFileError("exists and is not empty (give --force to replace it)",
+        raise ResultsFileError("exists and is not empty (give `force` to replace it)",
                                source=str(out))
 
 
@@ -272,7 +272,7 @@ def write_plan(out_dir: str | Path, plan: Plan, fmt: str, *, force: bool = False
     """
     if fmt not in FORMATS:
         raise RecordingError(f"unknown format {fmt!r}; use one of {', '.join(FORMATS)}",
-                             source="--format")
+                             source="fmt")
     out = Path(out_dir)
     check_plan_dir(out, force)
     # an empty folder given as PLAN_DIR is replaced like any other (one swap, see

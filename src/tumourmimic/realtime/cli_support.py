@@ -18,10 +18,11 @@ def open_remote_plant(url: str, *, faults: tuple[Any, ...]) -> RemotePlant:
     try:
         pr.parse_url(url)
     except ValueError as exc:
-        raise IOOptionError(f"{exc}", source="--io") from None
+        raise IOOptionError(f"{exc}", source="io_url") from None
     if faults:
-        raise IOOptionError("faults are injected into the plant: with --io give --fault to "
-                            "'tumourmimic twin serve'", source="--fault")
+        raise IOOptionError("faults are injected into the plant: with `io_url` they are "
+                            "given to the box ('tumourmimic twin serve' takes them)",
+                            source="faults")
     # the cascaded controller without --valves: the runner identifies the valves on the
     # box, through the link (RemotePlant.identify_valves)
     return RemotePlant(url)

@@ -25,7 +25,7 @@ def handshake(sock: socket.socket, hello: bytes, send: Callable[[bytes], None],
 
     ``recv()`` returns one decoded frame of this session or None; ``send(data)`` sends one
     datagram. Returns ``(ack, sensor frame 0, clock() when it came)``; after
-    ``timeout_s`` without them raises ``error(text, source="--io")``.
+    ``timeout_s`` without them raises ``error(text, source="io_url")``.
     """
     end = clock() + timeout_s
     ack: pr.HelloAck | None = None
@@ -34,7 +34,7 @@ def handshake(sock: socket.socket, hello: bytes, send: Callable[[bytes], None],
         now = clock()
         if now >= end:
             raise error(f"no answer from {url} within {timeout_s:g} s (is 'tumourmimic twin "
-                        "serve' or the rig's box running there?)", source="--io")
+                        "serve' or the rig's box running there?)", source="io_url")
         if now >= next_send:
             send(hello)
             next_send = now + HELLO_RESEND_S

@@ -49,7 +49,7 @@ class LinkPlant:
     dt_s : float, s
         The identification's sample time: the box must sample at this rate.
     error : type
-        Exception raised (with ``source="--io"``) when the link fails.
+        Exception raised (with ``source="io_url"``) when the link fails.
     activity : str
         What drives the box (``"valve identification"``, ``"commissioning"``): the
         messages name it.
@@ -87,7 +87,7 @@ class LinkPlant:
             if not self.ack.capabilities & pr.CAP_HOLD_PISTONS:
                 raise self._fail(f"the box cannot hold the pistons, which the {activity} "
                                  "needs" + (": identify with the pistons clamped on the rig "
-                                            "and give the map with --valves FILE"
+                                            "and give the map with `valve_map` FILE"
                                             if activity == "valve identification" else ""))
         except BaseException:
             self.sock.close()
@@ -97,7 +97,7 @@ class LinkPlant:
             self._claim()
 
     def _fail(self, text: str) -> Exception:
-        return self._error(text, source="--io")
+        return self._error(text, source="io_url")
 
     # ------------------------------------------------------------------ transport
     def _recv(self) -> pr.Frame | None:
@@ -195,7 +195,7 @@ class LinkPlant:
             raise self._fail(f"the I/O box closed its valves during the {self.activity} "
                              f"({why}, sample {newest.seq}): this host missed its commands "
                              "for the watchdog time" + (
-                                 "; give an identified map with --valves FILE"
+                                 "; give an identified map with `valve_map` FILE"
                                  if self.activity == "valve identification" else ""))
         if self._hold and not newest.status & pr.ST_PISTONS_HELD and newest.cmd_seq >= seq \
                 and newest.cmd_seq != pr.NO_SEQ:

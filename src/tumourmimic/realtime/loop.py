@@ -191,7 +191,7 @@ class RemoteLoop:
         try:
             host, port = pr.parse_url(url)
         except ValueError as exc:
-            raise IOError_(str(exc), source="--io") from None
+            raise IOError_(str(exc), source="io_url") from None
         self.url = url
         self.controller = controller
         self.nominal = nominal
@@ -245,7 +245,7 @@ class RemoteLoop:
             self.sock.connect((host, port))
         except OSError as exc:
             self.sock.close()
-            raise IOError_(f"cannot reach {url}: {exc.strerror or exc}", source="--io") from None
+            raise IOError_(f"cannot reach {url}: {exc.strerror or exc}", source="io_url") from None
         self.sock.setblocking(False)
         self.session = int.from_bytes(os.urandom(4), "little") or 1
         self._queue: collections.deque[_Job] = collections.deque()
@@ -259,7 +259,7 @@ class RemoteLoop:
         if round(self.ack.period_ns) != round(self.dt_s * 1e9):
             self.sock.close()
             raise IOError_(f"the box samples at {self.ack.rate_hz:g} Hz, the controller runs at "
-                           f"{1.0 / self.dt_s:g} Hz", source="--io")
+                           f"{1.0 / self.dt_s:g} Hz", source="io_url")
         self.lockstep = bool(self.ack.capabilities & pr.CAP_LOCKSTEP)
         self.evaluation = bool(self.ack.capabilities & pr.CAP_EVALUATION)
         gc.disable()
@@ -443,7 +443,7 @@ class RemoteLoop:
             self._wait(job, on_chunk)
         elif self._worker is None or not self._worker.is_alive():
             if not self._lost:  # it ends only when the box is lost (or on a bug)
-                raise IOError_("the real-time worker stopped", source="--io")
+                raise IOError_("the real-time worker stopped", source="io_url")
         else:
             self._queue.append(job)
             self._wait(job, on_chunk)
@@ -463,7 +463,7 @@ class RemoteLoop:
             if self._worker is None or not self._worker.is_alive():
                 if self._lost:
                     break
-                raise IOError_("the real-time worker stopped", source="--io")
+                raise IOError_("the real-time worker stopped", source="io_url")
         if job.error is not None:
             raise job.error
 
@@ -867,7 +867,7 @@ class RemoteLoop:
         if self._child is None:
             if not self._lost:  # it ends only when the box is lost (or on a bug)
                 raise IOError_("the real-time process stopped" + (
-                    f": {self._child_error}" if self._child_error else ""), source="--io")
+                    f": {self._child_error}" if self._child_error else ""), source="io_url")
             return
         self._open_jobs[job.id] = job
         self._post(("job", job.id, str(job.file.path), job.n, job.t0, job.started_tripped))
@@ -891,7 +891,7 @@ class RemoteLoop:
                 if self._lost:
                     break
                 raise IOError_("the real-time process stopped" + (
-                    f": {self._child_error}" if self._child_error else ""), source="--io")
+                    f": {self._child_error}" if self._child_error else ""), source="io_url")
 
     def _drop_job_file(self, job: _Job) -> None:
         if job.file is not None:
