@@ -150,3 +150,22 @@ def test_closed_valves_or_changing_readings_do_not_trip(nominal, identified, u):
         cmd[CH_3A] = u
         assert not sv.supervisor_step(state, params, vmap.packed(), k * DT, s, x_d, cmd), (
             k, sv.describe_trip(state))
+
+
+def test_the_pid_hands_the_supervisor_a_real_valve_map():
+    # The PID law needs no valve model, but the supervisor's chamber model reads the
+    # controller's table; a dummy array there was read past its end (nondeterministic
+    # trips and a ZeroDivisionError inside the compiled loop on a loaded machine).
+    from tumourmimic.control.identification import nominal_valve_map
+    from tumourmimic.control.pid import PIDController
+    from tumourmimic.control.valve_map import ValveMap
+    from tumourmimic.rig import load_rig
+
+    nominal = load_rig()
+    datasheet = nominal_valve_map(nominal)
+    assert np.array_equal(PIDController(nominal).table, datasheet.packed())
+    identified = ValveMap(datasheet.u_grid, datasheet.p_grid_pa, 0.8 * datasheet.flow_kg_s,
+                          datasheet.info)
+    table = PIDController(nominal, valve_map=identified).table
+    assert np.array_equal(table, identified.packed())
+    assert not np.array_equal(table, datasheet.packed())

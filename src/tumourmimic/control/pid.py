@@ -52,8 +52,10 @@ from tumourmimic.control._kernels import (
     pid_reset,
     pid_step,
 )
+from tumourmimic.control.identification import nominal_valve_map
 from tumourmimic.control.parameters import ControllerParams, load_controller_params
 from tumourmimic.control.stepping import KernelStepping
+from tumourmimic.control.valve_map import ValveMap
 from tumourmimic.rig._kinematics_kernels import pack_kinematics
 from tumourmimic.rig.params import N_CYLINDERS, RigParams
 from tumourmimic.rig.ports import N_VALVE_INPUTS
@@ -92,22 +94,30 @@ class PIDController(KernelStepping):
         Only the geometry is used (encoder angles -> cylinder positions).
     params : ControllerParams, optional
         Settings (the ``[pid]`` table); the shipped ``controller.toml`` when None.
+    valve_map : ValveMap, optional
+        The valves as identified on the rig; the datasheet map of ``nominal`` when None.
+        The PID law does not use it: the supervisor does (``table``).
 
     Attributes
     ----------
     kernel, reset_kernel, state, param_vector, table, diag, dt_s
-        As for the cascaded controller; ``table`` is a dummy array.
+        As for the cascaded controller; ``table`` is the packed valve map, which the PID
+        kernel ignores and the safety supervisor's frozen-pressure check models each
+        chamber's flow with (:mod:`tumourmimic.control.supervisor`, check 6).
     """
 
     name = "pid"
     kernel = staticmethod(pid_step)
     reset_kernel = staticmethod(pid_reset)
 
-    def __init__(self, nominal: RigParams, params: ControllerParams | None = None):
+    def __init__(self, nominal: RigParams, params: ControllerParams | None = None,
+                 valve_map: ValveMap | None = None):
         self.nominal = nominal
         self.params = params or load_controller_params()
         self.param_vector = pack_pid_params(nominal, self.params)
-        self.table = np.zeros(1)
+        # a real map, never a dummy: the supervisor reads the table wherever its chamber
+        # model looks (a one-element array there reads past its end)
+        self.table = (valve_map or nominal_valve_map(nominal)).packed()
         self.state = np.zeros(PID_NSTATE)
         self.diag = np.zeros(N_DIAG)
         self.dt_s = self.params.rates.dt_s

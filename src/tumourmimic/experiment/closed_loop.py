@@ -586,7 +586,7 @@ def make_controller(kind: str, nominal: RigParams, settings: ControllerParams,
                                            source="valve_map")
         return CascadedController(nominal, valve_map, settings)
     if kind == "pid":
-        return PIDController(nominal, settings)
+        return PIDController(nominal, settings, valve_map)
     raise ControllerParameterError(f"unknown controller {kind!r} (cascaded, pid)",
                                    source="controller")
 
