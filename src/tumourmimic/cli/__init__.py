@@ -17,10 +17,10 @@ import click
 from tumourmimic import __version__
 from tumourmimic.cli.error_line import (
     EXIT_USAGE,
+    command_options,
     error_line,
     remaining_args,
     renamed_for_user,
-    typed_options,
 )
 from tumourmimic.errors import TumourMimicError
 
@@ -61,8 +61,7 @@ class _Group(click.Group):
         except TumourMimicError as err:
             # name the option the user typed, not the library's parameter
             err.for_user = renamed_for_user(  # type: ignore[attr-defined]
-                err, typed_options(self, ctx, args),
-                typed_options(self, ctx, args, typed_only=False))
+                err, *command_options(self, ctx, args))
             raise
         except Interrupted as stop:
             # SIGINT / SIGTERM: one line, 130 / 143 (see cli.interrupts)

@@ -107,16 +107,18 @@ def remaining_args(ctx: click.Context) -> list[str]:
     return [*protected, *ctx.args]
 
 
-def typed_options(group: click.Group, ctx: click.Context, args: list[str], *,
-                  typed_only: bool = True) -> dict[str, str]:
-    """``{click parameter name: option}`` of the options the user typed in ``args``.
+def command_options(group: click.Group, ctx: click.Context, args: list[str]
+                    ) -> tuple[dict[str, str], dict[str, str]]:
+    """``{click parameter name: option}`` of the options the user typed in ``args``, and of
+    every option of the command they run.
 
     ``args`` are the group's arguments (subcommand and its options); nested groups are
-    followed. Only options given on the command line count: an error about a value the
-    user did not type must not name an option as its source. ``typed_only=False``: every
-    option of the command (what a message may point the user to).
+    followed. Only options given on the command line count as typed: an error about a
+    value the user did not type must not name an option as its source; any option of the
+    command may be what a message points the user to.
     """
-    out: dict[str, str] = {}
+    typed: dict[str, str] = {}
+    every: dict[str, str] = {}
     command: click.Command | None = group
     parent = ctx
     rest = list(args)
@@ -124,24 +126,25 @@ def typed_options(group: click.Group, ctx: click.Context, args: list[str], *,
         try:
             name, sub, rest = command.resolve_command(parent, rest)
         except click.ClickException:
-            return out
+            return typed, every
         if sub is None or name is None:
-            return out
+            return typed, every
         try:
             sub_ctx = sub.make_context(name, list(rest), parent=parent, resilient_parsing=True)
         except click.ClickException:
-            return out
+            return typed, every
         for param in sub.params:
             if not isinstance(param, click.Option) or param.name is None:
                 continue
-            source = sub_ctx.get_parameter_source(param.name)
-            if not typed_only or source in (click.core.ParameterSource.COMMANDLINE,
-                                            click.core.ParameterSource.ENVIRONMENT):
-                longs = [o for o in param.opts if o.startswith("--")]
-                out[param.name] = longs[0] if longs else param.opts[0]
+            longs = [o for o in param.opts if o.startswith("--")]
+            every[param.name] = longs[0] if longs else param.opts[0]
+            if sub_ctx.get_parameter_source(param.name) in (
+                    click.core.ParameterSource.COMMANDLINE,
+                    click.core.ParameterSource.ENVIRONMENT):
+                typed[param.name] = every[param.name]
         command, parent = sub, sub_ctx
         rest = remaining_args(sub_ctx)
-    return out
+    return typed, every
 
 
 def _option_of(parameter: str, options: dict[str, str]) -> str | None:
@@ -154,7 +157,7 @@ def renamed_for_user(err: TumourMimicError, typed: dict[str, str],
 
     The source becomes the typed option of the parameter it names; a parameter a message
     points to in backquotes (`` `allow_late_faults` ``) becomes that option of the command
-    (``options``, every option: see :func:`typed_options`) when it has one.
+    (``options``, every option: see :func:`command_options`) when it has one.
     """
     parameter = err.parameter
     if parameter is None and err.source is not None and _IDENTIFIER.match(err.source):

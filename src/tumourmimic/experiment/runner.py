@@ -314,7 +314,7 @@ def check_faults_can_act(faults: Sequence[FaultSpec], schedule: Schedule) -> Non
     Raises
     ------
     FaultSpecError
-        Naming the fault, its time and the scored span (``--allow-late-faults`` to mean it).
+        Naming the fault, its time and the scored span (``allow_late_faults`` to mean it).
     """
     from tumourmimic.twin.faults import FaultSpecError
 
