@@ -594,6 +594,198 @@ def _stop_report(stop: dict[str, Any] | None,
     return {**stop, "safe_state": SAFE_STATE if stop["action"] == ESTOP else None}
 
 
+class _Run:
+    """One run's closed loop and what it records, piece by piece.
+
+    :func:`run_experiment` builds the plant, the controller and the learner; this class
+    runs the lead-in, the trials and the lead-out on them, guards every reference, keeps
+    the series, metrics, guard events, an interruption and an operator's stop, and makes
+    the :class:`RunResult`.
+    """
+
+    def __init__(self, settings: RunSettings, schedule: Schedule, nominal: RigParams,
+                 true_rig: RigParams, loop: Any, learner: ILCLearner | None,
+                 on_chunk: ChunkHook | None, chunk_s: float) -> None:
+        self.settings = settings
+        self.schedule = schedule
+        self.nominal = nominal
+        self.true_rig = true_rig
+        self.loop = loop
+        self.learner = learner
+        self.on_chunk = on_chunk
+        self.dt = schedule.dt_s
+        self.chunk_samples = (max(1, round(chunk_s / self.dt)) if on_chunk is not None
+                              else None)
+        self.limits = reference_limits(nominal)
+        self.unscored: list[dict[str, np.ndarray]] = []
+        self.trials: list[TrialResult] = []
+        self.scored_errors: list[np.ndarray] = []  # periodic: the last trials' errors, mm
+        self.guard_events: list[dict[str, Any]] = []
+        self.interrupted: dict[str, Any] | None = None
+        self.stop: dict[str, Any] | None = None
+        self._trial_x_ref: np.ndarray | None = None
+
+    def correction(self, trial_index: int) -> np.ndarray:
+        """The learner's correction flag (4, n, 3) for a trial (0-based), m."""
+        if self.learner is None:
+            return np.zeros((4, self.schedule.trial_samples, 3))
+        return self.learner.flag_for_trial(trial_index)  # the learner blends each trial once
+
+    def _hook_for(self, piece: Piece,
+                  t0: float) -> Callable[[int, int, dict[str, np.ndarray]], bool]:
+        # The closed loop's chunk callback: a Chunk to on_chunk, its answer recorded.
+        r_ref_piece = piece.flag_mm[0] * 1e-3
+        geometry = self.true_rig.geometry
+        dt, loop, on_chunk = self.dt, self.loop, self.on_chunk
+        assert on_chunk is not None
+
+        def hook(k0: int, k1: int, a: dict[str, np.ndarray]) -> bool:
+            chunk = Chunk(piece=piece.kind, trial=piece.trial,
+                          t_s=t0 + np.arange(k0, k1) * dt, r_ref=_view(r_ref_piece, k0, k1),
+                          x_d=_view(a["x_d"], k0, k1), sensors=_view(a["sensors"], k0, k1),
+                          u=_view(a["u"], k0, k1), x_true=_view(a["x_true"], k0, k1),
+                          p_true=_view(a["p_true"], k0, k1), safe_state=loop.tripped,
+                          geometry=geometry)
+            action = check_action(on_chunk(chunk))
+            stop = self.stop
+            if action in (STOP, ESTOP) and (stop is None or
+                                            (action == ESTOP and stop["action"] == STOP)):
+                self.stop = {"action": action, "t_s": round(t0 + k1 * dt, 6),
+                             "piece": piece.kind, "trial": piece.trial or None,
+                             "trials_done": len(self.trials),
+                             "trials_requested": self.schedule.trials, "reason": None}
+            return action == ESTOP and not loop.tripped
+
+        return hook
+
+    def _x_ref(self, piece: Piece) -> np.ndarray:
+        # The piece's cylinder reference; every trial (period or replay) has the same one,
+        # mapped once.
+        if piece.kind != "trial":
+            return _cylinder_flag(piece.flag_mm, self.nominal)
+        if self._trial_x_ref is None:
+            self._trial_x_ref = _cylinder_flag(piece.flag_mm, self.nominal)
+            self._trial_x_ref.setflags(write=False)
+        return self._trial_x_ref
+
+    def run_piece(self, piece: Piece, delta: np.ndarray | None
+                  ) -> tuple[ClosedLoopResult, np.ndarray, np.ndarray]:
+        """Run one piece with the correction ``delta`` added; (result, x_ref, x_d)."""
+        loop, dt = self.loop, self.dt
+        x_ref = self._x_ref(piece)
+        x_d = x_ref if delta is None else x_ref + delta
+        where = piece.kind if piece.trial == 0 else f"trial {piece.trial}"
+        x_d, ev = guard_reference(x_d, self.nominal, t0_s=loop.time_s, dt_s=dt, where=where,
+                                  limits=self.limits)
+        self.guard_events.extend(ev)
+        res = loop.run(x_d, chunk_samples=self.chunk_samples,
+                       on_chunk=None if self.on_chunk is None
+                       else self._hook_for(piece, loop.time_s))
+        if loop.tripped and not loop.hold_done:
+            # the piece ended before the safe state was held long enough: hold on
+            hold = loop.run(np.zeros((4, round(DEFAULT_HOLD_S / dt) + 1, 3)))
+            res = _concat_results(res, hold, dt)
+        return res, x_ref, x_d
+
+    def _interrupt(self, piece: Piece, res: ClosedLoopResult, t0: float,
+                   x_ref: np.ndarray) -> None:
+        # A trip cut the piece short: keep what it scored before the detection.
+        dt = self.dt
+        m = min(len(res.t_s), piece.flag_mm.shape[1])
+        r_ref = piece.flag_mm[0, :m] * 1e-3
+        k_trip = res.tripped_at if res.tripped_at is not None else m
+        scored = piece.scored[:m] & (np.arange(m) < k_trip)
+        info: dict[str, Any] = {"piece": piece.kind, "trial": piece.trial or None,
+                                "complete": False,
+                                "recorded_s": round(len(res.t_s) * dt, 6),
+                                "scored_samples_before_detection": int(scored.sum())}
+        if scored.any():
+            info["metrics_before_detection"] = _rounded(
+                tracking_metrics(r_ref, res.r_true[:m], scored).as_dict())
+        if self.settings.record:
+            info["series"] = _series_tripped(piece, res, t0, r_ref, x_ref, dt)
+        self.interrupted = info
+
+    def unscored_piece(self, piece: Piece, delta: np.ndarray | None) -> None:
+        """Run the lead-in or the lead-out: recorded, not scored."""
+        t0 = self.loop.time_s
+        res, x_ref, x_d = self.run_piece(piece, delta)
+        if self.loop.tripped:
+            self._interrupt(piece, res, t0, x_ref[0])
+        elif self.settings.record:
+            self.unscored.append(_series(piece, res, t0, piece.flag_mm[0] * 1e-3, x_ref[0],
+                                         x_d[0]))
+
+    def lead_in(self, lead: Piece) -> None:
+        """The lead-in, with a loaded correction faded in on periodic runs."""
+        delta = None
+        if (self.learner is not None and self.schedule.periodic
+                and self.settings.learned_flag is not None):
+            delta = leibniz(_fade_in(self.schedule)[:, :, None], self.correction(0))
+        self.unscored_piece(lead, delta)
+
+    def run_trials(self, first_trial: Piece,
+                   progress: Callable[[str, int], None] | None) -> None:
+        """Every trial, each scored on the true state; the learner updated after each."""
+        schedule, learner, settings = self.schedule, self.learner, self.settings
+        first_trial.flag_mm.setflags(write=False)  # shared by every trial
+        for j in range(1, schedule.trials + 1):
+            if self.loop.tripped or self.stop is not None:
+                break
+            # a trial's reference does not depend on j (same period, or the same replay)
+            piece = first_trial if j == 1 else replace(first_trial, trial=j)
+            t0 = self.loop.time_s
+            res, x_ref, x_d = self.run_piece(piece, self.correction(j - 1) if learner else None)
+            if self.loop.tripped:
+                self._interrupt(piece, res, t0, x_ref[0])
+                break
+            r_ref = piece.flag_mm[0] * 1e-3
+            metrics = tracking_metrics(r_ref, res.r_true, piece.scored)
+            if learner is not None:
+                learner.update(j - 1, x_ref[0], res.x_meas)
+            series = (_series(piece, res, t0, r_ref, x_ref[0], x_d[0]) if settings.record
+                      else None)
+            activity = (_valve_budget_check(res.u, self.dt, self.nominal)
+                        if j == schedule.trials or settings.record else None)
+            if schedule.periodic and j > schedule.trials - REPEATABLE_TRIALS:
+                self.scored_errors.append((res.r_true - r_ref)[piece.scored] * 1e3)
+            self.trials.append(TrialResult(j, metrics, series, activity))
+            if progress:
+                progress("trial", j)
+
+    def lead_out(self, lead_out: Piece | None) -> None:
+        """The lead-out (periodic runs), with the last correction faded out."""
+        if lead_out is None or self.loop.tripped:
+            return
+        delta = None
+        if self.learner is not None:
+            delta = leibniz(_fade_out(self.schedule)[:, :, None],
+                            self.correction(len(self.trials)))
+        self.unscored_piece(lead_out, delta)
+
+    def result(self, *, faults: tuple[FaultSpec, ...], wall0: float, ident_s: float,
+               plant: Any) -> RunResult:
+        """The :class:`RunResult` of what ran."""
+        learner, loop = self.learner, self.loop
+        # the learner counts trials from 0; the summary from 1, like the trial list
+        events = ([{**ev.as_dict(), "trial": ev.trial + 1} for ev in learner.events]
+                  if learner is not None else [])
+        return RunResult(
+            settings=self.settings, schedule=self.schedule, nominal=self.nominal,
+            true_rig=self.true_rig, trials=self.trials, unscored=self.unscored,
+            ilc_summary=learner.summary() if learner is not None else None, events=events,
+            simulated_s=loop.time_s, wall_s=time.perf_counter() - wall0,
+            identification_s=ident_s, learner=learner, faults=faults,
+            trip=_detected_fault(loop.trip_report()),
+            interrupted=self.interrupted, stop=_stop_report(self.stop, self.interrupted),
+            stop_hit_speed_m_s=(float(loop.stop_contact[1].max())
+                                if loop.stop_contact[1].max() >= 0.0 else None),
+            guard_events=self.guard_events,
+            repeatable=_repeatable(self.trials, self.scored_errors),
+            plant_report=plant.report() if plant is not None else None,
+        )
+
+
 def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
                    progress: Callable[[str, int], None] | None = None,
                    on_chunk: ChunkHook | None = None,
@@ -646,161 +838,18 @@ def run_experiment(motion: Motion, nominal: RigParams, settings: RunSettings, *,
         progress("identified", 0)
 
     controller = make_controller(settings.controller, ctrl_rig, params, valve_map)
-
     loop = (ClosedLoop(true_rig, controller, seed=settings.seed,
                        sensor_noise=settings.sensor_noise, nominal=ctrl_rig,
                        supervise=settings.supervise, faults=faults) if plant is None else
             plant.closed_loop(controller, nominal=ctrl_rig, supervise=settings.supervise))
     loop.restart()
-    dt = schedule.dt_s
-    n = schedule.trial_samples
 
-    learner = _learner(settings, schedule)
-
-    def correction(trial_index: int) -> np.ndarray:
-        if learner is None:
-            return np.zeros((4, n, 3))
-        return learner.flag_for_trial(trial_index)  # the learner blends each trial once
-
-    unscored: list[dict[str, np.ndarray]] = []
-    trials: list[TrialResult] = []
-    scored_errors: list[np.ndarray] = []  # periodic motion: the last trials' errors, mm
-    guard_events: list[dict[str, Any]] = []
-    interrupted: dict[str, Any] | None = None
-
-    x_ref_cache: dict[str, np.ndarray] = {}
-    limits = reference_limits(nominal)
-    chunk_samples = max(1, round(chunk_s / dt)) if on_chunk is not None else None
-    stop: dict[str, Any] | None = None
-
-    def hook_for(piece: Piece, t0: float) -> Callable[[int, int, dict[str, np.ndarray]], bool]:
-        r_ref_piece = piece.flag_mm[0] * 1e-3
-        geometry = true_rig.geometry
-
-        def hook(k0: int, k1: int, a: dict[str, np.ndarray]) -> bool:
-            nonlocal stop
-            assert on_chunk is not None
-            chunk = Chunk(piece=piece.kind, trial=piece.trial,
-                          t_s=t0 + np.arange(k0, k1) * dt, r_ref=_view(r_ref_piece, k0, k1),
-                          x_d=_view(a["x_d"], k0, k1), sensors=_view(a["sensors"], k0, k1),
-                          u=_view(a["u"], k0, k1), x_true=_view(a["x_true"], k0, k1),
-                          p_true=_view(a["p_true"], k0, k1), safe_state=loop.tripped,
-                          geometry=geometry)
-            action = check_action(on_chunk(chunk))
-            if action in (STOP, ESTOP) and (stop is None or
-                                            (action == ESTOP and stop["action"] == STOP)):
-                stop = {"action": action, "t_s": round(t0 + k1 * dt, 6), "piece": piece.kind,
-                        "trial": piece.trial or None, "trials_done": len(trials),
-                        "trials_requested": schedule.trials, "reason": None}
-            return action == ESTOP and not loop.tripped
-
-        return hook
-
-    def run_piece(piece: Piece, delta: np.ndarray | None) -> tuple[ClosedLoopResult,
-                                                                    np.ndarray, np.ndarray]:
-        if piece.kind == "trial":
-            # every trial (period or replay) has the same reference: map it once
-            if "trial" not in x_ref_cache:
-                x_ref_cache["trial"] = _cylinder_flag(piece.flag_mm, nominal)
-                x_ref_cache["trial"].setflags(write=False)
-            x_ref = x_ref_cache["trial"]
-        else:
-            x_ref = _cylinder_flag(piece.flag_mm, nominal)
-        x_d = x_ref if delta is None else x_ref + delta
-        where = piece.kind if piece.trial == 0 else f"trial {piece.trial}"
-        x_d, ev = guard_reference(x_d, nominal, t0_s=loop.time_s, dt_s=dt, where=where,
-                                  limits=limits)
-        guard_events.extend(ev)
-        res = loop.run(x_d, chunk_samples=chunk_samples,
-                       on_chunk=None if on_chunk is None else hook_for(piece, loop.time_s))
-        if loop.tripped and not loop.hold_done:
-            # the piece ended before the safe state was held long enough: hold on
-            hold = loop.run(np.zeros((4, round(DEFAULT_HOLD_S / dt) + 1, 3)))
-            res = _concat_results(res, hold, dt)
-        return res, x_ref, x_d
-
-    def interrupt(piece: Piece, res: ClosedLoopResult, t0: float, x_ref: np.ndarray) -> None:
-        nonlocal interrupted
-        m = min(len(res.t_s), piece.flag_mm.shape[1])
-        r_ref = piece.flag_mm[0, :m] * 1e-3
-        k_trip = res.tripped_at if res.tripped_at is not None else m
-        scored = piece.scored[:m] & (np.arange(m) < k_trip)
-        info: dict[str, Any] = {"piece": piece.kind, "trial": piece.trial or None,
-                                "complete": False,
-                                "recorded_s": round(len(res.t_s) * dt, 6),
-                                "scored_samples_before_detection": int(scored.sum())}
-        if scored.any():
-            info["metrics_before_detection"] = _rounded(
-                tracking_metrics(r_ref, res.r_true[:m], scored).as_dict())
-        if settings.record:
-            info["series"] = _series_tripped(piece, res, t0, r_ref, x_ref, dt)
-        interrupted = info
-
-    # lead-in, with a loaded correction faded in on periodic runs
-    delta = None
-    if learner is not None and schedule.periodic and settings.learned_flag is not None:
-        delta = leibniz(_fade_in(schedule)[:, :, None], correction(0))
-    t0 = loop.time_s
-    res, x_ref, x_d = run_piece(lead, delta)
-    if loop.tripped:
-        interrupt(lead, res, t0, x_ref[0])
-    elif settings.record:
-        unscored.append(_series(lead, res, t0, lead.flag_mm[0] * 1e-3, x_ref[0], x_d[0]))
-
-    first_trial.flag_mm.setflags(write=False)  # shared by every trial
-    for j in range(1, schedule.trials + 1):
-        if loop.tripped or stop is not None:
-            break
-        # a trial's reference does not depend on j (same period, or the same replay)
-        piece = first_trial if j == 1 else replace(first_trial, trial=j)
-        t0 = loop.time_s
-        res, x_ref, x_d = run_piece(piece, correction(j - 1) if learner else None)
-        if loop.tripped:
-            interrupt(piece, res, t0, x_ref[0])
-            break
-        r_ref = piece.flag_mm[0] * 1e-3
-        metrics = tracking_metrics(r_ref, res.r_true, piece.scored)
-        if learner is not None:
-            learner.update(j - 1, x_ref[0], res.x_meas)
-        series = _series(piece, res, t0, r_ref, x_ref[0], x_d[0]) if settings.record else None
-        activity = (_valve_budget_check(res.u, dt, nominal)
-                    if j == schedule.trials or settings.record else None)
-        if schedule.periodic and j > schedule.trials - REPEATABLE_TRIALS:
-            scored_errors.append((res.r_true - r_ref)[piece.scored] * 1e3)
-        trials.append(TrialResult(j, metrics, series, activity))
-        if progress:
-            progress("trial", j)
-
-    if lead_out is not None and not loop.tripped:
-        delta = None
-        if learner is not None:
-            delta = leibniz(_fade_out(schedule)[:, :, None], correction(len(trials)))
-        t0 = loop.time_s
-        res, x_ref, x_d = run_piece(lead_out, delta)
-        if loop.tripped:
-            interrupt(lead_out, res, t0, x_ref[0])
-        elif settings.record:
-            unscored.append(_series(lead_out, res, t0, lead_out.flag_mm[0] * 1e-3, x_ref[0],
-                                    x_d[0]))
-
-    # the learner counts trials from 0; the summary from 1, like the trial list
-    events = ([{**ev.as_dict(), "trial": ev.trial + 1} for ev in learner.events]
-              if learner is not None else [])
-    trip = _detected_fault(loop.trip_report())
-    stop = _stop_report(stop, interrupted)
-    return RunResult(
-        settings=settings, schedule=schedule, nominal=nominal, true_rig=true_rig,
-        trials=trials, unscored=unscored,
-        ilc_summary=learner.summary() if learner is not None else None, events=events,
-        simulated_s=loop.time_s, wall_s=time.perf_counter() - wall0,
-        identification_s=ident_s, learner=learner, faults=faults, trip=trip,
-        interrupted=interrupted, stop=stop,
-        stop_hit_speed_m_s=(float(loop.stop_contact[1].max())
-                            if loop.stop_contact[1].max() >= 0.0 else None),
-        guard_events=guard_events,
-        repeatable=_repeatable(trials, scored_errors),
-        plant_report=plant.report() if plant is not None else None,
-    )
+    run = _Run(settings, schedule, nominal, true_rig, loop, _learner(settings, schedule),
+               on_chunk, chunk_s)
+    run.lead_in(lead)
+    run.run_trials(first_trial, progress)
+    run.lead_out(lead_out)
+    return run.result(faults=faults, wall0=wall0, ident_s=ident_s, plant=plant)
 
 
 def _repeatable(trials: list[TrialResult], errors: list[np.ndarray]) -> dict[str, Any] | None:
