@@ -61,8 +61,15 @@ def main() -> None:
                           flush=True)
     print(f"healthy noiseless runs: {false_trips} of {healthy} tripped")
     for ctrl, d in delays.items():
-        print(f"{ctrl}: freeze detected after median {statistics.median(d) * 1e3:.0f} ms, "
-              f"max {max(d) * 1e3:.0f} ms ({len(d)} cases)")
+        # an undetected freeze is a NaN: counted apart, since NaN has no place in an order
+        found = [x for x in d if x == x]
+        missed = len(d) - len(found)
+        if not found:
+            print(f"{ctrl}: no freeze detected ({len(d)} cases)")
+            continue
+        print(f"{ctrl}: freeze detected after median {statistics.median(found) * 1e3:.0f} ms, "
+              f"max {max(found) * 1e3:.0f} ms ({len(found)} of {len(d)} cases detected"
+              f"{f', {missed} NOT DETECTED' if missed else ''})")
 
 
 if __name__ == "__main__":
