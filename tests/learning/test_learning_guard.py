@@ -139,6 +139,11 @@ def test_guard_settings_are_validated() -> None:
         GuardSettings(window_trials=2)
     with pytest.raises(ControllerParameterError, match="alarm_z"):
         GuardSettings(alarm_z=0.0)
+    # counts of trials are whole numbers, and a bool is not one
+    for bad in ({"growth_trials": 2.5}, {"growth_trials": True}, {"window_trials": 6.0},
+                {"alarm_z": True}):
+        with pytest.raises(ControllerParameterError, match=next(iter(bad))):
+            GuardSettings(**bad)
 
 
 def test_guard_catches_a_too_high_gain_in_continuous_operation() -> None:

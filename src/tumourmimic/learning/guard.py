@@ -161,10 +161,18 @@ class GuardSettings:
             value = getattr(self, f.name)
             if value is None and or_none:
                 continue
-            if not isinstance(value, int | float) or value not in allowed:
+            # a bool is an int to Python, never a setting here
+            if (isinstance(value, bool) or not isinstance(value, int | float)
+                    or value not in allowed):
                 raise ControllerParameterError(
                     f"guard {f.name} must lie in {allowed}{' or be None' if or_none else ''}, "
                     f"got {value!r}", source=f"ilc.guard.{f.name}")
+        for name in ("growth_trials", "window_trials"):  # counts of trials
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ControllerParameterError(
+                    f"guard {name} must be a whole number of trials, got {value!r}",
+                    source=f"ilc.guard.{name}")
         if self.window_trials < self.growth_trials + 1:
             raise ControllerParameterError("guard window_trials must be >= growth_trials + 1",
                                            source="ilc.guard.window_trials")
