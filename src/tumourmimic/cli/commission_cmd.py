@@ -20,6 +20,7 @@ from tumourmimic.cli.options import (
     no_noise_option,
     rig_option,
     seed_option,
+    twin_mismatch,
 )
 from tumourmimic.io import strict_json
 
@@ -68,7 +69,6 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: int
     from tumourmimic.errors import TumourMimicError
     from tumourmimic.io.atomic import atomic_directory, check_output_path
     from tumourmimic.rig import load_rig
-    from tumourmimic.rig.mismatch import ParameterMismatch
 
     if io_url is not None:
         ctx = click.get_current_context()
@@ -81,9 +81,7 @@ def commission(out_dir: str, io_url: str | None, rig_path: str | None, seed: int
                                    "rig; a remote rig (--io) is what it is: give them to "
                                    "'tumourmimic twin serve' instead", source="--io")
     seed_n = seed
-    scale = (mismatch_scale
-             if mismatch_scale is not None else 1.0)
-    mismatch = ParameterMismatch().scaled(scale)
+    mismatch = twin_mismatch(False, mismatch_scale)
     settings = CommissionSettings()
     if experiments is not None:
         chosen = tuple(e.strip() for e in experiments.split(",") if e.strip())

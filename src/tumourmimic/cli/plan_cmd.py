@@ -15,6 +15,7 @@ from tumourmimic.cli.options import (
     json_option,
     profile_option,
     rig_option,
+    seed_option,
     valves_option,
 )
 from tumourmimic.io.table_formats import FORMATS
@@ -34,11 +35,11 @@ from tumourmimic.io.table_formats import FORMATS
 @click.option("--out", "out_dir", metavar="PLAN_DIR", required=True,
               help="Directory to create (must be new or empty).")
 @force_option("Replace a non-empty PLAN_DIR.")
-@click.option("--seed", metavar="N", help="Seed of an irregular model (default 0).")
+@seed_option("Seed of an irregular model.")
 @json_option()
 def plan(source: str, duration: str | None, rig_path: str | None, controller_path: str | None,
          profile: str, valves_path: str | None, rate: str | None, fmt: str, out_dir: str,
-         force: bool, seed: str | None, as_json: bool, **motion_opts: Any) -> None:
+         force: bool, seed: int, as_json: bool, **motion_opts: Any) -> None:
     """Plan a motion for a rig whose loops run on a real-time target.
 
     Writes PLAN_DIR: per cylinder the reference and its derivatives to jerk, the
@@ -47,7 +48,6 @@ def plan(source: str, duration: str | None, rig_path: str | None, controller_pat
     reference) and plan.json with the content hash. Then run a trial on the target (or
     `tumourmimic twin play`) and learn from its recording with `tumourmimic learn`.
     """
-    from tumourmimic.cli.motion_options import parse_count
     from tumourmimic.control.parameters import load_controller_params
     from tumourmimic.control.valve_map import load_valve_map, parse_valve_map
     from tumourmimic.offline.plan import build_plan, check_plan_dir, with_rate, write_plan
@@ -55,7 +55,7 @@ def plan(source: str, duration: str | None, rig_path: str | None, controller_pat
 
     out = Path(out_dir)
     check_plan_dir(out, force)  # refuse before the work
-    seed_n = parse_count(seed, "--seed") if seed is not None else 0
+    seed_n = seed
     duration_s = (parse_number(duration, "--duration", positive=True)
                   if duration is not None else None)
     rate_hz = parse_number(rate, "--rate", positive=True) if rate is not None else None

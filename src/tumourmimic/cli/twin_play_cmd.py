@@ -16,7 +16,9 @@ from tumourmimic.cli.options import (
     mismatch_scale_option,
     no_mismatch_option,
     no_noise_option,
+    seed_option,
     twin_mismatch,
+    valves_option,
 )
 from tumourmimic.io.table_formats import FORMATS, SUFFIX
 
@@ -69,17 +71,15 @@ def read_desired(path: str, plan) -> tuple[np.ndarray, int]:
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default=None,
               help="Recording format (default: from the file name, .mat in the plan's MAT "
               "flavour); dspace: ControlDesk-style MAT v7.3.")
-@click.option("--seed", metavar="N", help="Seed of the twin's parameter mismatch (the "
-              "same plant for every trial) and, with the trial number, of its sensor "
-              "noise (default 0).")
-@click.option("--valves", "valves_path", metavar="FILE",
-              help="Valve map of the twin (default: identified on it, as run does).")
+@seed_option("Seed of the twin's parameter mismatch (the same plant for every trial) "
+             "and, with the trial number, of its sensor noise.")
+@valves_option("Valve map of the twin (default: identified on it, as run does).")
 @no_noise_option()
 @no_mismatch_option()
 @mismatch_scale_option("The default mismatch ranges times K (default 1), as 'run "
                        "--mismatch-scale'.")
 @json_option()
-def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str | None,
+def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: int,
          valves_path: str | None, no_noise: bool, no_mismatch: bool,
          mismatch_scale: float | None, as_json: bool) -> None:
     """Run one trial of PLAN_DIR with the DESIRED trajectory on the twin; write RECORDING.
@@ -92,7 +92,7 @@ def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str 
     Exit status 3 when the safety supervisor stops the trial (no recording is written;
     with --json the trip report is printed under "fault").
     """
-    from tumourmimic.cli.motion_options import output_path, parse_count
+    from tumourmimic.cli.motion_options import output_path
     from tumourmimic.control.valve_map import load_valve_map
     from tumourmimic.experiment.play import PlayFault, play_trial
     from tumourmimic.io.recordings import SignalTable, write_table
@@ -106,7 +106,7 @@ def play(plan_dir: str, desired: str, out_path: str, fmt: str | None, seed: str 
             suffix, plan.fmt if SUFFIX[plan.fmt] == ".mat" else "mat")
     out = output_path(out_path, "--out", (SUFFIX[fmt],))
     assert out is not None
-    seed_n = parse_count(seed, "--seed") if seed is not None else 0
+    seed_n = seed
     x_d, trial = read_desired(desired, plan)
     nominal, params, _ = plan_setup(plan)
     valve_map = load_valve_map(valves_path) if valves_path else None

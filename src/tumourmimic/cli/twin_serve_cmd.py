@@ -18,6 +18,7 @@ from tumourmimic.cli.options import (
     no_mismatch_option,
     no_noise_option,
     rig_option,
+    seed_option,
     twin_mismatch,
 )
 from tumourmimic.cli.types import Number
@@ -28,8 +29,7 @@ from tumourmimic.cli.types import Number
 @click.option("--port", type=click.IntRange(0, 65535), default=0, show_default=True,
               help="UDP port (0: any free port; the first line of output names it).")
 @rig_option()
-@click.option("--seed", type=click.IntRange(0, None), default=0, show_default=True,
-              help="Seed of the parameter mismatch and the sensor noise (as 'run --seed').")
+@seed_option("Seed of the parameter mismatch and the sensor noise (as 'run --seed').")
 @no_noise_option()
 @no_mismatch_option()
 @mismatch_scale_option("The default mismatch ranges times K (default 1), as 'run "
