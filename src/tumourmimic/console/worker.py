@@ -112,6 +112,28 @@ def _joined(chunks: list[Any]) -> Any:
         for n in _CHUNK_ROWS})
 
 
+#: What the Run page (or the console's command line) calls the library parameters an error
+#: may name, as its source or in backquotes (see :func:`message_for_the_page`).
+PAGE_NAMES: dict[str, str] = {
+    "trials": "'trials'",
+    "seed": "'seed'",
+    "faults": "'inject a fault' / 'fault at t'",
+    "valves_path": "'tumourmimic console --valves'",
+    "io_url": "'tumourmimic console --io'",
+    # the page offers no such switch: a late fault is a command-line choice
+    "allow_late_faults": "'tumourmimic run --allow-late-faults' (not on this page)",
+}
+
+
+def message_for_the_page(err: Any) -> str:
+    """A library error as the Run page shows it: its parameters named as the page names
+    them (:data:`PAGE_NAMES`), any other backquoted parameter as plain text."""
+    from tumourmimic.cli.error_line import renamed_for_user
+
+    out = renamed_for_user(err, PAGE_NAMES, PAGE_NAMES)
+    return str(out).replace("`", "")
+
+
 def worker_main(req: RunRequest, events: Any, control: Any, estop: Any) -> None:
     """Run ``req`` (in the worker process); every message goes to ``events`` (a pipe)."""
     def send(kind: str, **data: Any) -> None:
@@ -123,7 +145,7 @@ def worker_main(req: RunRequest, events: Any, control: Any, estop: Any) -> None:
         from tumourmimic.errors import TumourMimicError
 
         if isinstance(err, TumourMimicError):
-            send("error", message=str(err))
+            send("error", message=message_for_the_page(err))
         else:
             send("error", message=f"internal error: {err!r}", detail=traceback.format_exc())
 
