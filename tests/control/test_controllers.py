@@ -87,7 +87,9 @@ def _loop(kernel, n, state, params, table, sensors, ref, u, diag):
 
 def test_many_compiled_steps_stay_finite_and_bounded(cascaded, nominal):
     """20 000 steps from a compiled loop (as the bench times them: ``tumourmimic bench``,
-    ``controller_step_us``) on a noisy held reading: inputs within [-1, 1], state finite."""
+    ``controller_step_us``) at rest at home, one pressure reading stepping through a
+    200 Pa sawtooth: the inputs stay within [-1, 1] and the state (observers, integrators,
+    filters) stays finite."""
     s, ref = _reset_at_home(cascaded, nominal)
     u, diag = np.zeros(6), np.zeros(N_DIAG)
     args = (cascaded.state, cascaded.param_vector, cascaded.table, s, ref, u, diag)

@@ -154,8 +154,8 @@ def test_closed_valves_or_changing_readings_do_not_trip(nominal, identified, u):
 
 def test_the_pid_hands_the_supervisor_a_real_valve_map():
     # The PID law needs no valve model, but the supervisor's chamber model reads the
-    # controller's table; a dummy array there was read past its end (nondeterministic
-    # trips and a ZeroDivisionError inside the compiled loop on a loaded machine).
+    # controller's table wherever a chamber's valve input points: the table must be a
+    # whole valve map (a short array is read past its end inside the compiled loop).
     from tumourmimic.control.identification import nominal_valve_map
     from tumourmimic.control.pid import PIDController
     from tumourmimic.control.valve_map import ValveMap

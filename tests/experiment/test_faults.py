@@ -89,8 +89,8 @@ def test_no_false_alarm_default_motion(setup):
 @pytest.mark.parametrize("controller", ["cascaded", "pid"])
 def test_no_false_alarm_without_sensor_noise(setup, controller):
     # A noiseless reading on its 50 Pa grid repeats while a pressure loop holds its
-    # chamber; the frozen-pressure check must tell that from a frozen sensor (it did not,
-    # on these two motions, when it counted repeats of a driven valve).
+    # chamber; the frozen-pressure check must tell that from a frozen sensor (a count of
+    # repeats of a driven valve alone cannot, on these two motions).
     for motion in (SeppenwooldeModel(tau_s=2.0),
                    SeppenwooldeModel(tau_s=2.5, amplitude_mm=(2.0, 5.0, 16.0))):
         res = run_experiment(motion, setup[0], RunSettings(
