@@ -115,8 +115,8 @@ class PIDController(KernelStepping):
         self.nominal = nominal
         self.params = params or load_controller_params()
         self.param_vector = pack_pid_params(nominal, self.params)
-        # a real map, never a dummy: the supervisor reads the table wherever its chamber
-        # model looks (a one-element array there reads past its end)
+        # a whole valve map although the PID law needs none: the supervisor's chamber model
+        # reads the controller's table wherever a chamber's valve input points
         self.table = (valve_map or nominal_valve_map(nominal)).packed()
         self.state = np.zeros(PID_NSTATE)
         self.diag = np.zeros(N_DIAG)
