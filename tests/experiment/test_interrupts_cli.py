@@ -88,7 +88,8 @@ def test_force_replacement_interrupted_while_writing_never_mixes(tmp_path):
 @pytest.mark.slow
 def test_sigint_3_4_s_into_a_run(tmp_path):
     """The probe's repro: SIGINT 3.4 s into ``run --trials 5 --out S``: exit 130, one line,
-    no traceback; S is absent or a complete, marked interrupted result."""
+    no traceback; S is absent, or a complete result marked interrupted, or (a signal that
+    came while the finished run was being written) the whole run, and the line says so."""
     proc = CliProcess(["run", "--trials", "5", "--out", "S"], tmp_path)
     try:
         time.sleep(3.4)
@@ -97,11 +98,17 @@ def test_sigint_3_4_s_into_a_run(tmp_path):
     finally:
         proc.close()
     assert status == 130, stderr
-    assert _one_line(stderr).startswith("tumourmimic: interrupted by SIGINT")
+    line = _one_line(stderr)
+    assert line.startswith("tumourmimic: interrupted by SIGINT")
     out = tmp_path / "S"
     if out.exists():
         summary = _run_folder(out)
-        assert summary["complete"] is False and (out / "INTERRUPTED.txt").is_file()
+        # 3.4 s is near the end of a warm run: the signal may come while it is written
+        if summary["complete"]:
+            assert len(summary["trials"]) == 5 and not (out / "INTERRUPTED.txt").exists()
+            assert "the complete results were written" in line, line
+        else:
+            assert (out / "INTERRUPTED.txt").is_file()
     assert _siblings(out) == []
 
 
