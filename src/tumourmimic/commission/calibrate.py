@@ -285,42 +285,75 @@ def sweep_points(records: list[Record], nominal: RigParams, offsets: np.ndarray,
     return {i: np.array(rows).reshape(-1, 5) for i, rows in out.items()}
 
 
+#: Least ratio of the fastest to the slowest steady sweep speed of a cylinder for its
+#: ``sigma_2`` to be fitted: at one speed ``F = sgn(v) F_C + sigma_2 v`` gives one number
+#: for two parameters (both directions at one speed give the same number again).
+SWEEP_SPEED_SPREAD_MIN = 1.25
+
+
+def viscous_identifiable(points: np.ndarray) -> bool:
+    """True when the steady sweep windows ``points`` (rows ``v, F, ...``) of a cylinder
+    span enough speeds to tell ``sigma_2`` from ``F_C`` (:data:`SWEEP_SPEED_SPREAD_MIN`)."""
+    speed = np.abs(points[:, 0])
+    return bool(speed.size and speed.max() >= SWEEP_SPEED_SPREAD_MIN * speed.min())
+
+
 def fit_friction_static(points: dict[int, np.ndarray], nominal: RigParams
                         ) -> tuple[dict[int, tuple[float, float]], float, np.ndarray, float,
                                    dict[str, Fitted]]:
     """``F_C``, ``sigma_2`` per cylinder and the payload mass from the steady sweep windows.
 
-    The Stribeck term is left out here (the windows are far above ``v_s``, where it is
-    below 1e-3 of ``F_S - F_C``) and fitted with the breakaway and step records.
+    The force of a steady window is ``F = sgn(v) F_C + sigma_2 v + m_p g_i(x)`` (``g_i``
+    the load per kg of payload on cylinder ``i``). The Stribeck term is left out here (the
+    windows are far above ``v_s``, where it is below 1e-3 of ``F_S - F_C``) and fitted
+    with the breakaway and step records. A cylinder whose windows all have about one
+    speed (:func:`viscous_identifiable`) keeps the nominal ``sigma_2`` and fits ``F_C``
+    alone. A solution with a negative force or payload (the data cannot place them) is
+    fitted again with those bounded below by 0: the rig file never gets a value that the
+    rig parser refuses.
     """
     cyls = [i for i in range(N_CYLINDERS) if points[i].shape[0] >= 4]
     if not cyls:
         return {}, nominal.load.payload_mass_kg, np.zeros(0), math.nan, {}
     loads = {i: _load_per_kg(points[i][:, 2:5], nominal)[:, i] for i in cyls}
+    viscous = {i: viscous_identifiable(points[i]) for i in cyls}
+    # theta: per cylinder F_C and (when identifiable) sigma_2, then the payload mass
+    index: dict[int, tuple[int, int | None]] = {}
+    theta0: list[float] = []
+    for i in cyls:
+        c = nominal.cylinders[i]
+        index[i] = (len(theta0), len(theta0) + 1 if viscous[i] else None)
+        theta0 += [c.coulomb_force_n, c.lugre_sigma2_n_s_m] if viscous[i] else [
+            c.coulomb_force_n]
+    theta0.append(nominal.load.payload_mass_kg)
+
+    def sigma2(theta: np.ndarray, i: int) -> float:
+        k = index[i][1]
+        return nominal.cylinders[i].lugre_sigma2_n_s_m if k is None else theta[k]
 
     def residual(theta: np.ndarray) -> np.ndarray:
         mp = theta[-1]
         out = []
-        for j, i in enumerate(cyls):
+        for i in cyls:
             v, f = points[i][:, 0], points[i][:, 1]
-            fc, s2 = theta[2 * j], theta[2 * j + 1]
+            fc, s2 = theta[index[i][0]], sigma2(theta, i)
             out.append(np.sign(v) * fc + s2 * v + mp * loads[i] - f)
         return np.concatenate(out)
 
-    theta0 = []
-    for i in cyls:
-        c = nominal.cylinders[i]
-        theta0 += [c.coulomb_force_n, c.lugre_sigma2_n_s_m]
-    theta0.append(nominal.load.payload_mass_kg)
     res = least_squares(residual, np.array(theta0), x_scale="jac")
+    if np.any(res.x < 0.0):
+        res = least_squares(residual, np.clip(np.array(theta0), 0.0, None),
+                            bounds=(0.0, np.inf), x_scale="jac")
     ci = _ci(res)
-    out = {i: (float(res.x[2 * j]), float(res.x[2 * j + 1])) for j, i in enumerate(cyls)}
+    out = {i: (float(res.x[index[i][0]]), float(sigma2(res.x, i))) for i in cyls}
     fitted = {}
-    for j, i in enumerate(cyls):
-        fitted[f"cylinder_{i + 1}.coulomb_force_n"] = Fitted(res.x[2 * j], ci[2 * j], "N",
+    for i in cyls:
+        k_fc, k_s2 = index[i]
+        fitted[f"cylinder_{i + 1}.coulomb_force_n"] = Fitted(res.x[k_fc], ci[k_fc], "N",
                                                              "sweep")
-        fitted[f"cylinder_{i + 1}.lugre_sigma2_n_s_m"] = Fitted(res.x[2 * j + 1],
-                                                                ci[2 * j + 1], "N s/m", "sweep")
+        if k_s2 is not None:
+            fitted[f"cylinder_{i + 1}.lugre_sigma2_n_s_m"] = Fitted(res.x[k_s2], ci[k_s2],
+                                                                    "N s/m", "sweep")
     fitted["load.payload_mass_kg"] = Fitted(res.x[-1], ci[-1], "kg", "sweep")
     rms = float(np.sqrt(np.mean(res.fun**2)))
     return out, float(res.x[-1]), ci, rms, fitted

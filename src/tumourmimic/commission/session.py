@@ -20,9 +20,10 @@ from tumourmimic.commission.experiments import (
 )
 from tumourmimic.commission.rig_toml import rig_to_toml
 from tumourmimic.commission.twin_plant import commission_twin, cylinder_offsets
+from tumourmimic.errors import RigParameterError
 from tumourmimic.io.atomic import write_text_atomic
 from tumourmimic.rig.mismatch import ParameterMismatch, apply_mismatch
-from tumourmimic.rig.params import RigParams
+from tumourmimic.rig.params import RigParams, parse_rig_toml
 
 
 def commission_on_twin(out_dir: str | Path, nominal: RigParams, *, seed: int = 0,
@@ -102,10 +103,21 @@ def calibrate_dir(directory: str | Path, out_path: str | Path) -> dict[str, Any]
     header = (f"Calibrated by 'tumourmimic calibrate' from {directory}\n"
               f"({len(data.records)} records, commissioning {data.status}). Parameters\n"
               "the records did not reach keep the nominal rig's values.")
-    write_text_atomic(out, rig_to_toml(cal.rig, header))
+    rig_text = rig_to_toml(cal.rig, header)
+    ctrl_text = rig_to_toml(controller_rig(cal.rig, data.nominal),
+                            header + "\n\n" + CONTROLLER_RIG_NOTE)
+    for text in (rig_text, ctrl_text):
+        # what 'run --rig' would refuse is not written (the fits keep to the physical
+        # ranges; this is the last check, against the rig parser itself)
+        try:
+            parse_rig_toml(text, str(out))
+        except RigParameterError as err:
+            raise CommissioningError(f"the fit gave a rig that the rig parser refuses "
+                                     f"({err}); nothing written",
+                                     source=str(directory)) from None
+    write_text_atomic(out, rig_text)
     ctrl_path = out.with_name(out.stem + "_controller.toml")
-    write_text_atomic(ctrl_path, rig_to_toml(controller_rig(cal.rig, data.nominal),
-                                             header + "\n\n" + CONTROLLER_RIG_NOTE))
+    write_text_atomic(ctrl_path, ctrl_text)
     params = {k: {"value": _finite(v.value), "ci95": _finite(v.ci95), "unit": v.unit,
                   "from": v.source} for k, v in cal.parameters.items()}
     summary: dict[str, Any] = {
@@ -124,6 +136,13 @@ def calibrate_dir(directory: str | Path, out_path: str | Path) -> dict[str, Any]
                                      "reliably",
         },
     }
+    for i in range(len(cal.rig.cylinders)):
+        name = f"cylinder_{i + 1}"
+        if (f"{name}.coulomb_force_n" in cal.parameters
+                and f"{name}.lugre_sigma2_n_s_m" not in cal.parameters):
+            summary["not_identified"][f"{name}.lugre_sigma2_n_s_m"] = (
+                "kept nominal: the steady sweep windows of this cylinder have about one "
+                "speed, which cannot tell the viscous friction from F_C")
     truth = rec_io.read_truth(directory)
     if truth is not None:
         errors, ok, all_ok = compare_with_truth(cal, truth[0], truth[1])
