@@ -104,7 +104,7 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
     """
     from tumourmimic.cli import interrupts
     from tumourmimic.control.valve_map import check_map_fits_rig, load_valve_map
-    from tumourmimic.experiment.runner import RunSettings, run_experiment
+    from tumourmimic.experiment.runner import RunSettings
     from tumourmimic.learning import storage
     from tumourmimic.rig import load_rig
     from tumourmimic.twin.faults import parse_fault
@@ -142,25 +142,9 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
                                          n_samples=ids[2], periodic=ids[3])
         settings = replace(settings, learned_flag=stored.flag)
 
-    plant = None
-    if io_url is not None:
-        from tumourmimic.realtime.cli_support import open_remote_plant
-
-        plant = open_remote_plant(io_url, faults=faults)
-    bar = _ProgressBar(n_trials + 1, quiet=as_json)
-
-    # SIGINT / SIGTERM during the closed loop: the hook asks for an e-stop (cli.interrupts)
     guard = interrupts.active()
-    try:
-        result = run_experiment(choice.motion, nominal, settings, progress=bar.progress,
-                                on_chunk=guard.chunk_hook if guard is not None else None,
-                                plant=plant)
-    finally:
-        if plant is not None:
-            plant.close()
-        if guard is not None:
-            guard.end_of_run()
-        bar.close()
+    result = _run_guarded(choice.motion, nominal, settings, io_url, faults, guard,
+                          quiet=as_json)
     if guard is not None and guard.signum is not None:
         _interrupted(result, guard.signum, out_dir, force)
 
@@ -183,6 +167,31 @@ def run(source: str, duration: float | None, controller: str, ilc: str, trials: 
         _print(summary, written)
     if result.ended_by_fault:
         sys.exit(EXIT_FAULT)
+
+
+def _run_guarded(motion: Any, nominal: Any, settings: Any, io_url: str | None,
+                 faults: tuple[Any, ...], guard: Any, *, quiet: bool) -> Any:
+    """The run on the twin, or on the box at ``io_url``, with a progress bar; a SIGINT /
+    SIGTERM during the closed loop asks for an e-stop through ``guard``
+    (:mod:`tumourmimic.cli.interrupts`). The box's link is closed whatever happens."""
+    from tumourmimic.experiment.runner import run_experiment
+
+    plant = None
+    if io_url is not None:
+        from tumourmimic.realtime.cli_support import open_remote_plant
+
+        plant = open_remote_plant(io_url, faults=faults)
+    bar = _ProgressBar(settings.trials + 1, quiet=quiet)
+    try:
+        return run_experiment(motion, nominal, settings, progress=bar.progress,
+                              on_chunk=guard.chunk_hook if guard is not None else None,
+                              plant=plant)
+    finally:
+        if plant is not None:
+            plant.close()
+        if guard is not None:
+            guard.end_of_run()
+        bar.close()
 
 
 def _checked_outputs(save_learned: str | None, learned_path: str | None, out_dir: str | None,
