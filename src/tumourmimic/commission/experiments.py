@@ -375,6 +375,20 @@ class Session:
             self._store(name, kind, start, rows_u, rows_s, meta)
         return self.records[-1]
 
+    def coast_to_rest(self, i: int, *, where: str, what: str, samples: int = 100) -> None:
+        """Valves closed (the safe state, after a record's end or a speed trip): the
+        pistons coast to rest against the trapped air for ``samples`` samples, at first
+        faster for a few ms while the pressures even out. Closing the valves is all a
+        supervisor could do, so the coast is checked for positions only: cylinder ``i``
+        leaving its stroke stops commissioning (``what`` names the experiment)."""
+        coast = _hold_inputs(self.plant, np.zeros(N_VALVE_INPUTS), self.settings.dt_s,
+                             samples, self.sensors)
+        self.sensors = coast[-1]
+        xc = self.x(coast)
+        if np.any((xc < self.full_window[0]) | (xc > self.full_window[1])):
+            raise self.stop(f"cylinder {i + 1} left its stroke after the {what}; "
+                            "valves closed", where=where)
+
     @contextmanager
     def dropped_if_too_fast(self, where: str, what: str) -> Iterator[None]:
         """A speed trip inside the block drops the record it made: kept, marked
@@ -631,6 +645,10 @@ def exp_blocked(s: Session) -> None:
 def exp_sweep(s: Session) -> None:
     """Meter-out sweeps at several speeds, both directions, one cylinder at a time."""
     st = s.settings
+    # Every cylinder to mid-stroke first: an idle one, valves closed, creeps under its
+    # load and the chambers' leakage (2.3 mm during two cylinders' sweeps, seen on a twin),
+    # and the blocked experiment leaves them 2 mm inside the window's end.
+    s.move_to(0.5 * np.asarray(s.stroke), where="commission: friction sweep, start")
     for i in st.cylinders:
         for k, vent in enumerate(st.sweep_vent_inputs):
             for direction in (1, -1):
@@ -805,6 +823,9 @@ def exp_step(s: Session) -> None:
                     if len(s.records) > n_before:
                         s.records[-1].meta["tripped"] = str(err)
                         s.records[-1].kind = "step_tripped"
+                    # the supervisor closed the valves at the limit: a light piston is
+                    # still faster than it for a few ms
+                    s.coast_to_rest(i, where=where, what="pressure step")
                     if attempt == 2:
                         # Still too fast: this direction gives no step; the record stays
                         # (marked) and the mass is fitted from the other direction.
@@ -907,16 +928,7 @@ def exp_oscillation(s: Session) -> None:
                              "amplitudes": [float(a) for a in amps],
                              "freqs_hz": [float(f) for f in freqs],
                              "modulation_sample": lead})
-            # Valves closed (the safe state, after the record's end or a trip): the piston,
-            # up to the speed limit, coasts to rest against the trapped air, at first
-            # faster for a few ms while the pressures even out. Closing the valves is all
-            # a supervisor could do, so the coast is checked for positions only.
-            coast = _hold_inputs(s.plant, np.zeros(N_VALVE_INPUTS), st.dt_s, 100, s.sensors)
-            s.sensors = coast[-1]
-            xc = s.x(coast)
-            if np.any((xc < s.full_window[0]) | (xc > s.full_window[1])):
-                raise s.stop(f"cylinder {i + 1} left its stroke after the oscillation; "
-                             "valves closed", where=where)
+            s.coast_to_rest(i, where=where, what="oscillation")
             s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)
         s.move_to(np.where(np.arange(N_CYLINDERS) == i, 0.5 * s.stroke[i], s.x()),
                   where=f"commission: oscillation, cylinder {i + 1}")
