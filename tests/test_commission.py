@@ -12,7 +12,11 @@ from click.testing import CliRunner
 
 from tumourmimic.cli import main
 from tumourmimic.commission.calibrate import calibrate, compare_with_truth
-from tumourmimic.commission.experiments import CommissioningError, CommissionSettings
+from tumourmimic.commission.experiments import (
+    CommissioningError,
+    CommissionSettings,
+    positions_from_sensors,
+)
 from tumourmimic.commission.records import read_commission, read_truth
 from tumourmimic.commission.rig_toml import rig_to_toml
 from tumourmimic.commission.session import commission_on_twin
@@ -188,3 +192,22 @@ def test_controller_rig_keeps_the_nominal_masses_and_every_other_fit(nominal):
         assert replace(k, reduced_mass_kg=c.reduced_mass_kg) == c
     assert ctrl.valves == cal.valves and ctrl.load == cal.load
 
+
+
+@pytest.mark.parametrize("seed", [7, 10])
+def test_healthy_light_twins_at_twice_the_mismatch_are_commissioned(tmp_path, nominal, seed):
+    """Seed 7 (light, free-running cylinder 1: its pressure steps trip the speed limit and
+    are dropped; the pistons coast to rest before the next supervised hold) and seed 10
+    (cylinder 3 idle near the window's end crept out of it during the other sweeps before
+    the sweeps started at mid-stroke) commission to the end, within the window."""
+    commission_on_twin(tmp_path, nominal, seed=seed, mismatch=ParameterMismatch().scaled(2.0))
+    data = read_commission(tmp_path)
+    assert data.status == "complete", data.message
+    low, high = CommissionSettings().stroke_window_m
+    for r in data.records:
+        if r.kind in ("sweep", "step", "step_tripped"):
+            x = positions_from_sensors(r.sensors, nominal, np.zeros(3))
+            idle = [j for j in range(3) if j != int(r.meta["cylinder"])]
+            assert np.all((x[:, idle] > low - 5e-4) & (x[:, idle] < high + 5e-4)), r.name
+    if seed == 7:
+        assert any(r.kind == "step_tripped" for r in data.records)

@@ -665,6 +665,8 @@ def exp_sweep(s: Session) -> None:
                              where=where, until=past,
                              meta={"cylinder": i, "direction": direction,
                                    "vent_input": vent})
+                if s.records[-1].meta.get("tripped"):
+                    s.coast_to_rest(i, where=where, what="sweep")
                 s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)
         # back to mid-stroke, so that an idle cylinder never creeps out of the window
         s.move_to(np.where(np.arange(N_CYLINDERS) == i, 0.5 * s.stroke[i], s.x()),
