@@ -194,13 +194,18 @@ def test_controller_rig_keeps_the_nominal_masses_and_every_other_fit(nominal):
 
 
 
-@pytest.mark.parametrize("seed", [7, 10])
+@pytest.mark.parametrize("seed", [7, 10, 13])
 def test_healthy_light_twins_at_twice_the_mismatch_are_commissioned(tmp_path, nominal, seed):
     """Seed 7 (light, free-running cylinder 1: its pressure steps trip the speed limit and
-    are dropped; the pistons coast to rest before the next supervised hold) and seed 10
+    are dropped; the pistons coast to rest before the next supervised hold), seed 10
     (cylinder 3 idle near the window's end crept out of it during the other sweeps before
-    the sweeps started at mid-stroke) commission to the end, within the window."""
-    commission_on_twin(tmp_path, nominal, seed=seed, mismatch=ParameterMismatch().scaled(2.0))
+    the sweeps started at mid-stroke) and seed 13 (cylinder 1 jumps at 81 mm/s while
+    moved to its first sweep's start, which stopped commissioning before a tripped move
+    coasted and started again with half the drive) commission to the end, within the
+    window."""
+    said: list[str] = []
+    commission_on_twin(tmp_path, nominal, seed=seed, mismatch=ParameterMismatch().scaled(2.0),
+                       progress=said.append)
     data = read_commission(tmp_path)
     assert data.status == "complete", data.message
     low, high = CommissionSettings().stroke_window_m
@@ -211,3 +216,5 @@ def test_healthy_light_twins_at_twice_the_mismatch_are_commissioned(tmp_path, no
             assert np.all((x[:, idle] > low - 5e-4) & (x[:, idle] < high + 5e-4)), r.name
     if seed == 7:
         assert any(r.kind == "step_tripped" for r in data.records)
+    retried = [m for m in said if "starts again with half the drive" in m]
+    assert bool(retried) == (seed == 13), retried

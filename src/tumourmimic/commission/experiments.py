@@ -79,6 +79,11 @@ class CommissioningError(TumourMimicError):
         self.check = check
 
 
+#: How often :meth:`Session.move_to` starts a speed-tripped move again, each time with
+#: half the drive (one retry sufficed on the dev twins that tripped in a move)
+MOVE_RETRIES = 2
+
+
 @dataclass(frozen=True)
 class CommissionSettings:
     """Limits and design of the experiments (SI units).
@@ -375,19 +380,20 @@ class Session:
             self._store(name, kind, start, rows_u, rows_s, meta)
         return self.records[-1]
 
-    def coast_to_rest(self, i: int, *, where: str, what: str, samples: int = 100) -> None:
+    def coast_to_rest(self, *, where: str, what: str, samples: int = 100) -> None:
         """Valves closed (the safe state, after a record's end or a speed trip): the
         pistons coast to rest against the trapped air for ``samples`` samples, at first
         faster for a few ms while the pressures even out. Closing the valves is all a
-        supervisor could do, so the coast is checked for positions only: cylinder ``i``
+        supervisor could do, so the coast is checked for positions only: a cylinder
         leaving its stroke stops commissioning (``what`` names the experiment)."""
         coast = _hold_inputs(self.plant, np.zeros(N_VALVE_INPUTS), self.settings.dt_s,
                              samples, self.sensors)
         self.sensors = coast[-1]
         xc = self.x(coast)
-        if np.any((xc < self.full_window[0]) | (xc > self.full_window[1])):
-            raise self.stop(f"cylinder {i + 1} left its stroke after the {what}; "
-                            "valves closed", where=where)
+        out = np.any((xc < self.full_window[0]) | (xc > self.full_window[1]), axis=0)
+        if np.any(out):
+            raise self.stop(f"cylinder {int(np.argmax(out)) + 1} left its stroke after the "
+                            f"{what}; valves closed", where=where)
 
     @contextmanager
     def dropped_if_too_fast(self, where: str, what: str) -> Iterator[None]:
@@ -436,10 +442,28 @@ class Session:
         """Bring the pistons to ``targets`` (m) with a slow proportional drive, then settle.
 
         A cylinder that is driven for more than 1.5 s and moves less than 0.3 mm is stuck:
-        :class:`CommissioningError`.
+        :class:`CommissioningError`. A move that trips the speed limit (a light piston
+        jumping at breakaway under the drive) is not a measurement: the valves are closed,
+        the pistons coast to rest, and the move starts again with half the drive, at most
+        :data:`MOVE_RETRIES` times; a further trip stops commissioning.
         """
-        dz = max(v.dead_zone for v in self.nominal.valves)
         u_max = self.settings.approach_input
+        for attempt in range(MOVE_RETRIES + 1):
+            try:
+                self._drive_to(targets, where=where, tol_m=tol_m, max_s=max_s, u_max=u_max)
+                return
+            except CommissioningError as err:
+                if err.check != "speed" or attempt == MOVE_RETRIES:
+                    raise
+                self.say(f"{where}: {err.message} while moving; the pistons coast to rest "
+                         "and the move starts again with half the drive")
+                self.coast_to_rest(where=where, what="move")
+                u_max *= 0.5
+
+    def _drive_to(self, targets: np.ndarray, *, where: str, tol_m: float, max_s: float,
+                  u_max: float) -> None:
+        # move_to's drive: per cylinder both valves at +-min(u_max, dz + 0.012 + 8 |e|)
+        dz = max(v.dead_zone for v in self.nominal.valves)
         targets = np.asarray(targets, dtype=float)
         x_start = self.x().copy()
         driven = np.zeros(N_CYLINDERS)
@@ -666,7 +690,7 @@ def exp_sweep(s: Session) -> None:
                              meta={"cylinder": i, "direction": direction,
                                    "vent_input": vent})
                 if s.records[-1].meta.get("tripped"):
-                    s.coast_to_rest(i, where=where, what="sweep")
+                    s.coast_to_rest(where=where, what="sweep")
                 s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)
         # back to mid-stroke, so that an idle cylinder never creeps out of the window
         s.move_to(np.where(np.arange(N_CYLINDERS) == i, 0.5 * s.stroke[i], s.x()),
@@ -827,7 +851,7 @@ def exp_step(s: Session) -> None:
                         s.records[-1].kind = "step_tripped"
                     # the supervisor closed the valves at the limit: a light piston is
                     # still faster than it for a few ms
-                    s.coast_to_rest(i, where=where, what="pressure step")
+                    s.coast_to_rest(where=where, what="pressure step")
                     if attempt == 2:
                         # Still too fast: this direction gives no step; the record stays
                         # (marked) and the mass is fitted from the other direction.
@@ -930,7 +954,7 @@ def exp_oscillation(s: Session) -> None:
                              "amplitudes": [float(a) for a in amps],
                              "freqs_hz": [float(f) for f in freqs],
                              "modulation_sample": lead})
-            s.coast_to_rest(i, where=where, what="oscillation")
+            s.coast_to_rest(where=where, what="oscillation")
             s.hold(np.zeros(N_VALVE_INPUTS), 0.05, where=where, window=s.full_window)
         s.move_to(np.where(np.arange(N_CYLINDERS) == i, 0.5 * s.stroke[i], s.x()),
                   where=f"commission: oscillation, cylinder {i + 1}")
