@@ -218,3 +218,25 @@ def test_healthy_light_twins_at_twice_the_mismatch_are_commissioned(tmp_path, no
         assert any(r.kind == "step_tripped" for r in data.records)
     retried = [m for m in said if "starts again with half the drive" in m]
     assert bool(retried) == (seed == 13), retried
+
+
+def test_a_cylinder_swept_at_one_speed_takes_sigma2_from_its_modulated_slides(tmp_path,
+                                                                               nominal):
+    """Dev seed 27 at scale 2: cylinder 1's sweeps slide at about one speed (its `+`
+    sweeps trip), which cannot tell sigma_2 from F_C. Its modulated slides measure the
+    damping directly; with it F_C comes within tolerance (with the nominal sigma_2, 30
+    against a true 13.2 N s/m, it was 23 % low)."""
+    commission_on_twin(tmp_path, nominal, seed=27, mismatch=ParameterMismatch().scaled(2.0))
+    data = read_commission(tmp_path)
+    assert data.status == "complete", data.message
+    cal = calibrate(data.records, data.nominal, data.dt_s)
+    truth, offsets = read_truth(tmp_path)
+    s2 = cal.parameters["cylinder_1.lugre_sigma2_n_s_m"]
+    assert s2.source == "oscillation" and 0.0 < s2.ci95 < np.inf
+    true_c = truth.cylinders[0]
+    assert s2.value == pytest.approx(true_c.lugre_sigma2_n_s_m, rel=0.10)
+    assert cal.rig.cylinders[0].lugre_sigma2_n_s_m == s2.value
+    errors, ok, _ = compare_with_truth(cal, truth, offsets)
+    assert ok["cylinder_1.coulomb_force_n"], errors["cylinder_1.coulomb_force_n"]
+    # a cylinder whose sweeps span speeds keeps the sweeps' own sigma_2
+    assert cal.parameters["cylinder_2.lugre_sigma2_n_s_m"].source == "sweep"

@@ -88,3 +88,18 @@ def test_calibrate_refuses_to_write_a_rig_the_parser_refuses(tmp_path, nominal,
     with pytest.raises(CommissioningError, match=r"lugre_sigma2_n_s_m.*nothing written"):
         session.calibrate_dir(commission, out)
     assert list(out.parent.iterdir()) == []
+
+
+def test_one_speed_with_a_measured_viscous_friction_gives_back_the_coulomb_force(nominal):
+    # sigma_2 measured elsewhere (the modulated slides' damping): F_C is exact again
+    rng = np.random.default_rng(3)
+    fc, s2 = (4.45, 3.0, 2.0), (17.7, 30.0, 22.0)
+    points = _windows(nominal, (0.0262,), fc, s2, 0.05, rng)
+    points[1] = _windows(nominal, (0.010, 0.025), fc, s2, 0.05, rng)[1]
+    points[2] = _windows(nominal, (0.010, 0.025), fc, s2, 0.05, rng)[2]
+    statics, payload, _, _, fitted = fit_friction_static(points, nominal, {0: 17.7, 1: 99.0})
+    assert statics[0] == pytest.approx((fc[0], 17.7), rel=1e-6)
+    assert "cylinder_1.lugre_sigma2_n_s_m" not in fitted  # the caller says where it came from
+    # a cylinder with two speeds fits its own sigma_2 whatever it is told
+    assert statics[1] == pytest.approx((fc[1], s2[1]), rel=1e-6)
+    assert payload == pytest.approx(0.05, rel=1e-6)

@@ -83,6 +83,24 @@ def test_a_slide_that_stops_gives_no_mass(nominal):
     assert fit_mass_oscillation([rec], nominal, np.zeros(3), 0.0, 1e-3)[0] == {}
 
 
+def test_a_slide_that_sticks_late_or_trips_is_read_up_to_there(nominal):
+    """The piston slides for 0.8 s, then stops (stick) and the record ends at a speed
+    trip: the reading uses the whole 20 Hz periods before the speed first falls below
+    4 mm/s, exactly, and a tripped record counts like any other."""
+    freqs = [20.0, 47.0]
+    x, f = _slide(0.23, 31.0, 0.035, [80e-6, 15e-6], freqs)
+    x[800:], f[800:] = x[800], 0.5  # stuck from 0.8 s, a force off the sliding branch
+    rec = _record(nominal, x, f, freqs)
+    rec.meta["tripped"] = "cylinder 3 moved at 83 mm/s, above the limit 80 mm/s"
+    resp = oscillation_response(rec, nominal, np.zeros(3), 0.0, 1e-3, settle_s=0.0)
+    assert len(resp) == 2
+    for om, _, h in resp:
+        assert -h.real / om**2 == pytest.approx(0.23, rel=1e-6)
+        assert h.imag / om == pytest.approx(31.0, rel=1e-6)
+    masses, _, _ = fit_mass_oscillation([rec], nominal, np.zeros(3), 0.0, 1e-3)
+    assert masses[2] == pytest.approx(0.23, rel=1e-4)
+
+
 def test_vent_for_speed_interpolates_and_extrapolates():
     pts = np.array([[0.08, 0.02], [0.06, 0.01], [0.10, 0.03]])
     assert vent_for_speed(pts, 0.025, 0.5) == pytest.approx(0.09)

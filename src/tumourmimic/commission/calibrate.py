@@ -23,7 +23,8 @@ experiments that see it, in the order the experiments were designed for:
 
    with :math:`w_i(x)` the load per kilogram of payload from the kinematics; per cylinder
    ``F_C`` and ``sigma_2``, one payload mass ``m_p`` for all (both directions separate
-   friction from load);
+   friction from load); a cylinder whose windows have about one speed takes ``sigma_2``
+   from the damping its ``oscillation`` records measure (below), or else the nominal;
 5. static friction (``breakaway``): the largest net force before the piston moves
    0.3 mm under the slow force ramp, both directions (:func:`fit_static_force`);
 6. mass (``step``): the pressure steps while sliding are simulated with the twin's own
@@ -298,7 +299,8 @@ def viscous_identifiable(points: np.ndarray) -> bool:
     return bool(speed.size and speed.max() >= SWEEP_SPEED_SPREAD_MIN * speed.min())
 
 
-def fit_friction_static(points: dict[int, np.ndarray], nominal: RigParams
+def fit_friction_static(points: dict[int, np.ndarray], nominal: RigParams,
+                        sigma2_known: dict[int, float] | None = None
                         ) -> tuple[dict[int, tuple[float, float]], float, np.ndarray, float,
                                    dict[str, Fitted]]:
     """``F_C``, ``sigma_2`` per cylinder and the payload mass from the steady sweep windows.
@@ -307,7 +309,8 @@ def fit_friction_static(points: dict[int, np.ndarray], nominal: RigParams
     the load per kg of payload on cylinder ``i``). The Stribeck term is left out here (the
     windows are far above ``v_s``, where it is below 1e-3 of ``F_S - F_C``) and fitted
     with the breakaway and step records. A cylinder whose windows all have about one
-    speed (:func:`viscous_identifiable`) keeps the nominal ``sigma_2`` and fits ``F_C``
+    speed (:func:`viscous_identifiable`) takes ``sigma_2`` from ``sigma2_known`` (N s/m,
+    measured by another experiment) or else keeps the nominal one, and fits ``F_C``
     alone. A solution with a negative force or payload (the data cannot place them) is
     fitted again with those bounded below by 0: the rig file never gets a value that the
     rig parser refuses.
@@ -327,9 +330,13 @@ def fit_friction_static(points: dict[int, np.ndarray], nominal: RigParams
             c.coulomb_force_n]
     theta0.append(nominal.load.payload_mass_kg)
 
+    known = sigma2_known or {}
+
     def sigma2(theta: np.ndarray, i: int) -> float:
         k = index[i][1]
-        return nominal.cylinders[i].lugre_sigma2_n_s_m if k is None else theta[k]
+        if k is None:
+            return known.get(i, nominal.cylinders[i].lugre_sigma2_n_s_m)
+        return theta[k]
 
     def residual(theta: np.ndarray) -> np.ndarray:
         mp = theta[-1]
@@ -579,11 +586,13 @@ def oscillation_response(rec: Record, rig: RigParams, offsets: np.ndarray,
                          min_speed_m_s: float = 4e-3) -> list[tuple[float, complex, complex]]:
     r"""Per excitation frequency of an ``oscillation`` record: ``(omega, X, H)``, with
     ``X`` the complex amplitude of the position and ``H = F / X`` that of the net force
-    ``F_pneu - F_load`` over it (N/m); empty when the piston came near a stop (speed
-    below ``min_speed_m_s`` in the analysed part, or too few periods).
+    ``F_pneu - F_load`` over it (N/m); empty when fewer than four periods of the lowest
+    frequency slid.
 
-    From ``settle_s`` after the modulation starts to the record's end, whole periods of
-    the lowest frequency, position and net force are each fitted (linear least squares)
+    From ``settle_s`` after the modulation starts to the record's end, or to where the
+    speed (over 5 ms) first falls below ``min_speed_m_s`` (the piston slowing towards a
+    stick: off the sliding branch), whole periods of the lowest frequency, position and
+    net force are each fitted (linear least squares)
     by a cubic in time (the slide and the slow drift of the pressures) plus
     :math:`a_j \cos \omega_j t + b_j \sin \omega_j t` per frequency; the complex amplitude
     is :math:`a_j - i b_j`. On the sliding branch the piston obeys
@@ -596,14 +605,17 @@ def oscillation_response(rec: Record, rig: RigParams, offsets: np.ndarray,
     x, f, ld = _force_and_load(rec, rig, offsets, payload_kg, i)
     k0 = int(rec.meta["modulation_sample"]) + round(settle_s / dt)
     per = round(2 * math.pi / (omegas.min() * dt))
-    n = ((x.shape[0] - 1 - k0) // per) * per
+    w = max(2, round(0.005 / dt))  # speed over 5 ms: two encoder counts at 8 mm/s
+    v = direction * (x[k0 + w:] - x[k0:-w]) / (w * dt) if x.shape[0] > k0 + w else x[:0]
+    # the analysed part ends where the piston first slows towards sticking (what follows,
+    # a stick and a jump, is off the sliding branch) or where the record ends (at its end
+    # of stroke, or at a speed trip: the readings until then are valid)
+    slow = np.flatnonzero(v < min_speed_m_s)
+    end = k0 + int(slow[0]) if slow.size else x.shape[0] - 1
+    n = ((end - k0) // per) * per
     if n < 4 * per:
         return []
     xs, fs = x[k0:k0 + n], (f - ld)[k0:k0 + n]
-    w = max(2, round(0.005 / dt))  # speed over 5 ms: two encoder counts at 8 mm/s
-    v = direction * (xs[w:] - xs[:-w]) / (w * dt)
-    if np.min(v) < min_speed_m_s:
-        return []
     t = (np.arange(n) - 0.5 * (n - 1)) * dt
     tn = t / max(abs(t[0]), dt)
     cols = [np.ones(n), tn, tn**2, tn**3]
@@ -625,7 +637,8 @@ def fit_mass_oscillation(records: list[Record], rig: RigParams, offsets: np.ndar
                          ) -> tuple[dict[int, float], dict[str, Fitted], dict[int, float]]:
     r"""Per cylinder the moving mass from its ``oscillation`` records.
 
-    Every frequency of every record (:func:`oscillation_response`) gives
+    Every frequency of every record (:func:`oscillation_response`; a record that ended at
+    a speed trip counts with the part it slid before) gives
     :math:`m_j = -\mathrm{Re}\,H_j / \omega_j^2` (the load's stiffness is already taken
     out with ``F_load``; on the sliding branch nothing else is spring-like) and
     :math:`c_j = \mathrm{Im}\,H_j / \omega_j` (reported, a check on ``sigma_2``). The mass
@@ -642,7 +655,7 @@ def fit_mass_oscillation(records: list[Record], rig: RigParams, offsets: np.ndar
     for i in range(N_CYLINDERS):
         ms, cs, ws = [], [], []
         for r in records:
-            if r.kind != "oscillation" or r.meta.get("tripped") \
+            if r.kind != "oscillation" \
                     or int(r.meta["cylinder"]) != i:
                 continue
             for om, xa, h in oscillation_response(r, rig, offsets, payload_kg, dt):
@@ -658,10 +671,13 @@ def fit_mass_oscillation(records: list[Record], rig: RigParams, offsets: np.ndar
         n = len(ms)
         sd = math.sqrt(float(w @ (np.array(ms) - m) ** 2) * n / (n - 1)) if n > 1 else math.inf
         half = 1.96 * sd * math.sqrt(float(w @ w))
+        c = float(w @ np.array(cs))
+        sd_c = (math.sqrt(float(w @ (np.array(cs) - c) ** 2) * n / (n - 1)) if n > 1
+                else math.inf)
         out[i] = m
         fitted[f"cylinder_{i + 1}.reduced_mass_kg"] = Fitted(m, half, "kg", "oscillation")
         fitted[f"cylinder_{i + 1}.oscillation_damping_n_s_m"] = Fitted(
-            float(w @ np.array(cs)), math.inf, "N s/m", "oscillation")
+            c, 1.96 * sd_c * math.sqrt(float(w @ w)), "N s/m", "oscillation")
         spread[i] = sd / m
     return out, fitted, spread
 
@@ -721,6 +737,26 @@ def calibrate(records: list[Record], nominal: RigParams, dt: float = 1e-3) -> Ca
     # 4. friction (steady) and payload
     points = sweep_points(records, rig, offsets, dt)
     statics, payload, _, rms_f, fitted_f = fit_friction_static(points, rig)
+    # A cylinder whose sweeps slid at about one speed (its fast sweeps tripped) cannot
+    # tell sigma_2 from F_C; its modulated slides measure the damping c = sigma_2 directly
+    # (dev twins, seeds 1-40, 95 cylinders: c / sigma_2 - 1 has median +1.3 %, 10th and
+    # 90th percentiles -0.5 % and +3.7 %, largest 16.6 %): with it, F_C is fitted again
+    # instead of taking the nominal sigma_2's error (seed 27 cylinder 1: F_C -23 % with
+    # the nominal 30 N s/m, true 13.2).
+    one_speed = [i for i in statics if f"cylinder_{i + 1}.lugre_sigma2_n_s_m" not in fitted_f]
+    if one_speed:
+        damping = fit_mass_oscillation(records, rig, offsets, payload, dt)[1]
+        known = {}
+        for i in one_speed:
+            c = damping.get(f"cylinder_{i + 1}.oscillation_damping_n_s_m")
+            if c is not None and c.value > 0.0:
+                known[i] = c
+        if known:
+            statics, payload, _, rms_f, fitted_f = fit_friction_static(
+                points, rig, {i: c.value for i, c in known.items()})
+            for i, c in known.items():
+                fitted_f[f"cylinder_{i + 1}.lugre_sigma2_n_s_m"] = Fitted(
+                    c.value, c.ci95, "N s/m", "oscillation")
     if statics:
         params.update(fitted_f)
         residuals["sweep_force_rms_n"] = rms_f
