@@ -641,7 +641,8 @@ def fit_mass_oscillation(records: list[Record], rig: RigParams, offsets: np.ndar
     a speed trip counts with the part it slid before) gives
     :math:`m_j = -\mathrm{Re}\,H_j / \omega_j^2` (the load's stiffness is already taken
     out with ``F_load``; on the sliding branch nothing else is spring-like) and
-    :math:`c_j = \mathrm{Im}\,H_j / \omega_j` (reported, a check on ``sigma_2``). The mass
+    :math:`c_j = \mathrm{Im}\,H_j / \omega_j` (a check on the sweeps' ``sigma_2``, and
+    the ``sigma_2`` of a cylinder swept at about one speed, :func:`calibrate`). The mass
     is their mean weighted by the inverse variance of a position-noise-limited
     estimate, :math:`w_j = (|X_j| \omega_j^2 / |H_j|)^2`: the error of ``H`` scales with
     ``|H| / |X|``. No friction or pneumatic model enters: the force comes from the
